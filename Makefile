@@ -1,0 +1,17 @@
+# The two commands a newcomer needs; both set up .venv themselves (scripts/setup.sh, idempotent).
+PY := .venv/bin/python
+
+.PHONY: demo test lint bench setup
+
+setup:
+	@scripts/setup.sh
+
+demo: setup  ## render a predator-prey episode to runs/demo/
+	$(PY) scripts/demo.py --out runs/demo
+
+test: setup  ## lint, then the whole test suite
+	$(PY) -m ruff check ccfpg_envs sb3_ccfpg tests benchmarks scripts
+	$(PY) -m pytest
+
+bench: setup  ## the performance tables of the README
+	$(PY) benchmarks/env_throughput.py

@@ -1,0 +1,210 @@
+"""One Gymnasium view of a whole team: any PettingZoo ``ParallelEnv`` as a single ``gymnasium.Env``.
+
+SB3 algorithms consume one observation, one action and one reward per step. :class:`JointView`
+stacks the team into that shape:
+
+- observation: ``Dict(obs=Box(N * d_max), state=Box(S))``. ``obs`` holds the N agents'
+  observations in ``possible_agents`` order, each zero-padded to the widest one (``d_max``) and
+  flattened row-major: ``obs.reshape(N, d_max)`` recovers the ``(N, d_max)`` stack. It is stored
+  flat because SB3's ``check_env`` warns on any 2-D observation. ``state`` is the env's
+  ``state()`` where it has a ``state_space``, else the concatenated (unpadded) observations.
+- action: ``Box(-1, 1, (N, a_max))``; row ``i`` is agent ``i``'s action in ``[-1, 1]``, rescaled
+  to the agent's own bounds, and entries past the agent's own width are padding and ignored.
+- reward: the team reward as a float; terminated/truncated from the agents; the per-agent infos
+  under ``info["agents"]`` and which agents are still acting under ``info["active"]``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+
+TEAM_REWARDS = ("shared", "sum", "mean")
+STATE_SOURCES = ("auto", "env", "concat")
+
+
+class JointView(gymnasium.Env):
+    """Wrap a PettingZoo ``ParallelEnv`` with Box spaces into one ``gymnasium.Env``.
+
+    :param env: the parallel env (not reset yet, or reset: it is reset again by :meth:`reset`)
+    :param team_reward: ``"shared"`` (every agent gets the same reward; an error otherwise),
+        ``"sum"`` or ``"mean"`` of the agents' rewards
+    :param state: ``"auto"`` (the env's ``state()`` if it declares a ``state_space``, else the
+        concatenated observations), ``"env"`` or ``"concat"``
+    """
+
+    def __init__(self, env: Any, team_reward: str = "shared", state: str = "auto") -> None:
+        if team_reward not in TEAM_REWARDS:
+            raise ValueError(f"team_reward must be one of {TEAM_REWARDS}, got {team_reward!r}")
+        if state not in STATE_SOURCES:
+            raise ValueError(f"state must be one of {STATE_SOURCES}, got {state!r}")
+        self.par_env = env
+        self.possible_agents = list(getattr(env, "possible_agents", []))
+        if not self.possible_agents:
+            raise TypeError(f"JointView needs a PettingZoo ParallelEnv with possible_agents, got {type(env).__name__}")
+        obs_spaces = [env.observation_space(a) for a in self.possible_agents]
+        act_spaces = [env.action_space(a) for a in self.possible_agents]
+        _require_boxes(obs_spaces, act_spaces, self.possible_agents)
+        self.team_reward = team_reward
+        self.n_agents = len(self.possible_agents)
+        self.obs_dims = [int(np.prod(s.shape)) for s in obs_spaces]
+        self.action_dims = [int(np.prod(s.shape)) for s in act_spaces]
+        self.obs_width, self.action_width = max(self.obs_dims), max(self.action_dims)
+        self._uniform_obs = len(set(self.obs_dims)) == 1
+        self._uniform_actions = len(set(self.action_dims)) == 1
+        self._act_shapes = [s.shape for s in act_spaces]
+        self._act_low, self._act_half_range, self._identity_scale = _padded_action_bounds(act_spaces, self.action_width)
+        if state == "env" and not hasattr(env, "state_space"):
+            raise ValueError(f'state="env" needs an env with state() and state_space; {type(env).__name__} has none')
+        self._use_env_state = state == "env" or (state == "auto" and hasattr(env, "state_space"))
+
+        self.observation_space = spaces.Dict(
+            {"obs": _padded_obs_box(obs_spaces, self.obs_width), "state": self._state_box(obs_spaces)}
+        )
+        self.action_space = spaces.Box(-1.0, 1.0, (self.n_agents, self.action_width), np.float32)
+        self.metadata = {
+            "render_modes": list(getattr(env, "metadata", {}).get("render_modes", [])),
+            "render_fps": getattr(env, "metadata", {}).get("render_fps", 30),
+        }
+        self.render_mode = getattr(env, "render_mode", None)
+        self._active = np.zeros(self.n_agents, dtype=bool)
+        self._finished = True
+
+    # ------------------------------------------------------------------ Gymnasium API
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        observations, infos = self.par_env.reset(seed=seed, options=options)
+        self._active = np.isin(self.possible_agents, self.par_env.agents)
+        self._finished = False
+        return self._joint_observation(observations), {"agents": infos, "active": self._active.copy()}
+
+    def step(self, action: np.ndarray):
+        if self._finished:
+            raise RuntimeError("step() called on a finished episode; call reset() first")
+        observations, rewards, terminations, truncations, infos = self.par_env.step(self._agent_actions(action))
+        reward = self._team_reward(rewards)
+        live = self.par_env.agents
+        self._active = np.isin(self.possible_agents, live) if live else np.zeros(self.n_agents, dtype=bool)
+        ended = [a for a in terminations if terminations[a] or truncations.get(a, False)]
+        self._finished = not live or len(ended) == len(terminations)
+        terminated = self._finished and all(terminations.values())
+        truncated = self._finished and not terminated
+        info = {"agents": infos, "active": self._active.copy()}
+        return self._joint_observation(observations), reward, terminated, truncated, info
+
+    def render(self) -> Any:
+        return self.par_env.render()
+
+    def close(self) -> None:
+        self.par_env.close()
+
+    # ------------------------------------------------------------------ conversions
+
+    def _agent_actions(self, action: Any) -> dict[str, np.ndarray]:
+        """Split a joint action into the live agents' actions, rescaled to their bounds."""
+        joint = np.asarray(action, dtype=np.float64)
+        if joint.shape != self.action_space.shape:
+            raise ValueError(
+                f"action must have shape {self.action_space.shape} (agents x widest action), got {joint.shape}"
+            )
+        if not np.isfinite(joint).all():
+            bad = [a for a, row in zip(self.possible_agents, joint) if not np.isfinite(row).all()]
+            raise ValueError(f"action must be finite; got NaN or infinite values for {bad}")
+        if not self._identity_scale:
+            joint = self._act_low + (joint + 1.0) * self._act_half_range
+        live = self.par_env.agents
+        if self._uniform_actions and len(live) == self.n_agents:
+            return dict(zip(self.possible_agents, joint.reshape(self.n_agents, *self._act_shapes[0])))
+        index = {agent: i for i, agent in enumerate(self.possible_agents)}
+        return {
+            agent: joint[index[agent], : self.action_dims[index[agent]]].reshape(self._act_shapes[index[agent]])
+            for agent in live
+        }
+
+    def _joint_observation(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        if self._uniform_obs and self._active.all():
+            rows = [np.ravel(observations[a]) for a in self.possible_agents]
+            flat = np.concatenate(rows).astype(np.float32, copy=False)
+        else:
+            padded = np.zeros((self.n_agents, self.obs_width), dtype=np.float32)
+            rows = []
+            for i, agent in enumerate(self.possible_agents):
+                row = np.ravel(observations[agent]) if self._active[i] and agent in observations else None
+                row = np.zeros(self.obs_dims[i], dtype=np.float32) if row is None else row
+                padded[i, : self.obs_dims[i]] = row
+                rows.append(row)
+            flat = padded.reshape(-1)
+        if self._use_env_state:
+            state = np.asarray(self.par_env.state(), dtype=np.float32).reshape(-1)
+        else:
+            state = np.concatenate(rows).astype(np.float32, copy=False)
+        return {"obs": flat, "state": state}
+
+    def _team_reward(self, rewards: dict[str, Any]) -> float:
+        values = np.fromiter(rewards.values(), dtype=np.float64, count=len(rewards))
+        if values.size == 0:
+            return 0.0
+        if self.team_reward == "sum":
+            return float(values.sum())
+        if self.team_reward == "mean":
+            return float(values.mean())
+        if not (values == values[0]).all():
+            raise ValueError(
+                f"team_reward='shared' needs one reward for the whole team, got {rewards}; "
+                "pass team_reward='sum' or 'mean' to combine individual rewards"
+            )
+        return float(values[0])
+
+    def _state_box(self, obs_spaces: list[spaces.Box]) -> spaces.Box:
+        if self._use_env_state:
+            state_space = self.par_env.state_space
+            return _float32_box(np.ravel(state_space.low), np.ravel(state_space.high))
+        low = np.concatenate([np.ravel(s.low) for s in obs_spaces])
+        high = np.concatenate([np.ravel(s.high) for s in obs_spaces])
+        return _float32_box(low, high)
+
+
+def _require_boxes(obs_spaces: list[Any], act_spaces: list[Any], agents: list[str]) -> None:
+    for agent, obs_space, act_space in zip(agents, obs_spaces, act_spaces):
+        if not isinstance(obs_space, spaces.Box):
+            raise TypeError(f"JointView needs Box observation spaces; {agent!r} has {obs_space}")
+        if not isinstance(act_space, spaces.Box):
+            raise TypeError(f"JointView needs Box (continuous) action spaces; {agent!r} has {act_space}")
+        if not (np.isfinite(act_space.low).all() and np.isfinite(act_space.high).all()):
+            raise ValueError(f"JointView needs bounded action spaces to rescale [-1, 1]; {agent!r} has {act_space}")
+
+
+def _float32_box(low: np.ndarray, high: np.ndarray) -> spaces.Box:
+    """A float32 Box; unbounded entries get the float32 extremes.
+
+    Every finite float32 observation lies inside, and the bounds stay finite, which Gymnasium's
+    checker asks of an observation space.
+    """
+    limit = np.finfo(np.float32).max
+    low = np.clip(np.asarray(low, dtype=np.float64), -limit, limit).astype(np.float32)
+    high = np.clip(np.asarray(high, dtype=np.float64), -limit, limit).astype(np.float32)
+    return spaces.Box(low, high, dtype=np.float32)
+
+
+def _padded_obs_box(obs_spaces: list[spaces.Box], width: int) -> spaces.Box:
+    low = np.zeros((len(obs_spaces), width))
+    high = np.zeros((len(obs_spaces), width))
+    for i, space in enumerate(obs_spaces):
+        low[i, : space.low.size] = np.ravel(space.low)
+        high[i, : space.high.size] = np.ravel(space.high)
+    return _float32_box(low.reshape(-1), high.reshape(-1))
+
+
+def _padded_action_bounds(act_spaces: list[spaces.Box], width: int) -> tuple[np.ndarray, np.ndarray, bool]:
+    """Per-entry lower bound and half range, so that ``low + (a + 1) * half_range`` rescales."""
+    low = -np.ones((len(act_spaces), width))
+    high = np.ones((len(act_spaces), width))
+    for i, space in enumerate(act_spaces):
+        low[i, : space.low.size] = np.ravel(space.low)
+        high[i, : space.high.size] = np.ravel(space.high)
+    identity = bool((low == -1.0).all() and (high == 1.0).all())
+    return low, (high - low) / 2.0, identity

@@ -1,0 +1,155 @@
+"""Multi-Agent MuJoCo (HalfCheetah 2x3 and 6x1 by default) over ``gymnasium_robotics.mamujoco_v1``.
+
+The library's parallel env is close to what the paper used, but it lacks a ``state_space``,
+returns float64, keeps stepping after the time limit (with ``agents == []``), and shares one
+``agents`` list object with ``possible_agents``. This adapter fixes those, defaults to the paper's
+observation setting (each agent sees only the positions of its own joints), and validates
+actions before they reach the physics. Any other MaMuJoCo scenario and partition passes through.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from ccfpg_envs._actions import concat_actions
+
+OBSERVATION_SETTINGS = {
+    # The paper, sections 5.2-5.3: "each agent can observe only the positions of its own body parts".
+    "paper": {"agent_obsk": 0, "local_categories": [["qpos"]], "global_categories": ()},
+    # gymnasium-robotics' own defaults: neighbours at distance 1, qpos+qvel, root globals.
+    "library": {"agent_obsk": 1, "local_categories": None, "global_categories": None},
+}
+KNOWN_PARTITIONS = {"HalfCheetah": ("2x3", "6x1")}
+_UNSET: Any = object()
+
+
+class MaMuJoCoEnv(ParallelEnv):
+    """A MaMuJoCo task as a PettingZoo ``ParallelEnv`` with a global state.
+
+    :param scenario: the MuJoCo task (``"HalfCheetah"``, ``"Ant"``, ...)
+    :param agent_conf: the partition of joints into agents (``"2x3"``, ``"6x1"`` for HalfCheetah)
+    :param observation: ``"paper"`` (own joints' positions only) or ``"library"`` (the
+        library's defaults); ``agent_obsk``, ``local_categories`` and ``global_categories``
+        override single fields of the chosen setting
+    :param agent_obsk: graph distance of the joints an agent observes
+    :param local_categories: per distance, the observed quantities (``[["qpos"]]``, ...)
+    :param global_categories: quantities of the global (root) nodes every agent observes
+    :param max_cycles: steps before truncation (the underlying env's time limit)
+    :param render_mode: as the underlying Gymnasium MuJoCo env
+    :param gym_kwargs: passed to the underlying Gymnasium MuJoCo env
+    """
+
+    metadata = {"name": "mamujoco_v0", "render_modes": ["human", "rgb_array", "depth_array"], "is_parallelizable": True}
+
+    def __init__(
+        self,
+        scenario: str = "HalfCheetah",
+        agent_conf: str = "6x1",
+        observation: str = "paper",
+        agent_obsk: int | None = _UNSET,
+        local_categories: list[list[str]] | None = _UNSET,
+        global_categories: tuple[str, ...] | None = _UNSET,
+        max_cycles: int = 1000,
+        render_mode: str | None = None,
+        **gym_kwargs: Any,
+    ) -> None:
+        if observation not in OBSERVATION_SETTINGS:
+            raise ValueError(f"observation must be one of {list(OBSERVATION_SETTINGS)}, got {observation!r}")
+        if isinstance(max_cycles, bool) or not isinstance(max_cycles, (int, np.integer)) or max_cycles < 1:
+            raise ValueError(f"max_cycles must be an integer >= 1, got {max_cycles!r}")
+        setting = dict(OBSERVATION_SETTINGS[observation])
+        for key, value in [
+            ("agent_obsk", agent_obsk),
+            ("local_categories", local_categories),
+            ("global_categories", global_categories),
+        ]:
+            if value is not _UNSET:
+                setting[key] = value
+        self._env = _make_library_env(scenario, agent_conf, setting, max_cycles, render_mode, gym_kwargs)
+        self.scenario, self.agent_conf, self.max_cycles = scenario, agent_conf, max_cycles
+        self.render_mode = render_mode
+        self.possible_agents = list(self._env.possible_agents)
+        self.agents: list[str] = []
+        self.observation_spaces = {
+            agent: spaces.Box(-np.inf, np.inf, self._env.observation_space(agent).shape, np.float32)
+            for agent in self.possible_agents
+        }
+        self.action_spaces = {agent: self._env.action_space(agent) for agent in self.possible_agents}
+        self._action_dims = [self.action_spaces[a].shape[0] for a in self.possible_agents]
+        # Where each agent's action entries go in the single-agent action vector.
+        self._action_index = np.array(
+            [node.act_ids for partition in self._env.agent_action_partitions for node in partition]
+        )
+        self._global_action = np.zeros(self._env.single_agent_env.action_space.shape, dtype=np.float64)
+        self.state_space = spaces.Box(-np.inf, np.inf, self._env.state().shape, np.float32)
+
+    def observation_space(self, agent: str) -> spaces.Box:
+        return self.observation_spaces[agent]
+
+    def action_space(self, agent: str) -> spaces.Box:
+        return self.action_spaces[agent]
+
+    def reset(self, seed: int | None = None, options: dict[str, Any] | None = None):
+        observations, infos = self._env.reset(seed=seed, options=options)
+        self.agents = self.possible_agents[:]
+        return self._cast(observations), {agent: dict(infos[agent]) for agent in self.agents}
+
+    def step(self, actions: dict[str, Any]):
+        if not self.agents:
+            raise RuntimeError("step() called on a finished episode; call reset() first")
+        global_action = self._global_action.copy()
+        global_action[self._action_index] = concat_actions(actions, self.agents, self._action_dims)
+        _, reward, terminated, truncated, info = self._env.single_agent_env.step(global_action)
+        agents = self.agents
+        observations = self._cast(self._env._get_obs())
+        rewards = dict.fromkeys(agents, float(reward))
+        terminations = dict.fromkeys(agents, bool(terminated))
+        truncations = dict.fromkeys(agents, bool(truncated) and not terminated)
+        infos = {agent: dict(info) for agent in agents}
+        if terminated or truncated:
+            self.agents = []
+        return observations, rewards, terminations, truncations, infos
+
+    def state(self) -> np.ndarray:
+        return self._env.state().astype(np.float32)
+
+    def render(self) -> np.ndarray | None:
+        return self._env.render()
+
+    def close(self) -> None:
+        self._env.close()
+
+    @staticmethod
+    def _cast(observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        return {agent: obs.astype(np.float32) for agent, obs in observations.items()}
+
+
+def _make_library_env(
+    scenario: str,
+    agent_conf: str,
+    setting: dict[str, Any],
+    max_cycles: int,
+    render_mode: str | None,
+    gym_kwargs: dict[str, Any],
+) -> Any:
+    # Imported here: gymnasium_robotics is slow to import and prints notices that predator-prey
+    # users never need to see.
+    from gymnasium_robotics.envs.multiagent_mujoco import mujoco_multi
+    from gymnasium_robotics.envs.multiagent_mujoco.obsk import get_parts_and_edges
+
+    scenarios = mujoco_multi._MUJOCO_GYM_ENVIROMENTS + ["ManySegmentAnt", "ManySegmentSwimmer", "CoupledHalfCheetah"]
+    if scenario not in scenarios:
+        raise ValueError(f"scenario must be one of {scenarios}, got {scenario!r}")
+    try:
+        get_parts_and_edges(scenario, agent_conf)
+    except Exception as error:  # the library raises a bare Exception for an unknown partition
+        known = KNOWN_PARTITIONS.get(scenario)
+        allowed = f"one of {list(known)}" if known else "a partition gymnasium-robotics defines for it"
+        raise ValueError(f"agent_conf for {scenario} must be {allowed}, got {agent_conf!r} ({error})") from None
+    return mujoco_multi.MultiAgentMujocoEnv(
+        scenario, agent_conf, render_mode=render_mode, max_episode_steps=max_cycles, **setting, **gym_kwargs
+    )
