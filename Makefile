@@ -11,6 +11,7 @@ demo: setup  ## render a predator-prey episode to runs/demo/
 
 test: setup  ## lint, then the whole test suite
 	$(PY) -m ruff check ccfpg_envs sb3_ccfpg tests benchmarks scripts
+	$(PY) -m ruff format --check ccfpg_envs sb3_ccfpg tests benchmarks scripts
 	$(PY) -m pytest
 
 bench: setup  ## the performance tables of the README

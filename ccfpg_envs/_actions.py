@@ -22,8 +22,7 @@ def stack_actions(actions: Mapping[str, Any], agents: Sequence[str], action_dim:
     :return: an array of shape ``(len(agents), action_dim)``
     :raises ValueError: on a missing or unknown agent, a wrong shape, or a NaN/infinite value
     """
-    if not isinstance(actions, Mapping):
-        raise ValueError(f"actions must be a dict {{agent: action}} for agents {list(agents)}, got {type(actions).__name__}")
+    _require_mapping(actions, agents)
     try:
         stacked = np.array([actions[agent] for agent in agents], dtype=np.float64)
     except KeyError:
@@ -49,8 +48,7 @@ def concat_actions(actions: Mapping[str, Any], agents: Sequence[str], action_dim
     :return: an array of shape ``(sum(action_dims),)``
     :raises ValueError: as :func:`stack_actions`
     """
-    if not isinstance(actions, Mapping):
-        raise ValueError(f"actions must be a dict {{agent: action}} for agents {list(agents)}, got {type(actions).__name__}")
+    _require_mapping(actions, agents)
     if len(actions) != len(agents) or any(agent not in actions for agent in agents):
         _raise_agent_mismatch(actions, agents)
     parts = []
@@ -69,6 +67,12 @@ def concat_actions(actions: Mapping[str, Any], agents: Sequence[str], action_dim
     return flat
 
 
+def _require_mapping(actions: Any, agents: Sequence[str]) -> None:
+    if not isinstance(actions, Mapping):
+        kind = type(actions).__name__
+        raise ValueError(f"actions must be a dict {{agent: action}} for agents {list(agents)}, got {kind}")
+
+
 def _raise_agent_mismatch(actions: Mapping[str, Any], agents: Sequence[str]) -> None:
     missing = [agent for agent in agents if agent not in actions]
     unknown = [key for key in actions if key not in agents]
@@ -84,6 +88,13 @@ def _raise_shape_mismatch(
     shape: tuple[int, ...] | None,
     action_dims: Sequence[int] | None = None,
 ) -> None:
-    got = {agent: np.shape(actions[agent]) for agent in agents}
+    got = {agent: _shape(actions[agent]) for agent in agents}
     expected = shape if action_dims is None else {a: (d,) for a, d in zip(agents, action_dims)}
     raise ValueError(f"each agent's action must have shape {expected}; got shapes {got}")
+
+
+def _shape(value: Any) -> tuple[int, ...] | str:
+    try:
+        return np.shape(value)
+    except ValueError:
+        return "ragged"

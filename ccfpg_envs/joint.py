@@ -22,6 +22,8 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
+from ccfpg_envs._spaces import FLOAT32_MAX
+
 TEAM_REWARDS = ("shared", "sum", "mean")
 STATE_SOURCES = ("auto", "env", "concat")
 
@@ -184,18 +186,22 @@ def _float32_box(low: np.ndarray, high: np.ndarray) -> spaces.Box:
     Every finite float32 observation lies inside, and the bounds stay finite, which Gymnasium's
     checker asks of an observation space.
     """
-    limit = np.finfo(np.float32).max
-    low = np.clip(np.asarray(low, dtype=np.float64), -limit, limit).astype(np.float32)
-    high = np.clip(np.asarray(high, dtype=np.float64), -limit, limit).astype(np.float32)
+    low = np.clip(np.asarray(low, dtype=np.float64), -FLOAT32_MAX, FLOAT32_MAX).astype(np.float32)
+    high = np.clip(np.asarray(high, dtype=np.float64), -FLOAT32_MAX, FLOAT32_MAX).astype(np.float32)
     return spaces.Box(low, high, dtype=np.float32)
 
 
 def _padded_obs_box(obs_spaces: list[spaces.Box], width: int) -> spaces.Box:
-    low = np.zeros((len(obs_spaces), width))
-    high = np.zeros((len(obs_spaces), width))
+    """Each agent's bounds, padded; a padded entry (always 0) gets its column's hull over agents."""
+    low = np.full((len(obs_spaces), width), np.nan)
+    high = np.full((len(obs_spaces), width), np.nan)
     for i, space in enumerate(obs_spaces):
         low[i, : space.low.size] = np.ravel(space.low)
         high[i, : space.high.size] = np.ravel(space.high)
+    column_low = np.minimum(np.nanmin(low, axis=0), 0.0)
+    column_high = np.maximum(np.nanmax(high, axis=0), 0.0)
+    low = np.where(np.isnan(low), column_low, low)
+    high = np.where(np.isnan(high), column_high, high)
     return _float32_box(low.reshape(-1), high.reshape(-1))
 
 

@@ -16,6 +16,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from ccfpg_envs._actions import concat_actions
+from ccfpg_envs._spaces import unbounded_box
 
 OBSERVATION_SETTINGS = {
     # The paper, sections 5.2-5.3: "each agent can observe only the positions of its own body parts".
@@ -69,14 +70,16 @@ class MaMuJoCoEnv(ParallelEnv):
         ]:
             if value is not _UNSET:
                 setting[key] = value
+        if observation == "paper" and local_categories is _UNSET and setting["agent_obsk"]:
+            # positions only, at every graph distance the agent observes
+            setting["local_categories"] = [["qpos"]] * (setting["agent_obsk"] + 1)
         self._env = _make_library_env(scenario, agent_conf, setting, max_cycles, render_mode, gym_kwargs)
         self.scenario, self.agent_conf, self.max_cycles = scenario, agent_conf, max_cycles
         self.render_mode = render_mode
         self.possible_agents = list(self._env.possible_agents)
         self.agents: list[str] = []
         self.observation_spaces = {
-            agent: spaces.Box(-np.inf, np.inf, self._env.observation_space(agent).shape, np.float32)
-            for agent in self.possible_agents
+            agent: unbounded_box(self._env.observation_space(agent).shape) for agent in self.possible_agents
         }
         self.action_spaces = {agent: self._env.action_space(agent) for agent in self.possible_agents}
         self._action_dims = [self.action_spaces[a].shape[0] for a in self.possible_agents]
@@ -85,7 +88,12 @@ class MaMuJoCoEnv(ParallelEnv):
             [node.act_ids for partition in self._env.agent_action_partitions for node in partition]
         )
         self._global_action = np.zeros(self._env.single_agent_env.action_space.shape, dtype=np.float64)
-        self.state_space = spaces.Box(-np.inf, np.inf, self._env.state().shape, np.float32)
+        self.state_space = unbounded_box(self._env.state().shape)
+
+    @property
+    def single_agent_env(self) -> Any:
+        """The single-agent Gymnasium MuJoCo env the team drives (``.unwrapped.data`` is the physics)."""
+        return self._env.single_agent_env
 
     def observation_space(self, agent: str) -> spaces.Box:
         return self.observation_spaces[agent]
@@ -103,7 +111,7 @@ class MaMuJoCoEnv(ParallelEnv):
             raise RuntimeError("step() called on a finished episode; call reset() first")
         global_action = self._global_action.copy()
         global_action[self._action_index] = concat_actions(actions, self.agents, self._action_dims)
-        _, reward, terminated, truncated, info = self._env.single_agent_env.step(global_action)
+        _, reward, terminated, truncated, info = self.single_agent_env.step(global_action)
         agents = self.agents
         observations = self._cast(self._env._get_obs())
         rewards = dict.fromkeys(agents, float(reward))
@@ -141,7 +149,7 @@ def _make_library_env(
     from gymnasium_robotics.envs.multiagent_mujoco import mujoco_multi
     from gymnasium_robotics.envs.multiagent_mujoco.obsk import get_parts_and_edges
 
-    scenarios = mujoco_multi._MUJOCO_GYM_ENVIROMENTS + ["ManySegmentAnt", "ManySegmentSwimmer", "CoupledHalfCheetah"]
+    scenarios = [*mujoco_multi._MUJOCO_GYM_ENVIROMENTS, "ManySegmentAnt", "ManySegmentSwimmer", "CoupledHalfCheetah"]
     if scenario not in scenarios:
         raise ValueError(f"scenario must be one of {scenarios}, got {scenario!r}")
     try:

@@ -13,6 +13,7 @@ numbers (``x + iy``): a pairwise difference is then one broadcast subtraction, a
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import numpy as np
@@ -20,6 +21,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from ccfpg_envs._actions import stack_actions
+from ccfpg_envs._spaces import unbounded_box
 from ccfpg_envs.rendering import Canvas, HumanWindow, display_available
 
 # Reference constants (the FACMAC particle world).
@@ -102,9 +104,10 @@ class PredatorPreyEnv(ParallelEnv):
         if state_mode not in STATE_MODES:
             raise ValueError(f"state_mode must be one of {STATE_MODES}, got {state_mode!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+            modes = self.metadata["render_modes"]
+            raise ValueError(f"render_mode must be None or one of {modes}, got {render_mode!r}")
         if render_mode == "human" and not display_available():
-            raise ValueError('render_mode="human" needs a display and none is set (DISPLAY); use render_mode="rgb_array"')
+            raise ValueError('render_mode="human" needs a display and none is set (DISPLAY); use "rgb_array"')
 
         self.n_predators, self.n_prey, self.n_landmarks = n_predators, n_prey, n_landmarks
         self.n_movable = n_predators + n_prey
@@ -134,12 +137,12 @@ class PredatorPreyEnv(ParallelEnv):
         self.possible_agents = [f"predator_{i}" for i in range(n_predators)]
         self.agents: list[str] = []
         self.obs_dim = 2 * self._obs_index.shape[1]
-        obs_space = spaces.Box(-np.inf, np.inf, (self.obs_dim,), np.float32)
+        obs_space = unbounded_box((self.obs_dim,))
         act_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.observation_spaces = {agent: obs_space for agent in self.possible_agents}
         self.action_spaces = {agent: act_space for agent in self.possible_agents}
         state_dim = n_predators * self.obs_dim if state_mode == "concat" else 4 * self.n_movable + 2 * n_landmarks
-        self.state_space = spaces.Box(-np.inf, np.inf, (state_dim,), np.float32)
+        self.state_space = unbounded_box((state_dim,))
 
         self._rng = np.random.default_rng()
         self._offsets = np.zeros((0, n_prey, PREY_CANDIDATES), dtype=np.complex128)
@@ -193,10 +196,13 @@ class PredatorPreyEnv(ParallelEnv):
             "predator_velocities": (velocity, slice(0, self.n_predators)),
             "prey_velocities": (velocity, slice(self.n_predators, self.n_movable)),
         }
-        unknown = set(options) - set(slots)
+        unknown = sorted(set(options) - set(slots))
         if unknown:
-            raise ValueError(f"unknown reset options {sorted(unknown)}; allowed: {list(slots)}")
+            # PettingZoo's API lets callers pass options an env does not know; say so, don't fail.
+            warnings.warn(f"ignoring unknown reset options {unknown}; this env reads {list(slots)}", stacklevel=3)
         for key, value in options.items():
+            if key not in slots:
+                continue
             target, rows = slots[key]
             xy = np.asarray(value, dtype=np.float64)
             xy = xy.reshape(0, 2) if xy.size == 0 else xy
@@ -331,12 +337,14 @@ class PredatorPreyEnv(ParallelEnv):
         own_velocity, own_position = n_ent + self.n_prey, n_ent + self.n_prey + 1
         rows = []
         for i in range(n_pred):
-            others = [j for j in range(n_mov) if j != i]
             rows.append(
-                [own_velocity, own_position]
-                + list(range(n_mov, n_ent))  # landmarks
-                + others  # other predators, then prey
-                + list(range(n_ent, n_ent + self.n_prey))  # prey velocities
+                [
+                    own_velocity,
+                    own_position,
+                    *range(n_mov, n_ent),  # landmarks
+                    *(j for j in range(n_mov) if j != i),  # other predators, then prey
+                    *range(n_ent, n_ent + self.n_prey),  # prey velocities
+                ]
             )
         return np.array(rows) + np.arange(n_pred)[:, None] * self._table.shape[1]
 
@@ -372,15 +380,12 @@ class PredatorPreyEnv(ParallelEnv):
 
     def _draw_frame(self, size: int = 400) -> np.ndarray:
         xy = self._position.view(np.float64).reshape(-1, 2)
-        if self.toroidal:
-            extent = self.world_size / 2.0
-        else:
-            extent = max(1.5, float(np.abs(xy).max()) + 0.3)
+        extent = self.world_size / 2.0 if self.toroidal else max(1.5, float(np.abs(xy).max()) + 0.3)
         canvas = Canvas(size, extent)
         for x, y in xy[: self.n_predators]:
             canvas.ring(x, y, self.view_radius, _VIEW_RGB)
         colors = [_PREDATOR_RGB] * self.n_predators + [_PREY_RGB] * self.n_prey + [_LANDMARK_RGB] * self.n_landmarks
-        order = list(range(self.n_movable, self.n_entities)) + list(range(self.n_movable))
+        order = [*range(self.n_movable, self.n_entities), *range(self.n_movable)]  # landmarks underneath
         for j in order:
             canvas.disc(xy[j, 0], xy[j, 1], self.radius[j], colors[j])
         return canvas.frame

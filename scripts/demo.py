@@ -52,8 +52,10 @@ def main() -> None:
     strip = np.concatenate([np.concatenate(frames[i : i + 5], axis=1) for i in range(0, 25, 5)], axis=0)
     png = args.out / "predator_prey.png"
     Image.fromarray(strip).resize((strip.shape[1] // 2, strip.shape[0] // 2)).save(png)
-    print(f"PredatorPrey-{args.predators}, seed {args.seed}, scripted chase: team return {team_return:.0f} "
-          f"({captures} of {len(frames) - 1} steps with a capture)")
+    print(
+        f"PredatorPrey-{args.predators}, seed {args.seed}, scripted chase: team return {team_return:.0f} "
+        f"({captures} of {len(frames) - 1} steps with a capture)"
+    )
     print(f"wrote {gif} and {png} (frames 0-24, row by row)")
 
 

@@ -39,9 +39,15 @@ def full_state(env: PredatorPreyEnv) -> dict[str, np.ndarray]:
     }
 
 
-@pytest.mark.parametrize(("n_pred", "n_prey", "n_land", "obs_dim", "state_dim"), [
-    (3, 1, 2, 16, 48), (6, 2, 4, 30, 180), (9, 3, 6, 44, 396), (12, 4, 8, 58, 696),
-])
+@pytest.mark.parametrize(
+    ("n_pred", "n_prey", "n_land", "obs_dim", "state_dim"),
+    [
+        (3, 1, 2, 16, 48),
+        (6, 2, 4, 30, 180),
+        (9, 3, 6, 44, 396),
+        (12, 4, 8, 58, 696),
+    ],
+)
 def test_entity_counts_and_dimensions_per_variant(n_pred, n_prey, n_land, obs_dim, state_dim):
     env = predator_prey_v0.parallel_env(n_predators=n_pred)
     assert (env.n_predators, env.n_prey, env.n_landmarks) == (n_pred, n_prey, n_land)
@@ -60,9 +66,14 @@ def test_concatenated_state_is_all_observations_in_agent_order():
 
 def test_full_state_holds_every_position_and_velocity():
     env = predator_prey_v0.parallel_env(n_predators=3, state_mode="full")
-    placed(env, predator_positions=[[0.1, 0.2], [0.3, 0.4], [0.5, 0.6]], prey_positions=[[0.7, 0.8]],
-           predator_velocities=[[0.1, 0.0], [0.0, 0.1], [0.0, 0.0]], prey_velocities=[[0.2, 0.3]],
-           landmark_positions=[[1.0, 1.1], [1.2, 1.3]])
+    placed(
+        env,
+        predator_positions=[[0.1, 0.2], [0.3, 0.4], [0.5, 0.6]],
+        prey_positions=[[0.7, 0.8]],
+        predator_velocities=[[0.1, 0.0], [0.0, 0.1], [0.0, 0.0]],
+        prey_velocities=[[0.2, 0.3]],
+        landmark_positions=[[1.0, 1.1], [1.2, 1.3]],
+    )
     state = env.state()
     assert state.shape == env.state_space.shape == (4 * 4 + 2 * 2,)
     np.testing.assert_allclose(state[:8], [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8], rtol=1e-6)
@@ -80,12 +91,24 @@ def test_observation_layout_matches_the_reference_order():
         predator_velocities=[[0.1, 0.2], [0.0, 0.0], [0.0, 0.0]],
         prey_velocities=[[0.3, -0.4]],
     )
-    expected = [0.1, 0.2,  # own velocity
-                0.0, 0.0,  # own position
-                0.0, -0.5, 0.3, 0.3,  # landmarks, relative
-                0.5, 0.0, 0.0, 0.5,  # other predators, relative
-                -0.5, 0.0,  # prey, relative
-                0.3, -0.4]  # prey velocity
+    expected = [
+        0.1,
+        0.2,  # own velocity
+        0.0,
+        0.0,  # own position
+        0.0,
+        -0.5,
+        0.3,
+        0.3,  # landmarks, relative
+        0.5,
+        0.0,
+        0.0,
+        0.5,  # other predators, relative
+        -0.5,
+        0.0,  # prey, relative
+        0.3,
+        -0.4,
+    ]  # prey velocity
     np.testing.assert_allclose(obs["predator_0"], expected, atol=1e-7)
 
 
@@ -113,13 +136,16 @@ def test_view_radius_is_configurable():
     np.testing.assert_allclose(obs["predator_0"][8:12], [0.19, 0.0, 0.0, 0.0], atol=1e-6)
 
 
-@pytest.mark.parametrize(("predators", "prey", "reward"), [
-    ([[0.0, 0.0]], [[0.1, 0.0]], 10.0),  # one pair in contact
-    ([[0.0, 0.0], [0.2, 0.0]], [[0.1, 0.0]], 20.0),  # two predators on one prey
-    ([[0.0, 0.0], [5.0, 5.0]], [[0.1, 0.0], [5.0, 5.1]], 20.0),  # two separate pairs
-    ([[0.0, 0.0]], [[0.125, 0.0]], 0.0),  # touching exactly: not closer than 0.125
-    ([[0.0, 0.0]], [[0.124, 0.0]], 10.0),
-])
+@pytest.mark.parametrize(
+    ("predators", "prey", "reward"),
+    [
+        ([[0.0, 0.0]], [[0.1, 0.0]], 10.0),  # one pair in contact
+        ([[0.0, 0.0], [0.2, 0.0]], [[0.1, 0.0]], 20.0),  # two predators on one prey
+        ([[0.0, 0.0], [5.0, 5.0]], [[0.1, 0.0], [5.0, 5.1]], 20.0),  # two separate pairs
+        ([[0.0, 0.0]], [[0.125, 0.0]], 0.0),  # touching exactly: not closer than 0.125
+        ([[0.0, 0.0]], [[0.124, 0.0]], 10.0),
+    ],
+)
 def test_capture_reward_counts_every_prey_predator_pair(predators, prey, reward):
     n_pred, n_prey = 3, len(prey)
     env = predator_prey_v0.parallel_env(n_predators=n_pred, n_prey=n_prey, n_landmarks=0)
@@ -168,7 +194,7 @@ def test_speed_is_capped_per_entity_type(index, cap):
     vel = [[0.0, 0.0]] * 3
     prey_vel = [[0.0, 0.0]]
     if index < 3:
-        vel = [[9.0, 9.0]] + vel[1:]
+        vel = [[9.0, 9.0], *vel[1:]]
     else:
         prey_vel = [[9.0, -9.0]]
     placed(env, predator_velocities=vel, prey_velocities=prey_vel)
@@ -278,20 +304,26 @@ def test_matches_the_loop_based_reference_step_by_step():
 
 def test_toroidal_world_wraps_positions_and_distances():
     env = predator_prey_v0.parallel_env(n_predators=3, toroidal=True, world_size=2.0, state_mode="full")
-    obs, _ = env.reset(seed=0, options={
-        "predator_positions": [[0.95, 0.0], [0.0, 0.5], [0.0, -0.5]],
-        "prey_positions": [[-0.95, 0.0]],
-        "landmark_positions": [[0.5, 0.9], [-0.5, -0.9]],
-        "predator_velocities": [[1.0, 0.0], [0.0, 0.0], [0.0, 0.0]],
-    })
+    obs, _ = env.reset(
+        seed=0,
+        options={
+            "predator_positions": [[0.95, 0.0], [0.0, 0.5], [0.0, -0.5]],
+            "prey_positions": [[-0.95, 0.0]],
+            "landmark_positions": [[0.5, 0.9], [-0.5, -0.9]],
+            "predator_velocities": [[1.0, 0.0], [0.0, 0.0], [0.0, 0.0]],
+        },
+    )
     # the prey sits 0.1 away through the wrap, so it is adjacent, not 1.9 away
     np.testing.assert_allclose(obs["predator_0"][12:14], [0.1, 0.0], atol=1e-6)
     assert env.capture_reward() == 10.0
-    env.reset(seed=0, options={
-        "predator_positions": [[0.95, 0.0], [0.0, 0.5], [0.0, -0.5]],
-        "prey_positions": [[-0.5, 0.0]],
-        "predator_velocities": [[1.0, 0.0], [0.0, 0.0], [0.0, 0.0]],
-    })
+    env.reset(
+        seed=0,
+        options={
+            "predator_positions": [[0.95, 0.0], [0.0, 0.5], [0.0, -0.5]],
+            "prey_positions": [[-0.5, 0.0]],
+            "predator_velocities": [[1.0, 0.0], [0.0, 0.0], [0.0, 0.0]],
+        },
+    )
     actions = still(env)
     actions["predator_0"] = np.array([1.0, 0.0])
     env.step(actions)
@@ -302,11 +334,11 @@ def test_toroidal_world_wraps_positions_and_distances():
 def test_seeded_resets_reproduce_trajectories():
     def rollout(seed: int) -> list[np.ndarray]:
         env = predator_prey_v0.parallel_env(n_predators=6)
-        obs, _ = env.reset(seed=seed)
+        env.reset(seed=seed)
         rng = np.random.default_rng(0)
         out = [env.state()]
         while env.agents:
-            obs, *_ = env.step({a: rng.uniform(-1, 1, 2) for a in env.agents})
+            _obs, *_ = env.step({a: rng.uniform(-1, 1, 2) for a in env.agents})
             out.append(env.state())
         return out
 
@@ -317,8 +349,12 @@ def test_seeded_resets_reproduce_trajectories():
 
 def test_rgb_array_render_draws_the_entities():
     env = predator_prey_v0.parallel_env(n_predators=3, render_mode="rgb_array")
-    placed(env, predator_positions=[[0.0, 0.0], [0.5, 0.5], [-0.5, -0.5]], prey_positions=[[0.5, -0.5]],
-           landmark_positions=[[-0.5, 0.5], [0.0, 1.0]])
+    placed(
+        env,
+        predator_positions=[[0.0, 0.0], [0.5, 0.5], [-0.5, -0.5]],
+        prey_positions=[[0.5, -0.5]],
+        landmark_positions=[[-0.5, 0.5], [0.0, 1.0]],
+    )
     frame = env.render()
     assert frame.shape == (400, 400, 3) and frame.dtype == np.uint8
     colours = {tuple(c) for c in frame.reshape(-1, 3)}
