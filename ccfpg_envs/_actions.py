@@ -39,6 +39,20 @@ def stack_actions(actions: Mapping[str, Any], agents: Sequence[str], action_dim:
     return stacked
 
 
+def check_stacked(actions: Any, agents: Sequence[str], action_dim: int) -> np.ndarray:
+    """Validate actions already stacked as one ``(len(agents), action_dim)`` array.
+
+    :raises ValueError: on a wrong shape or a NaN/infinite value
+    """
+    stacked = np.asarray(actions, dtype=np.float64)
+    if stacked.shape != (len(agents), action_dim):
+        raise ValueError(f"stacked actions must have shape {(len(agents), action_dim)}, got {stacked.shape}")
+    if not np.isfinite(stacked).all():
+        bad = [agent for agent, row in zip(agents, stacked) if not np.isfinite(row).all()]
+        raise ValueError(f"actions must be finite; got NaN or infinite values for {bad}")
+    return stacked
+
+
 def concat_actions(actions: Mapping[str, Any], agents: Sequence[str], action_dims: Sequence[int]) -> np.ndarray:
     """Concatenate the actions of agents whose widths differ into one float64 vector.
 

@@ -12,6 +12,12 @@ stacks the team into that shape:
   to the agent's own bounds, and entries past the agent's own width are padding and ignored.
 - reward: the team reward as a float; terminated/truncated from the agents; the per-agent infos
   under ``info["agents"]`` and which agents are still acting under ``info["active"]``.
+
+An env may offer a fast path, ``step_stacked(actions)``: actions as one ``(N, a_max)`` array in
+the agents' own bounds, returning ``(observations (N, d_max) zero-padded, team reward,
+terminated, truncated, per-agent infos)`` for a team whose agents all act until the episode ends.
+This package's envs do; the view uses it while every agent is live and the per-agent dicts
+otherwise. Either way the result is the same.
 """
 
 from __future__ import annotations
@@ -72,7 +78,10 @@ class JointView(gymnasium.Env):
             "render_fps": getattr(env, "metadata", {}).get("render_fps", 30),
         }
         self.render_mode = getattr(env, "render_mode", None)
-        self._active = np.zeros(self.n_agents, dtype=bool)
+        self._stacked = callable(getattr(env, "step_stacked", None))
+        self._agent_index = {agent: i for i, agent in enumerate(self.possible_agents)}
+        self._all_true = np.ones(self.n_agents, dtype=bool)
+        self._active, self._all_active = np.zeros(self.n_agents, dtype=bool), False
         self._finished = True
 
     # ------------------------------------------------------------------ Gymnasium API
@@ -80,23 +89,31 @@ class JointView(gymnasium.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
         observations, infos = self.par_env.reset(seed=seed, options=options)
-        self._active = np.isin(self.possible_agents, self.par_env.agents)
+        self._track_live_agents()
         self._finished = False
         return self._joint_observation(observations), {"agents": infos, "active": self._active.copy()}
 
     def step(self, action: np.ndarray):
         if self._finished:
             raise RuntimeError("step() called on a finished episode; call reset() first")
-        observations, rewards, terminations, truncations, infos = self.par_env.step(self._agent_actions(action))
-        reward = self._team_reward(rewards)
-        live = self.par_env.agents
-        self._active = np.isin(self.possible_agents, live) if live else np.zeros(self.n_agents, dtype=bool)
-        ended = [a for a in terminations if terminations[a] or truncations.get(a, False)]
-        self._finished = not live or len(ended) == len(terminations)
-        terminated = self._finished and all(terminations.values())
-        truncated = self._finished and not terminated
-        info = {"agents": infos, "active": self._active.copy()}
-        return self._joint_observation(observations), reward, terminated, truncated, info
+        joint = self._scaled(action)
+        if self._stacked and self._all_active:
+            # Fast path of this package's envs: arrays in and out, no per-agent dicts.
+            stacked, reward, terminated, truncated, infos = self.par_env.step_stacked(joint)
+            reward = reward * self.n_agents if self.team_reward == "sum" else reward
+            self._finished = terminated or truncated
+            self._track_live_agents()
+            observation = self._stacked_observation(stacked)
+        else:
+            observations, rewards, terminations, truncations, infos = self.par_env.step(self._agent_actions(joint))
+            reward = self._team_reward(rewards)
+            self._track_live_agents()
+            ended = sum(terminations[a] or truncations.get(a, False) for a in terminations)
+            self._finished = not self.par_env.agents or ended == len(terminations)
+            terminated = self._finished and all(terminations.values())
+            truncated = self._finished and not terminated
+            observation = self._joint_observation(observations)
+        return observation, reward, terminated, truncated, {"agents": infos, "active": self._active.copy()}
 
     def render(self) -> Any:
         return self.par_env.render()
@@ -106,8 +123,17 @@ class JointView(gymnasium.Env):
 
     # ------------------------------------------------------------------ conversions
 
-    def _agent_actions(self, action: Any) -> dict[str, np.ndarray]:
-        """Split a joint action into the live agents' actions, rescaled to their bounds."""
+    def _track_live_agents(self) -> None:
+        live = self.par_env.agents
+        self._all_active = len(live) == self.n_agents
+        if self._all_active:
+            self._active = self._all_true
+        else:
+            alive = set(live)
+            self._active = np.array([agent in alive for agent in self.possible_agents], dtype=bool)
+
+    def _scaled(self, action: Any) -> np.ndarray:
+        """Validate a joint action and rescale each row from [-1, 1] to its agent's bounds."""
         joint = np.asarray(action, dtype=np.float64)
         if joint.shape != self.action_space.shape:
             raise ValueError(
@@ -116,19 +142,31 @@ class JointView(gymnasium.Env):
         if not np.isfinite(joint).all():
             bad = [a for a, row in zip(self.possible_agents, joint) if not np.isfinite(row).all()]
             raise ValueError(f"action must be finite; got NaN or infinite values for {bad}")
-        if not self._identity_scale:
-            joint = self._act_low + (joint + 1.0) * self._act_half_range
-        live = self.par_env.agents
-        if self._uniform_actions and len(live) == self.n_agents:
+        if self._identity_scale:
+            return joint
+        return self._act_low + (joint + 1.0) * self._act_half_range
+
+    def _agent_actions(self, joint: np.ndarray) -> dict[str, np.ndarray]:
+        """Split a rescaled joint action into the live agents' actions, dropping the padding."""
+        if self._uniform_actions and self._all_active:
             return dict(zip(self.possible_agents, joint.reshape(self.n_agents, *self._act_shapes[0])))
-        index = {agent: i for i, agent in enumerate(self.possible_agents)}
+        index = self._agent_index
         return {
             agent: joint[index[agent], : self.action_dims[index[agent]]].reshape(self._act_shapes[index[agent]])
-            for agent in live
+            for agent in self.par_env.agents
         }
 
+    def _stacked_observation(self, stacked: np.ndarray) -> dict[str, np.ndarray]:
+        """The joint observation from an env's own ``(N, widest)`` zero-padded stack."""
+        stacked = np.asarray(stacked, dtype=np.float32)
+        if self._use_env_state:
+            state = np.asarray(self.par_env.state(), dtype=np.float32).reshape(-1)
+        else:
+            state = np.concatenate([stacked[i, :d] for i, d in enumerate(self.obs_dims)])
+        return {"obs": stacked.reshape(-1), "state": state}
+
     def _joint_observation(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        if self._uniform_obs and self._active.all():
+        if self._uniform_obs and self._all_active:
             rows = [np.ravel(observations[a]) for a in self.possible_agents]
             flat = np.concatenate(rows).astype(np.float32, copy=False)
         else:
@@ -147,19 +185,19 @@ class JointView(gymnasium.Env):
         return {"obs": flat, "state": state}
 
     def _team_reward(self, rewards: dict[str, Any]) -> float:
-        values = np.fromiter(rewards.values(), dtype=np.float64, count=len(rewards))
-        if values.size == 0:
+        values = [float(r) for r in rewards.values()]
+        if not values:
             return 0.0
         if self.team_reward == "sum":
-            return float(values.sum())
+            return sum(values)
         if self.team_reward == "mean":
-            return float(values.mean())
-        if not (values == values[0]).all():
+            return sum(values) / len(values)
+        if any(v != values[0] for v in values):
             raise ValueError(
                 f"team_reward='shared' needs one reward for the whole team, got {rewards}; "
                 "pass team_reward='sum' or 'mean' to combine individual rewards"
             )
-        return float(values[0])
+        return values[0]
 
     def _state_box(self, obs_spaces: list[spaces.Box]) -> spaces.Box:
         if self._use_env_state:

@@ -15,7 +15,7 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from ccfpg_envs._actions import concat_actions
+from ccfpg_envs._actions import check_stacked, concat_actions, stack_actions
 from ccfpg_envs._spaces import unbounded_box
 
 OBSERVATION_SETTINGS = {
@@ -82,13 +82,21 @@ class MaMuJoCoEnv(ParallelEnv):
             agent: unbounded_box(self._env.observation_space(agent).shape) for agent in self.possible_agents
         }
         self.action_spaces = {agent: self._env.action_space(agent) for agent in self.possible_agents}
+        self._obs_dims = [self.observation_spaces[a].shape[0] for a in self.possible_agents]
         self._action_dims = [self.action_spaces[a].shape[0] for a in self.possible_agents]
-        # Where each agent's action entries go in the single-agent action vector.
+        self._uniform_actions = len(set(self._action_dims)) == 1
+        # Where each agent's action entries go in the single-agent action vector, and where each
+        # entry of the padded (N, widest) stack comes from in the concatenated actions.
         self._action_index = np.array(
             [node.act_ids for partition in self._env.agent_action_partitions for node in partition]
         )
-        self._global_action = np.zeros(self._env.single_agent_env.action_space.shape, dtype=np.float64)
+        width = max(self._action_dims)
+        self._stacked_action_index = np.concatenate([np.arange(d) + i * width for i, d in enumerate(self._action_dims)])
+        self._global_action = np.zeros(self.single_agent_env.action_space.shape, dtype=np.float64)
         self.state_space = unbounded_box(self._env.state().shape)
+        self._obs_index = _verified_observation_index(self._env, self._obs_dims)
+        self._observation = np.zeros((len(self.possible_agents), max(self._obs_dims)), dtype=np.float32)
+        self._state = np.zeros(self.state_space.shape, dtype=np.float32)
 
     @property
     def single_agent_env(self) -> Any:
@@ -102,28 +110,67 @@ class MaMuJoCoEnv(ParallelEnv):
         return self.action_spaces[agent]
 
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None):
-        observations, infos = self._env.reset(seed=seed, options=options)
+        single_obs, info = self.single_agent_env.reset(seed=seed, options=options)
         self.agents = self.possible_agents[:]
-        return self._cast(observations), {agent: dict(infos[agent]) for agent in self.agents}
+        self._observe(single_obs)
+        return self._observation_dict(), {agent: dict(info) for agent in self.agents}
 
     def step(self, actions: dict[str, Any]):
         if not self.agents:
             raise RuntimeError("step() called on a finished episode; call reset() first")
-        global_action = self._global_action.copy()
-        global_action[self._action_index] = concat_actions(actions, self.agents, self._action_dims)
-        _, reward, terminated, truncated, info = self.single_agent_env.step(global_action)
         agents = self.agents
-        observations = self._cast(self._env._get_obs())
-        rewards = dict.fromkeys(agents, float(reward))
-        terminations = dict.fromkeys(agents, bool(terminated))
-        truncations = dict.fromkeys(agents, bool(truncated) and not terminated)
-        infos = {agent: dict(info) for agent in agents}
+        if self._uniform_actions:
+            flat = stack_actions(actions, agents, self._action_dims[0]).reshape(-1)
+        else:
+            flat = concat_actions(actions, agents, self._action_dims)
+        reward, terminated, truncated, info = self._advance(flat)
+        rewards = dict.fromkeys(agents, reward)
+        terminations = dict.fromkeys(agents, terminated)
+        truncations = dict.fromkeys(agents, truncated)
+        return self._observation_dict(), rewards, terminations, truncations, {a: dict(info) for a in agents}
+
+    def step_stacked(self, actions: np.ndarray):
+        """Step with all agents' actions as one zero-padded ``(N, widest action)`` array.
+
+        ``JointView``'s fast path; entries past an agent's own action width are ignored.
+
+        :return: observations ``(N, widest observation)`` zero-padded, team reward, terminated,
+            truncated, infos
+        """
+        if not self.agents:
+            raise RuntimeError("step() called on a finished episode; call reset() first")
+        agents = self.agents
+        stacked = check_stacked(actions, agents, max(self._action_dims))
+        reward, terminated, truncated, info = self._advance(stacked.reshape(-1)[self._stacked_action_index])
+        return self._observation, reward, terminated, truncated, {a: dict(info) for a in agents}
+
+    def _advance(self, flat_action: np.ndarray) -> tuple[float, bool, bool, dict[str, Any]]:
+        """Step the physics with the agents' concatenated, validated actions."""
+        global_action = self._global_action.copy()
+        global_action[self._action_index] = flat_action
+        single_obs, reward, terminated, truncated, info = self.single_agent_env.step(global_action)
+        self._observe(single_obs)
         if terminated or truncated:
             self.agents = []
-        return observations, rewards, terminations, truncations, infos
+        return float(reward), bool(terminated), bool(truncated) and not terminated, info
+
+    def _observe(self, single_obs: np.ndarray) -> None:
+        """Cut the agents' observations (zero-padded rows) and the state out of the physics."""
+        self._state = single_obs.astype(np.float32)
+        if self._obs_index is not None:
+            self._observation = np.append(self._state, np.float32(0.0))[self._obs_index]
+            return
+        observation = np.zeros_like(self._observation)
+        for i, obs in enumerate(self._env._get_obs().values()):
+            observation[i, : obs.size] = obs
+        self._observation = observation
+
+    def _observation_dict(self) -> dict[str, np.ndarray]:
+        rows = self._observation
+        return {agent: rows[i, :d] for i, (agent, d) in enumerate(zip(self.possible_agents, self._obs_dims))}
 
     def state(self) -> np.ndarray:
-        return self._env.state().astype(np.float32)
+        return self._state.copy()
 
     def render(self) -> np.ndarray | None:
         return self._env.render()
@@ -131,9 +178,46 @@ class MaMuJoCoEnv(ParallelEnv):
     def close(self) -> None:
         self._env.close()
 
-    @staticmethod
-    def _cast(observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        return {agent: obs.astype(np.float32) for agent, obs in observations.items()}
+
+def _verified_observation_index(library_env: Any, obs_dims: list[int]) -> np.ndarray | None:
+    """Where each agent's observation sits in the single-agent observation, when provably so.
+
+    The library builds every agent's observation node by node on each step, which costs more than
+    the physics. For the categories the single-agent observation contains, the library also
+    knows each entry's index in it (``observation_factorization``); the index is only trusted
+    after it reproduced the library's own observations on random physics states. The result is
+    padded to the widest agent with the index one past the end (a zero appended at run time).
+
+    :return: an ``(N, widest)`` index array, or ``None`` to build observations the library's way
+    """
+    import mujoco
+
+    factorization = library_env.observation_factorization
+    if factorization is None:
+        return None
+    agents = library_env.possible_agents
+    env = library_env.single_agent_env.unwrapped
+    size = env.observation_space.shape[0]
+    index = np.full((len(agents), max(obs_dims)), size)
+    for i, agent in enumerate(agents):
+        if len(factorization[agent]) != obs_dims[i]:
+            return None
+        index[i, : obs_dims[i]] = factorization[agent]
+    rng = np.random.default_rng(0)
+    qpos, qvel = env.data.qpos.copy(), env.data.qvel.copy()
+    try:
+        for _ in range(3):
+            env.data.qpos[:] = rng.normal(size=qpos.shape)
+            env.data.qvel[:] = rng.normal(size=qvel.shape)
+            mujoco.mj_forward(env.model, env.data)
+            single = np.append(env._get_obs(), 0.0)
+            for i, obs in enumerate(library_env._get_obs().values()):
+                if not np.array_equal(single[index[i, : obs.size]], obs):
+                    return None
+    finally:
+        env.data.qpos[:], env.data.qvel[:] = qpos, qvel
+        mujoco.mj_forward(env.model, env.data)
+    return index
 
 
 def _make_library_env(

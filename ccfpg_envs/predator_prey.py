@@ -20,7 +20,7 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from ccfpg_envs._actions import stack_actions
+from ccfpg_envs._actions import check_stacked, stack_actions
 from ccfpg_envs._spaces import unbounded_box
 from ccfpg_envs.rendering import Canvas, HumanWindow, display_available
 
@@ -37,7 +37,6 @@ PREY_CANDIDATES = 100
 BLOCKED_SCORE = -9_999_999.0
 
 STATE_MODES = ("concat", "full")
-_TWO_PI_J = 2j * np.pi
 _OFFSET_BATCH = 25  # steps of prey candidates drawn at once: one reference episode
 _PREDATOR_RGB = (217, 64, 64)
 _PREY_RGB = (64, 178, 89)
@@ -132,6 +131,12 @@ class PredatorPreyEnv(ParallelEnv):
         self._prey_index = np.arange(n_prey)
         # The per-predator table that ``_observe`` fills and gathers the observations from.
         self._table = np.zeros((n_predators, self.n_entities + n_prey + 2), dtype=np.complex128)
+        self._table_parts = {
+            "relative": self._table[:, : self.n_entities],
+            "prey_velocity": self._table[:, self.n_entities : -2],
+            "own_velocity": self._table[:, -2],
+            "own_position": self._table[:, -1],
+        }
         self._obs_index = self._observation_gather_index()
 
         self.possible_agents = [f"predator_{i}" for i in range(n_predators)]
@@ -214,26 +219,41 @@ class PredatorPreyEnv(ParallelEnv):
     def step(self, actions: dict[str, Any]):
         if not self.agents:
             raise RuntimeError("step() called on a finished episode; call reset() first")
-        action = np.minimum(np.maximum(stack_actions(actions, self.agents, 2), -1.0), 1.0)  # reference clip
-        force = np.empty(self.n_movable, dtype=np.complex128)
-        force[: self.n_predators] = action.view(np.complex128)[:, 0] * PREDATOR_ACCEL
-        force[self.n_predators :] = self._prey_force()
-        self._integrate(force + self._contact_force())
-        reward = self._observe()
-        self._steps += 1
-
-        truncated = self._steps >= self.max_cycles
         agents = self.agents
+        reward, truncated = self._advance(stack_actions(actions, agents, 2))
         observations = dict(zip(agents, self._observation))
         rewards = dict.fromkeys(agents, reward)
         terminations = dict.fromkeys(agents, False)
         truncations = dict.fromkeys(agents, truncated)
-        infos = {agent: {} for agent in agents}
+        return observations, rewards, terminations, truncations, {agent: {} for agent in agents}
+
+    def step_stacked(self, actions: np.ndarray):
+        """Step with all predators' actions as one ``(n_predators, 2)`` array (``JointView``'s fast path).
+
+        :return: observations ``(n_predators, obs_dim)``, team reward, terminated, truncated, infos
+        """
+        if not self.agents:
+            raise RuntimeError("step() called on a finished episode; call reset() first")
+        agents = self.agents
+        reward, truncated = self._advance(check_stacked(actions, agents, 2))
+        return self._observation, reward, False, truncated, {agent: {} for agent in agents}
+
+    def _advance(self, action: np.ndarray) -> tuple[float, bool]:
+        """One world step under validated predator actions; returns the team reward and truncation."""
+        action = np.minimum(np.maximum(action, -1.0), 1.0)  # out-of-range actions clip, as the reference's
+        # Velocity change of this step, force (unit mass) times dt: contacts, actions, prey heuristic.
+        dv = self._contact_force() * DT
+        dv[: self.n_predators] += action.view(np.complex128)[:, 0] * (PREDATOR_ACCEL * DT)
+        dv[self.n_predators :] += self._prey_force() * DT
+        self._integrate(dv)
+        reward = self._observe()
+        self._steps += 1
+        truncated = self._steps >= self.max_cycles
         if truncated:
             self.agents = []
         if self.render_mode == "human":
             self.render()
-        return observations, rewards, terminations, truncations, infos
+        return reward, truncated
 
     def state(self) -> np.ndarray:
         if self.state_mode == "concat":
@@ -264,12 +284,8 @@ class PredatorPreyEnv(ParallelEnv):
 
     # ------------------------------------------------------------------ physics
 
-    def _difference(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """``a - b`` broadcast, as the shortest wrapped vector in a toroidal world."""
-        delta = a - b
-        return self._wrap(delta) if self.toroidal else delta
-
     def _wrap(self, z: np.ndarray) -> np.ndarray:
+        """Positions into the torus, or differences into the shortest wrapped vectors."""
         half = self.world_size / 2.0
         xy = (np.asarray(z, dtype=np.complex128).view(np.float64) + half) % self.world_size - half
         return xy.view(np.complex128)
@@ -287,13 +303,15 @@ class PredatorPreyEnv(ParallelEnv):
         self._offset_cursor += 1
         predator_from_prey = self._delta[self.n_predators :, : self.n_predators]  # (prey, predator)
         # endpoint - predator = offset - (predator - prey)
-        endpoint_distance = np.abs(self._difference(offset[:, None, :], predator_from_prey[:, :, None]))
+        endpoint_offset = offset[:, None, :] - predator_from_prey[:, :, None]
+        endpoint_distance = np.abs(self._wrap(endpoint_offset) if self.toroidal else endpoint_offset)
         closest = self._distance[self.n_predators :, : self.n_predators].argmin(axis=1)
-        prey_index = self._prey_index
         blocked = endpoint_distance.min(axis=1) < self.capture_distance  # (prey, candidate)
-        score = np.where(blocked, BLOCKED_SCORE, endpoint_distance[prey_index, closest])
-        best = score.argmax(axis=1)
-        return offset[prey_index, best] * (score[prey_index, best] >= 0.0)
+        # distance of every candidate to its prey's closest predator: one row per prey
+        to_closest = endpoint_distance.reshape(-1, PREY_CANDIDATES)[closest + self._prey_index * self.n_predators]
+        score = np.where(blocked, BLOCKED_SCORE, to_closest)
+        best = score.argmax(axis=1) + self._prey_index * PREY_CANDIDATES  # flat index of each prey's best
+        return offset.take(best) * (score.take(best) >= 0.0)
 
     def _draw_offsets(self) -> None:
         """Draw the heuristic's candidate offsets for the next steps in one batch.
@@ -302,7 +320,14 @@ class PredatorPreyEnv(ParallelEnv):
         nothing in distribution and saves most of the heuristic's per-step cost.
         """
         draws = self._rng.random((2, _OFFSET_BATCH, self.n_prey, PREY_CANDIDATES))
-        self._offsets = np.sqrt(draws[0]) * np.exp(_TWO_PI_J * draws[1])  # radius sqrt(U), angle U(0, 2pi)
+        radius = np.sqrt(draws[0])  # radius sqrt(U), angle U(0, 2pi): uniform over the unit disk
+        # float32 trigonometry is several times faster here; rounding a uniform random angle to
+        # 4e-7 rad leaves its distribution as it was.
+        angle = (draws[1] * (2.0 * np.pi)).astype(np.float32)
+        xy = np.empty((*radius.shape, 2))
+        np.multiply(radius, np.cos(angle), out=xy[..., 0])
+        np.multiply(radius, np.sin(angle), out=xy[..., 1])
+        self._offsets = xy.view(np.complex128)[..., 0]
         self._offset_cursor = 0
 
     def _contact_force(self) -> np.ndarray:
@@ -313,16 +338,17 @@ class PredatorPreyEnv(ParallelEnv):
         """
         distance = np.maximum(self._distance, self._distance_floor)  # self-pairs become +inf
         penetration = np.logaddexp(0.0, self._scaled_contact_distance - distance * (1.0 / CONTACT_MARGIN))
-        return (self._delta / distance * penetration).sum(axis=1) * (-CONTACT_FORCE * CONTACT_MARGIN)
+        return (self._delta * (penetration / distance)).sum(axis=1) * (-CONTACT_FORCE * CONTACT_MARGIN)
 
-    def _integrate(self, force: np.ndarray) -> None:
-        """Damp, accelerate (unit mass), cap the speed, then move: velocity first, then position."""
-        velocity = self._velocity * (1.0 - DAMPING) + force * DT
+    def _integrate(self, dv: np.ndarray) -> None:
+        """Damp, accelerate, cap the speed, then move: velocity first, then position."""
+        velocity = self._velocity * (1.0 - DAMPING) + dv
         velocity *= self._max_speed / np.maximum(np.abs(velocity), self._max_speed)
         self._velocity = velocity
-        position = self._position.copy()
-        position[: self.n_movable] += velocity * DT
-        self._position = self._wrap(position) if self.toroidal else position
+        movable = self._position[: self.n_movable]  # a view: landmarks never move
+        movable += velocity * DT
+        if self.toroidal:
+            movable[:] = self._wrap(movable)
 
     # ------------------------------------------------------------------ observations
 
@@ -355,16 +381,18 @@ class PredatorPreyEnv(ParallelEnv):
         step's contact forces and prey heuristic use: positions do not change in between.
         """
         position, velocity, n_pred = self._position, self._velocity, self.n_predators
-        delta = self._difference(position, position[: self.n_movable, None])  # (movable, entity)
+        delta = position - position[: self.n_movable, None]  # (movable, entity): p_entity - p_movable
+        if self.toroidal:
+            delta = self._wrap(delta)
         distance = np.abs(delta)
         self._delta, self._distance = delta, distance
         visible = distance[:n_pred] <= self.view_radius
-        table = self._table
-        np.multiply(delta[:n_pred], visible, out=table[:, : self.n_entities])
-        np.multiply(velocity[n_pred:], visible[:, n_pred : self.n_movable], out=table[:, self.n_entities : -2])
-        table[:, -2] = velocity[:n_pred]
-        table[:, -1] = position[:n_pred]
-        self._observation = table.ravel().take(self._obs_index).view(np.float64).astype(np.float32)
+        table = self._table_parts
+        np.multiply(delta[:n_pred], visible, out=table["relative"])
+        np.multiply(velocity[n_pred:], visible[:, n_pred : self.n_movable], out=table["prey_velocity"])
+        table["own_velocity"][:] = velocity[:n_pred]
+        table["own_position"][:] = position[:n_pred]
+        self._observation = self._table.ravel().take(self._obs_index).view(np.float64).astype(np.float32)
         return self.capture_reward()
 
     def capture_reward(self) -> float:
