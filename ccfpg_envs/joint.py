@@ -166,15 +166,19 @@ class JointView(gymnasium.Env):
         return {"obs": stacked.reshape(-1), "state": state}
 
     def _joint_observation(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        if self._uniform_obs and self._all_active:
+        """Stack the observations the env returned; an agent without one (it left) is zeros.
+
+        Agents that end the episode with this step still return their final observation, which
+        is kept: SB3 bootstraps truncated episodes from it.
+        """
+        if self._uniform_obs and all(agent in observations for agent in self.possible_agents):
             rows = [np.ravel(observations[a]) for a in self.possible_agents]
             flat = np.concatenate(rows).astype(np.float32, copy=False)
         else:
             padded = np.zeros((self.n_agents, self.obs_width), dtype=np.float32)
             rows = []
             for i, agent in enumerate(self.possible_agents):
-                row = np.ravel(observations[agent]) if self._active[i] and agent in observations else None
-                row = np.zeros(self.obs_dims[i], dtype=np.float32) if row is None else row
+                row = np.ravel(observations[agent]) if agent in observations else np.zeros(self.obs_dims[i])
                 padded[i, : self.obs_dims[i]] = row
                 rows.append(row)
             flat = padded.reshape(-1)

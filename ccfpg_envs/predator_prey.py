@@ -100,6 +100,8 @@ class PredatorPreyEnv(ParallelEnv):
             ("landmark_radius", landmark_radius),
         ]:
             _check_positive(name, value)
+        if toroidal and not np.isfinite(world_size):
+            raise ValueError(f"a toroidal world needs a finite world_size, got {world_size!r}")
         if state_mode not in STATE_MODES:
             raise ValueError(f"state_mode must be one of {STATE_MODES}, got {state_mode!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:

@@ -58,6 +58,7 @@ def test_actions_must_be_a_dict(env):
         ({"view_radius": -1.5}, "view_radius must be a positive number"),
         ({"max_cycles": 0}, "max_cycles must be an integer >= 1"),
         ({"world_size": float("nan")}, "world_size must be a positive number"),
+        ({"toroidal": True, "world_size": float("inf")}, "a toroidal world needs a finite world_size"),
         ({"state_mode": "global"}, r"state_mode must be one of \('concat', 'full'\)"),
         ({"render_mode": "ansi"}, r"render_mode must be None or one of \['human', 'rgb_array'\]"),
     ],

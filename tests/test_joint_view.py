@@ -79,6 +79,33 @@ def test_an_agent_that_leaves_is_padded_with_zeros_and_gets_no_action():
     np.testing.assert_array_equal(obs["obs"].reshape(2, 3)[1], 0.0)
 
 
+def test_the_final_observation_of_an_episode_is_kept():
+    env = JointView(HeterogeneousTeam(episode_length=2))
+    env.reset(seed=0)
+    env.step(np.zeros((2, 2), dtype=np.float32))
+    obs, _, _, truncated, info = env.step(np.ones((2, 2), dtype=np.float32))
+    assert truncated and not info["active"].any()
+    # SB3 bootstraps from this observation: it must be the env's, not zeros
+    np.testing.assert_allclose(obs["obs"].reshape(2, 3), [[2.0, 2.0, 0.0], [4.0, 4.0, 2.0]])
+    np.testing.assert_allclose(obs["state"], [2.0, 2.0, 4.0, 4.0, 2.0])
+
+
+def test_the_stacked_fast_path_and_the_dict_path_agree():
+    fast, generic = JointView(predator_prey_v0.parallel_env()), JointView(predator_prey_v0.parallel_env())
+    generic._stacked = False  # force the per-agent dict path
+    rng = np.random.default_rng(0)
+    a, b = fast.reset(seed=4)[0], generic.reset(seed=4)[0]
+    for _ in range(25):
+        np.testing.assert_array_equal(a["obs"], b["obs"])
+        np.testing.assert_array_equal(a["state"], b["state"])
+        action = rng.uniform(-1, 1, fast.action_space.shape).astype(np.float32)
+        a, ra, ta, ua, _ = fast.step(action)
+        b, rb, tb, ub, _ = generic.step(action)
+        assert (ra, ta, ua) == (rb, tb, ub)
+    np.testing.assert_array_equal(a["obs"], b["obs"])
+    assert ua and np.abs(a["obs"]).sum() > 0
+
+
 def test_episode_end_maps_to_truncated_and_further_steps_are_refused():
     env = JointView(HeterogeneousTeam(episode_length=3))
     env.reset(seed=0)

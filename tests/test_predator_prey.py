@@ -156,12 +156,18 @@ def test_capture_reward_counts_every_prey_predator_pair(predators, prey, reward)
 
 def test_step_reward_is_the_shared_reward_of_the_state_after_moving():
     env = predator_prey_v0.parallel_env(n_predators=3, n_prey=1, n_landmarks=0)
-    # Two predators flank the prey and drive into it; contact pushes back but they stay touching.
-    placed(env, predator_positions=[[-0.12, 0.0], [0.12, 0.0], [FAR, FAR]], prey_positions=[[0.0, 0.0]])
+    # Two predators 0.13 from the prey (not touching) rush in at full speed and touch it after
+    # the move: the reward is the configuration's after physics, 0 before it.
+    placed(
+        env,
+        predator_positions=[[-0.13, 0.0], [0.13, 0.0], [FAR, FAR]],
+        predator_velocities=[[1.0, 0.0], [-1.0, 0.0], [0.0, 0.0]],
+        prey_positions=[[0.0, 0.0]],
+    )
+    assert env.capture_reward() == 0.0
     actions = {"predator_0": np.array([1.0, 0.0]), "predator_1": np.array([-1.0, 0.0]), "predator_2": np.zeros(2)}
     _, rewards, _, _, _ = env.step(actions)
-    assert set(rewards.values()) == {env.capture_reward()}
-    assert env.capture_reward() == 20.0
+    assert rewards == {agent: 20.0 for agent in env.possible_agents}
 
 
 def test_velocity_is_integrated_before_position_with_damping():
