@@ -1,8 +1,15 @@
-"""CCFPG for Stable-Baselines3.
+"""CCFPG (Continuous Communication with Factorized Policy Gradients) for Stable-Baselines3.
 
-The algorithm (CCFPG, CCFPG without attention, FACMAC) is being built; until it lands this
-package holds no public API. The environments it trains on are in :mod:`ccfpg_envs`.
+>>> from sb3_ccfpg import CCFPG, FACMAC
+>>> model = CCFPG("MultiAgentHalfCheetah-6x1", verbose=1, seed=0)
+>>> model.learn(total_timesteps=200_000)
 """
 
-__all__: list[str] = []
+from sb3_ccfpg.buffers import CommReplayBuffer
+from sb3_ccfpg.ccfpg import CCFPG
+from sb3_ccfpg.facmac import FACMAC
+from sb3_ccfpg.policies import CCFPGPolicy, Communication
+from sb3_ccfpg.presets import preset_for, preset_ids
+
+__all__ = ["CCFPG", "FACMAC", "CCFPGPolicy", "CommReplayBuffer", "Communication", "preset_for", "preset_ids"]
 __version__ = "0.1.0"

@@ -1,0 +1,408 @@
+"""CCFPG: Continuous Communication with Factorized Policy Gradients, as an SB3 off-policy algorithm.
+
+SB3 runs collection, the replay buffer, logging, callbacks and saving; this file adds what the
+paper changes: messages recorded with each transition (Algorithm 1, line 9), the factorised TD
+loss (Eq. 1), and one actor loss whose gradient reaches the actors (Eq. 3) and, through the
+aggregator, every sender's encoder (Eq. 5).
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import zipfile
+from typing import Any, ClassVar, TypeVar
+
+import gymnasium
+import numpy as np
+import torch as th
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.noise import ActionNoise, NormalActionNoise
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import FloatSchedule, update_learning_rate
+from stable_baselines3.common.vec_env import VecEnv
+from torch.nn import functional as F
+
+from sb3_ccfpg import presets
+from sb3_ccfpg.buffers import CommReplayBuffer
+from sb3_ccfpg.policies import CCFPGPolicy, check_choice, joint_view_dims
+
+SelfCCFPG = TypeVar("SelfCCFPG", bound="CCFPG")
+_DEFAULT_NOISE = "default"
+
+
+class CCFPG(OffPolicyAlgorithm):
+    """Continuous Communication with Factorized Policy Gradients.
+
+    Every hyperparameter left at ``None`` takes the value of the env's preset (``presets.yml``:
+    the paper's Table 1 per task, else the MuJoCo settings); explicit arguments always win.
+
+    :param env: a registered id (``"PredatorPrey-6"``, ``"MultiAgentHalfCheetah-6x1"``, or any
+        Gymnasium id of a joint view), a joint-view ``gymnasium.Env``, a ``VecEnv`` of them, or a
+        PettingZoo ``ParallelEnv`` with Box spaces (wrapped in ``ccfpg_envs.JointView``)
+    :param policy: ``"CCFPGPolicy"`` or a subclass
+    :param aggregator: ``"attention"`` (CCFPG) or ``"concat"`` (CCFPG w/o attention)
+    :param mixer: ``"qmix"`` or ``"vdn"``
+    :param message_dim: D, the width of a message
+    :param attention_dim: D', the width of the attention's values and weights
+    :param actor_lr: learning rate of the actors (float or schedule)
+    :param critic_lr: learning rate of the critics and the mixer
+    :param comm_lr: learning rate of the encoders and the aggregator
+    :param buffer_size: replay buffer size, in transitions
+    :param learning_starts: transitions collected before the first update
+    :param warmup_steps: steps of uniformly random actions at the start
+    :param batch_size: transitions per update
+    :param tau: soft target update coefficient
+    :param gamma: discount factor
+    :param train_freq: update every ``train_freq`` steps (or ``(n, "episode")``)
+    :param gradient_steps: updates per ``train_freq``
+    :param action_noise: exploration noise on actions; ``"default"`` is N(0, ``action_noise_std``),
+        ``None`` none
+    :param action_noise_std: std of the default action noise
+    :param message_noise_std: std of the Gaussian noise on messages while collecting
+    :param action_l2: weight of the mean squared action in the actor loss (FACMAC's 1e-3)
+    :param max_grad_norm: gradient-norm clip of every component (FACMAC's 0.5)
+    :param n_threads: torch threads (``torch.set_num_threads``, process-wide) or ``None`` to
+        leave torch's setting; 1 is fastest for these network sizes on few cores, and stays fast
+        beside other busy processes
+    :param policy_kwargs: extra policy arguments (``net_arch``, ``share_parameters``, ``agent_id``,
+        ``mixer_embed_dim``, ``hypernet_layers``, ``optimizer_kwargs`` ...), over the preset's
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"CCFPGPolicy": CCFPGPolicy, "MlpPolicy": CCFPGPolicy}
+    policy: CCFPGPolicy
+    replay_buffer: ReplayBuffer
+
+    def __init__(
+        self,
+        env: GymEnv | str | Any,
+        policy: str | type[CCFPGPolicy] = "CCFPGPolicy",
+        aggregator: str = "attention",
+        mixer: str = "qmix",
+        message_dim: int | None = None,
+        attention_dim: int | None = None,
+        actor_lr: float | Schedule | None = None,
+        critic_lr: float | Schedule | None = None,
+        comm_lr: float | Schedule | None = None,
+        buffer_size: int | None = None,
+        learning_starts: int | None = None,
+        warmup_steps: int | None = None,
+        batch_size: int | None = None,
+        tau: float | None = None,
+        gamma: float | None = None,
+        train_freq: int | tuple[int, str] | None = None,
+        gradient_steps: int | None = None,
+        action_noise: ActionNoise | str | None = _DEFAULT_NOISE,
+        action_noise_std: float | None = None,
+        message_noise_std: float | None = None,
+        action_l2: float = 1e-3,
+        max_grad_norm: float = 0.5,
+        n_threads: int | None = 1,
+        policy_kwargs: dict[str, Any] | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ):
+        check_choice("aggregator", aggregator, self._aggregators())
+        check_choice("mixer", mixer, ("qmix", "vdn"))
+        if n_threads is not None:
+            th.set_num_threads(n_threads)
+        env, env_id = _as_joint_env(env)
+        hp = presets.resolve(env_id, dict(
+            message_dim=message_dim, attention_dim=attention_dim, actor_lr=actor_lr, critic_lr=critic_lr,
+            comm_lr=comm_lr, buffer_size=buffer_size, learning_starts=learning_starts, warmup_steps=warmup_steps,
+            batch_size=batch_size, tau=tau, gamma=gamma, train_freq=train_freq, gradient_steps=gradient_steps,
+            action_noise_std=action_noise_std, message_noise_std=message_noise_std,
+        ))  # fmt: skip
+        if isinstance(hp["message_dim"], bool) or not isinstance(hp["message_dim"], int) or hp["message_dim"] < 1:
+            raise ValueError(f"message_dim (D) must be an integer >= 1, got {hp['message_dim']!r}")
+        self.algorithm = type(self).__name__  # saved with the model: load() checks it
+        self.hyperparameters = hp
+        self.aggregator, self.mixer = aggregator, mixer
+        self.warmup_steps, self.action_l2, self.max_grad_norm = hp["warmup_steps"], action_l2, max_grad_norm
+        self.actor_lr_schedule = FloatSchedule(hp["actor_lr"]) if not callable(hp["actor_lr"]) else hp["actor_lr"]
+        self.comm_lr_schedule = FloatSchedule(hp["comm_lr"]) if not callable(hp["comm_lr"]) else hp["comm_lr"]
+        if action_noise == _DEFAULT_NOISE:
+            action_noise = self._default_noise(env, hp["action_noise_std"])
+        policy_kwargs = self._policy_kwargs(env, hp, policy_kwargs or {})
+        super().__init__(
+            policy,
+            env,
+            learning_rate=hp["critic_lr"],
+            buffer_size=hp["buffer_size"],
+            learning_starts=hp["learning_starts"],
+            batch_size=hp["batch_size"],
+            tau=hp["tau"],
+            gamma=hp["gamma"],
+            train_freq=hp["train_freq"],
+            gradient_steps=hp["gradient_steps"],
+            action_noise=action_noise,
+            replay_buffer_class=CommReplayBuffer if aggregator != "none" else None,
+            replay_buffer_kwargs=self._buffer_kwargs(env, hp, aggregator),
+            policy_kwargs=policy_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            seed=seed,
+            sde_support=False,
+            supported_action_spaces=(gymnasium.spaces.Box,),
+            support_multi_env=True,
+        )
+        self._last_aggregated: np.ndarray | None = None
+        if _init_setup_model:
+            self._setup_model()
+
+    # ------------------------------------------------------------------ construction helpers
+
+    @staticmethod
+    def _aggregators() -> tuple[str, ...]:
+        return ("attention", "concat")
+
+    @staticmethod
+    def _default_noise(env: Any, std: float) -> ActionNoise | None:
+        if env is None:
+            return None
+        shape = env.action_space.shape
+        return NormalActionNoise(np.zeros(shape, dtype=np.float32), np.full(shape, std, dtype=np.float32))
+
+    def _policy_kwargs(self, env: Any, hp: dict[str, Any], user: dict[str, Any]) -> dict[str, Any]:
+        kwargs = dict(
+            aggregator=self.aggregator,
+            mixer=self.mixer,
+            net_arch=hp["net_arch"],
+            message_dim=hp["message_dim"],
+            attention_dim=hp["attention_dim"],
+            mixer_embed_dim=hp["mixer_embed_dim"],
+            hypernet_layers=hp["hypernet_layers"],
+            message_noise_std=hp["message_noise_std"],
+            actor_lr=self.actor_lr_schedule(1.0),
+            comm_lr=self.comm_lr_schedule(1.0),
+            action_dims=_action_dims(env),
+        )
+        if "net_arch" in user:
+            user = {**user, "net_arch": {**hp["net_arch"], **user["net_arch"]}}
+        return {**kwargs, **user}
+
+    @staticmethod
+    def _buffer_kwargs(env: Any, hp: dict[str, Any], aggregator: str) -> dict[str, Any] | None:
+        if env is None or aggregator == "none":
+            return None
+        n_agents = env.action_space.shape[0]
+        per_agent = hp["message_dim"] if aggregator == "attention" else (n_agents - 1) * hp["message_dim"]
+        return {"aggregated_dim": n_agents * per_agent}
+
+    # ------------------------------------------------------------------ collection (Algorithm 1, lines 5-9)
+
+    def _sample_action(
+        self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
+    ) -> tuple[np.ndarray, np.ndarray]:
+        # SB3's version asks predict() for the action; CCFPG also needs the aggregated messages of
+        # the very same forward pass (same message noise), to store them with the transition.
+        actions, m_agg = self.policy.explore(self._last_obs)  # lines 5-7, before action noise
+        if self.num_timesteps < self.warmup_steps:
+            actions = np.array([self.action_space.sample() for _ in range(n_envs)])
+        elif action_noise is not None:
+            actions = np.clip(actions + action_noise(), -1.0, 1.0)
+        actions = actions * self.policy.actor.action_mask.cpu().numpy()  # padding carries nothing
+        self._last_aggregated = m_agg.reshape(n_envs, -1)
+        return actions, actions  # the joint view's actions live in [-1, 1]: no rescaling
+
+    def _store_transition(self, replay_buffer, buffer_action, new_obs, reward, dones, infos) -> None:  # type: ignore[override]
+        if isinstance(replay_buffer, CommReplayBuffer):
+            replay_buffer.stage_messages(self._last_aggregated)  # line 9: (o, m^agg, a, r, o')
+        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
+
+    # ------------------------------------------------------------------ updates (Algorithm 1, lines 12-27)
+
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        policy = self.policy
+        self._online = [q for name in policy.target for q in getattr(policy, name).parameters()]
+        self._targets = list(policy.target.parameters())
+
+    def train(self, gradient_steps: int, batch_size: int = 100) -> None:
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self.policy.critic_optimizer)
+        progress = self._current_progress_remaining
+        update_learning_rate(self.policy.actor_optimizer, self.actor_lr_schedule(progress))
+        if self.policy.comm_optimizer is not None:
+            update_learning_rate(self.policy.comm_optimizer, self.comm_lr_schedule(progress))
+        stats: dict[str, list[th.Tensor]] = {}
+        for _ in range(gradient_steps):
+            self._n_updates += 1
+            batch = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
+            for key, value in self._update(batch).items():
+                stats.setdefault(key, []).append(value)
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        for key, values in stats.items():
+            self.logger.record(f"train/{key}", th.stack(values).mean().item())
+
+    def _update(self, batch: Any) -> dict[str, th.Tensor]:
+        p = self.policy
+        o, s = p.split(batch.observations)
+        o_next, s_next = p.split(batch.next_observations)
+        a = batch.actions.view(-1, p.n_agents, p.action_width)
+        m_agg_stored = getattr(batch, "aggregated_messages", o.new_zeros(o.shape[0], 0)).view(
+            o.shape[0], p.n_agents, -1
+        )
+
+        # Critic and mixer: the TD loss of Eq. 1, every component's target network for y.
+        with th.no_grad():
+            comm_next = p.communicate(batch.next_observations, target=True)
+            a_next = p.act(o_next, comm_next.aggregated, target=True)
+            q_next = p.q_values(o_next, a_next, comm_next.aggregated, target=True)
+            y = batch.rewards + (1.0 - batch.dones) * self.gamma * p.mix(q_next, s_next, target=True)
+        q = p.q_values(o, a, m_agg_stored)
+        q_tot = p.mix(q, s)
+        critic_loss = F.mse_loss(q_tot, y)  # Eq. 1
+        self._step(critic_loss, "critic_loss", p.critic_optimizer)
+
+        # Actors and communication: messages recomputed with the current encoders; all agents'
+        # actions from the current policy; -Q_tot's gradient reaches pi_i through Q_i and f_s
+        # (Eq. 3) and every sender j's encoder through the aggregator and pi_i (Eq. 5). The
+        # critic sees the messages detached: encoders learn only through what the actors do.
+        comm = p.communicate(batch.observations)
+        a_pi = p.act(o, comm.aggregated)
+        q_pi = p.q_values(o, a_pi, comm.aggregated.detach())
+        actor_loss = -p.mix(q_pi, s).mean() + self.action_l2 * (a_pi**2).mean()  # Eq. 2-3, 5
+        optimizers = [p.actor_optimizer] + ([p.comm_optimizer] if p.comm_optimizer is not None else [])
+        self._step(actor_loss, "actor_loss", *optimizers)
+
+        with th.no_grad():  # line 27, every component: target <- (1 - tau) target + tau online
+            th._foreach_lerp_(self._targets, self._online, self.tau)
+        return self._diagnostics(critic_loss, actor_loss, q, q_tot, comm)
+
+    def _step(self, loss: th.Tensor, name: str, *optimizers: th.optim.Optimizer) -> None:
+        if not th.isfinite(loss):
+            raise FloatingPointError(
+                f"{name} became {loss.item()} at update {self._n_updates}: training stopped before the "
+                "networks were corrupted; lower the learning rates or check the rewards for NaN/inf"
+            )
+        for optimizer in optimizers:
+            optimizer.zero_grad()
+        loss.backward()
+        for optimizer in optimizers:
+            params = [q for group in optimizer.param_groups for q in group["params"]]
+            th.nn.utils.clip_grad_norm_(params, self.max_grad_norm, foreach=True)
+            optimizer.step()
+
+    @staticmethod
+    def _diagnostics(critic_loss, actor_loss, q, q_tot, comm) -> dict[str, th.Tensor]:
+        stats = {
+            "critic_loss": critic_loss.detach(),
+            "actor_loss": actor_loss.detach(),
+            "q_abs_mean": q.detach().abs().mean(),
+            "q_tot_mean": q_tot.detach().mean(),
+        }
+        if comm.messages.shape[-1] > 0:
+            stats["message_norm"] = comm.messages.detach().norm(dim=-1).mean()
+        if comm.alpha is not None:
+            alpha = comm.alpha.detach()
+            entropy = -(alpha * th.log(alpha.clamp_min(1e-12))).sum(dim=2)  # over senders
+            stats["attention_entropy"] = entropy.mean()
+        return stats
+
+    # ------------------------------------------------------------------ SB3 plumbing
+
+    def learn(
+        self: SelfCCFPG,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str | None = None,
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfCCFPG:
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name or type(self).__name__,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_online", "_targets", "_last_aggregated"]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        state_dicts = ["policy", "policy.actor_optimizer", "policy.critic_optimizer"]
+        if self.policy.comm_optimizer is not None:
+            state_dicts.append("policy.comm_optimizer")
+        return state_dicts, []
+
+    @classmethod
+    def load(
+        cls, path, env=None, device="auto", custom_objects=None, print_system_info=False, force_reset=True, **kwargs
+    ):  # type: ignore[override]
+        saved = _saved_algorithm(path)
+        if saved != cls.__name__:
+            hint = f"load it with {saved}.load" if saved else "it was not saved by sb3_ccfpg"
+            raise ValueError(f"{path} is not a {cls.__name__} save ({hint})")
+        return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
+
+
+def _as_joint_env(env: Any) -> tuple[Any, str | None]:
+    """The env as SB3 should receive it, and the id whose preset applies (if any)."""
+    if env is None:
+        return None, None
+    if isinstance(env, str):
+        import ccfpg_envs  # noqa: F401  (registers the package's ids with Gymnasium)
+
+        env_id = env.split(":")[-1]
+        env = gymnasium.make(env)
+    else:
+        spec = getattr(env, "spec", None)
+        env_id = spec.id if spec is not None else None
+    if _is_parallel_env(env):
+        from ccfpg_envs import JointView
+
+        env = JointView(env)
+    joint_view_dims(env.observation_space, env.action_space)
+    return env, env_id
+
+
+def _is_parallel_env(env: Any) -> bool:
+    return not isinstance(env, (gymnasium.Env, VecEnv)) and hasattr(env, "possible_agents")
+
+
+def _action_dims(env: Any) -> list[int] | None:
+    """Each agent's real action width, from a ``JointView`` (None: every entry is real)."""
+    if env is None:
+        return None
+    try:
+        dims = env.get_attr("action_dims")[0] if isinstance(env, VecEnv) else env.get_wrapper_attr("action_dims")
+    except AttributeError:
+        return None
+    return list(dims)
+
+
+def _saved_algorithm(path: Any) -> str | None:
+    """The algorithm name stored in an SB3 zip save, or None when there is none."""
+    candidates = [path]
+    if isinstance(path, (str, pathlib.Path)) and not str(path).endswith(".zip"):
+        candidates.append(f"{path}.zip")
+    for candidate in candidates:
+        try:
+            with zipfile.ZipFile(candidate) as archive:
+                data = json.loads(archive.read("data"))
+        except FileNotFoundError:
+            continue
+        except (KeyError, zipfile.BadZipFile, json.JSONDecodeError) as error:
+            raise ValueError(f"{path} is not a Stable-Baselines3 save ({error})") from None
+        finally:
+            if hasattr(candidate, "seek"):
+                candidate.seek(0)
+        if "algorithm" in data:
+            return data["algorithm"]
+        module = (
+            data.get("policy_class", {}).get("__module__", "") if isinstance(data.get("policy_class"), dict) else ""
+        )
+        return module.split(".")[1].upper() if module.startswith("stable_baselines3.") else None
+    raise ValueError(f"no saved model at {path}")

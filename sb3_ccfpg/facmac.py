@@ -1,0 +1,26 @@
+"""FACMAC: CCFPG's machinery with communication off (factorised critics, QMIX, shared actors)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from sb3_ccfpg.ccfpg import CCFPG
+
+_COMMUNICATION_ARGS = ("aggregator", "message_dim", "attention_dim", "comm_lr", "message_noise_std")
+
+
+class FACMAC(CCFPG):
+    """FACMAC (Peng et al.), the paper's baseline: CCFPG without messages.
+
+    Takes CCFPG's arguments except the communication ones; the presets are CCFPG's.
+    """
+
+    def __init__(self, env: Any, policy: Any = "CCFPGPolicy", **kwargs: Any):
+        given = [name for name in _COMMUNICATION_ARGS if kwargs.get(name) is not None]
+        if given:
+            raise TypeError(f"FACMAC has no communication, so {given} do not apply; use CCFPG for messages")
+        super().__init__(env, policy, aggregator="none", **kwargs)
+
+    @staticmethod
+    def _aggregators() -> tuple[str, ...]:
+        return ("none",)

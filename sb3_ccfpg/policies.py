@@ -1,0 +1,285 @@
+"""The CCFPG policy: encoders, aggregator, actors, factorised critics and mixer, with their targets.
+
+Everything is batched over agents: observations arrive as the joint view's ``obs`` (N agents'
+observations, zero-padded to one width ``d``, flattened) and ``state``, and every network maps
+``(B, N, features)`` tensors in one call.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from torch import nn
+
+from sb3_ccfpg.actor import Actor
+from sb3_ccfpg.aggregator import AttentionAggregator, ConcatAggregator
+from sb3_ccfpg.critic import FactorizedCritic
+from sb3_ccfpg.encoder import MessageEncoder
+from sb3_ccfpg.mixers import QMixer, VDNMixer
+
+AGGREGATORS = ("attention", "concat", "none")
+MIXERS = ("qmix", "vdn")
+DEFAULT_NET_ARCH = {"actor": [400, 400], "critic": [400, 400], "encoder": [100]}
+
+
+class Communication(NamedTuple):
+    """One round of communication for a batch: ``messages`` m^i ``(B, N, D)``, ``aggregated``
+    m_i^agg ``(B, N, M)`` and, for attention, ``alpha`` ``(B, receivers, senders, D')``."""
+
+    messages: th.Tensor
+    aggregated: th.Tensor
+    alpha: th.Tensor | None
+
+
+def joint_view_dims(observation_space: spaces.Space, action_space: spaces.Space) -> tuple[int, int, int, int]:
+    """``(N, d, a_max, S)`` of a joint view's spaces, or an error saying what CCFPG needs."""
+    needs = (
+        "CCFPG needs a multi-agent joint view: a Dict observation with 'obs' (the N agents' observations, "
+        "zero-padded and flattened) and 'state', and a Box action of shape (N, a_max); wrap a PettingZoo "
+        "ParallelEnv with ccfpg_envs.JointView"
+    )
+    if not isinstance(observation_space, spaces.Dict) or not {"obs", "state"} <= set(observation_space.spaces):
+        raise TypeError(f"{needs}; got observation space {observation_space}")
+    if not all(isinstance(observation_space[k], spaces.Box) for k in ("obs", "state")):
+        raise TypeError(f"{needs}; 'obs' and 'state' must be Box spaces, got {observation_space}")
+    if not isinstance(action_space, spaces.Box):
+        raise TypeError(f"CCFPG needs continuous (Box) actions; got {action_space}")
+    if len(action_space.shape) != 2:
+        raise TypeError(f"{needs}; got action space of shape {action_space.shape}")
+    n_agents, action_width = action_space.shape
+    if n_agents < 2:
+        raise ValueError(f"CCFPG needs at least 2 agents to communicate and mix; this env has {n_agents}")
+    obs_size = int(np.prod(observation_space["obs"].shape))
+    if obs_size % n_agents:
+        raise TypeError(f"{needs}; 'obs' has {obs_size} entries, not a multiple of N = {n_agents}")
+    return n_agents, obs_size // n_agents, action_width, int(np.prod(observation_space["state"].shape))
+
+
+class CCFPGPolicy(BasePolicy):
+    """Policy (and critic) of CCFPG, CCFPG without attention, and FACMAC.
+
+    :param observation_space: the joint view's Dict observation space
+    :param action_space: the joint view's ``(N, a_max)`` Box action space
+    :param lr_schedule: the critic's learning-rate schedule (SB3's convention)
+    :param net_arch: hidden widths of ``actor``, ``critic`` and ``encoder``
+    :param aggregator: ``"attention"`` (CCFPG), ``"concat"`` (CCFPG w/o attention) or
+        ``"none"`` (FACMAC: no messages)
+    :param mixer: ``"qmix"`` or ``"vdn"``
+    :param message_dim: D
+    :param attention_dim: D'
+    :param mixer_embed_dim: QMIX's mixing width
+    :param hypernet_layers: depth of QMIX's hypernetworks (1 or 2)
+    :param share_parameters: one set of parameters for all agents (else one per agent)
+    :param agent_id: append a one-hot agent id to every network's input (default: when shared)
+    :param message_noise_std: std of the Gaussian noise on messages while exploring
+    :param action_dims: each agent's real action width (the rest of ``a_max`` is padding)
+    :param actor_lr: initial learning rate of the actors
+    :param comm_lr: initial learning rate of the encoders and the aggregator
+    :param optimizer_class: optimiser of every component
+    :param optimizer_kwargs: its keyword arguments (default: FACMAC's ``eps=0.01``, ``foreach``)
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Dict,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        net_arch: dict[str, list[int]] | None = None,
+        aggregator: str = "attention",
+        mixer: str = "qmix",
+        message_dim: int = 3,
+        attention_dim: int = 32,
+        mixer_embed_dim: int = 64,
+        hypernet_layers: int = 2,
+        share_parameters: bool = True,
+        agent_id: bool | None = None,
+        message_noise_std: float = 0.1,
+        action_dims: list[int] | None = None,
+        actor_lr: float = 1e-3,
+        comm_lr: float = 1e-3,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+    ):
+        # FACMAC's Adam eps; foreach: one fused kernel per parameter group instead of one per tensor.
+        optimizer_kwargs = {"eps": 0.01, "foreach": True} if optimizer_kwargs is None else optimizer_kwargs
+        super().__init__(
+            observation_space,
+            action_space,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+            squash_output=True,
+        )
+        check_choice("aggregator", aggregator, AGGREGATORS)
+        check_choice("mixer", mixer, MIXERS)
+        if isinstance(message_dim, bool) or not isinstance(message_dim, int) or message_dim < 1:
+            raise ValueError(f"message_dim (D) must be an integer >= 1, got {message_dim!r}")
+        self.n_agents, self.obs_dim, self.action_width, self.state_dim = joint_view_dims(
+            observation_space, action_space
+        )
+        self.net_arch = {**DEFAULT_NET_ARCH, **(net_arch or {})}
+        self.aggregator_name, self.mixer_name = aggregator, mixer
+        self.message_dim, self.attention_dim = message_dim, attention_dim
+        self.mixer_embed_dim, self.hypernet_layers = mixer_embed_dim, hypernet_layers
+        self.share_parameters = share_parameters
+        self.agent_id = share_parameters if agent_id is None else agent_id
+        self.message_noise_std = message_noise_std
+        self.action_dims = list(action_dims) if action_dims is not None else [self.action_width] * self.n_agents
+        self.actor_lr, self.comm_lr = actor_lr, comm_lr
+        self._build(lr_schedule)
+
+    # ------------------------------------------------------------------ construction
+
+    @property
+    def communicates(self) -> bool:
+        return self.aggregator_name != "none"
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        n, d, a = self.n_agents, self.obs_dim, self.action_width
+        ids = n if self.agent_id else 0
+        shared, arch = self.share_parameters, self.net_arch
+        self.register_buffer("one_hot_ids", th.eye(n), persistent=False)
+        mask = th.zeros(n, a)
+        for i, width in enumerate(self.action_dims):
+            mask[i, :width] = 1.0
+        self.encoder: MessageEncoder | None = None
+        self.aggregator: nn.Module | None = None
+        m_agg = 0
+        if self.communicates:
+            self.encoder = MessageEncoder(n, d + ids, arch["encoder"], self.message_dim, shared)
+            if self.aggregator_name == "attention":
+                self.aggregator = AttentionAggregator(n, self.message_dim, self.attention_dim)
+            else:
+                self.aggregator = ConcatAggregator(n, self.message_dim)
+            m_agg = self.aggregator.output_dim
+        self.aggregated_dim = m_agg
+        self.actor = Actor(n, d + m_agg + ids, arch["actor"], mask, shared)
+        self.critic = FactorizedCritic(n, d + a + m_agg + ids, arch["critic"], shared)
+        if self.mixer_name == "qmix":
+            self.mixer: nn.Module = QMixer(n, self.state_dim, self.mixer_embed_dim, self.hypernet_layers)
+        else:
+            self.mixer = VDNMixer()
+        online = {"actor": self.actor, "critic": self.critic, "mixer": self.mixer}
+        if self.communicates:
+            online.update(encoder=self.encoder, aggregator=self.aggregator)
+        self.target = nn.ModuleDict({name: copy.deepcopy(module) for name, module in online.items()})
+        self.target.requires_grad_(False)
+        mode_layers = (nn.modules.dropout._DropoutNd, nn.modules.batchnorm._BatchNorm)
+        self._mode_dependent = any(isinstance(m, mode_layers) for m in self.modules())
+
+        opt = self.optimizer_class
+        self.actor_optimizer = opt(self.actor.parameters(), lr=self.actor_lr, **self.optimizer_kwargs)
+        critic_params = [*self.critic.parameters(), *self.mixer.parameters()]
+        self.critic_optimizer = opt(critic_params, lr=lr_schedule(1), **self.optimizer_kwargs)
+        self.comm_optimizer = None
+        if self.communicates:
+            comm_params = [*self.encoder.parameters(), *self.aggregator.parameters()]
+            self.comm_optimizer = opt(comm_params, lr=self.comm_lr, **self.optimizer_kwargs)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            net_arch=self.net_arch,
+            aggregator=self.aggregator_name,
+            mixer=self.mixer_name,
+            message_dim=self.message_dim,
+            attention_dim=self.attention_dim,
+            mixer_embed_dim=self.mixer_embed_dim,
+            hypernet_layers=self.hypernet_layers,
+            share_parameters=self.share_parameters,
+            agent_id=self.agent_id,
+            message_noise_std=self.message_noise_std,
+            action_dims=self.action_dims,
+            actor_lr=self.actor_lr,
+            comm_lr=self.comm_lr,
+        )
+        data.pop("squash_output", None)
+        return data
+
+    # ------------------------------------------------------------------ the forward pass, piece by piece
+
+    def split(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
+        """``o`` ``(B, N, d)`` and ``s`` ``(B, S)`` from a joint-view observation batch."""
+        return obs["obs"].float().view(-1, self.n_agents, self.obs_dim), obs["state"].float().view(-1, self.state_dim)
+
+    def _with_id(self, *parts: th.Tensor) -> th.Tensor:
+        if self.agent_id:
+            parts = (*parts, self.one_hot_ids.expand(parts[0].shape[0], -1, -1))
+        return th.cat(parts, dim=-1)
+
+    def communicate(
+        self, obs: PyTorchObs | dict[str, np.ndarray], noise_std: float = 0.0, target: bool = False
+    ) -> Communication:
+        """Messages ``m^i = f_enc(o_i) (+ noise)`` and their aggregation ``m_i^agg`` for a batch.
+
+        :param obs: a joint-view observation batch (tensors, or numpy arrays as from the env)
+        :param noise_std: std of the Gaussian exploration noise on messages (Algorithm 1, line 5)
+        :param target: use the target encoder and aggregator
+        """
+        if not isinstance(obs["obs"], th.Tensor):
+            obs, _ = self.obs_to_tensor(obs)
+        o, _ = self.split(obs)
+        if not self.communicates:
+            empty = o.new_zeros(o.shape[0], self.n_agents, 0)
+            return Communication(empty, empty, None)
+        encoder = self.target["encoder"] if target else self.encoder
+        aggregator = self.target["aggregator"] if target else self.aggregator
+        m = encoder(self._with_id(o))  # Figure 1a
+        if noise_std > 0:
+            m = m + noise_std * th.randn_like(m)
+        m_agg, alpha = aggregator(m)  # Algorithm 1, line 6
+        return Communication(m, m_agg, alpha)
+
+    def act(self, o: th.Tensor, m_agg: th.Tensor, target: bool = False) -> th.Tensor:
+        """``a_i = pi_i(o_i, m_i^agg)`` ``(B, N, a_max)``, zero on padded entries (Figure 1b)."""
+        return (self.target["actor"] if target else self.actor)(self._with_id(o, m_agg))
+
+    def q_values(self, o: th.Tensor, a: th.Tensor, m_agg: th.Tensor, target: bool = False) -> th.Tensor:
+        """``Q_i(o_i, a_i, m_i^agg)`` ``(B, N)`` (Figure 1c)."""
+        return (self.target["critic"] if target else self.critic)(self._with_id(o, a, m_agg))
+
+    def mix(self, q: th.Tensor, state: th.Tensor, target: bool = False) -> th.Tensor:
+        """``Q_tot = f_s(Q_1, ..., Q_N)`` ``(B, 1)`` (Figure 1d)."""
+        return (self.target["mixer"] if target else self.mixer)(q, state)
+
+    # ------------------------------------------------------------------ SB3 hooks
+
+    def forward(self, obs: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        return self._predict(obs, deterministic)
+
+    def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        noise = 0.0 if deterministic else self.message_noise_std
+        communication = self.communicate(observation, noise)
+        o, _ = self.split(observation)
+        return self.act(o, communication.aggregated)
+
+    def explore(self, observation: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """Actions and the aggregated messages they were chosen from, with message noise.
+
+        What collection stores (Algorithm 1, lines 5-9); action noise is added by the algorithm.
+        """
+        self.set_training_mode(False)
+        obs, _ = self.obs_to_tensor(observation)
+        with th.no_grad():
+            communication = self.communicate(obs, self.message_noise_std)
+            o, _ = self.split(obs)
+            actions = self.act(o, communication.aggregated)
+        return actions.cpu().numpy(), communication.aggregated.cpu().numpy()
+
+    def set_training_mode(self, mode: bool) -> None:
+        # SB3 switches modes on every collection step and every update; walking the module tree
+        # each time costs more than a small update. No layer here behaves differently in the two
+        # modes, so the tree is walked only when a subclass adds one that does.
+        if self._mode_dependent:
+            self.train(mode)
+        self.training = mode
+
+
+def check_choice(name: str, value: Any, allowed: tuple[str, ...]) -> None:
+    if value not in allowed:
+        raise ValueError(f"{name} must be one of {list(allowed)}, got {value!r}")
