@@ -1,0 +1,359 @@
+"""CCFPG as an SB3 algorithm: the paper's equations, SB3's contracts, and what communication buys."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3 import TD3
+from stable_baselines3.common.callbacks import (
+    CallbackList,
+    CheckpointCallback,
+    EvalCallback,
+    ProgressBarCallback,
+    StopTrainingOnRewardThreshold,
+)
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+from toy_envs import DiscreteTeam, HeterogeneousTeam, PrivateBitGame
+
+import ccfpg_envs
+from ccfpg_envs import JointView, predator_prey_v0
+from sb3_ccfpg import CCFPG, FACMAC
+from sb3_ccfpg.mixers import QMixer
+
+SMALL = {"net_arch": {"actor": [16], "critic": [16], "encoder": [8]}, "mixer_embed_dim": 8}
+
+
+def small(cls=CCFPG, env="PredatorPrey-3", **kwargs):
+    """A fast model: tiny networks, updates from the first steps."""
+    kwargs.setdefault("policy_kwargs", SMALL)
+    kwargs.setdefault("learning_starts", 50)
+    kwargs.setdefault("warmup_steps", 0)
+    return cls(env, seed=kwargs.pop("seed", 0), **kwargs)
+
+
+def batch_of(env_id: str, n: int = 5, seed: int = 0) -> dict[str, th.Tensor]:
+    env = ccfpg_envs.make(env_id)
+    obs = [env.reset(seed=seed + i)[0] for i in range(n)]
+    return {k: th.as_tensor(np.stack([o[k] for o in obs])) for k in ("obs", "state")}
+
+
+# ---------------------------------------------------------------------- shapes and equations
+
+
+@pytest.mark.parametrize("env_id", ccfpg_envs.ENV_IDS)
+def test_shapes_for_every_env(env_id):
+    model = small(env=env_id)
+    view = ccfpg_envs.make(env_id)
+    n, a = view.action_space.shape
+    obs, _ = view.reset(seed=0)
+    action, state = model.predict(obs, deterministic=True)
+    assert action.shape == (n, a) and state is None
+    comm = model.policy.communicate(batch_of(env_id, 4))
+    d = model.policy.message_dim
+    assert comm.messages.shape == (4, n, d) and comm.aggregated.shape == (4, n, d)
+    assert comm.alpha.shape == (4, n, n, model.policy.attention_dim)
+
+
+@pytest.mark.parametrize("env_id", ["PredatorPrey-6", "MultiAgentHalfCheetah-6x1"])
+def test_attention_weights_sum_to_one_over_senders_and_skip_the_receiver(env_id):
+    model = small(env=env_id, attention_dim=7)
+    alpha = model.policy.communicate(batch_of(env_id, 8)).alpha  # (B, receiver, sender, D')
+    eye = th.eye(alpha.shape[1], dtype=th.bool)
+    th.testing.assert_close(alpha.sum(dim=2), th.ones(8, alpha.shape[1], 7))
+    assert (alpha[:, eye] == 0).all()
+    assert (alpha[:, ~eye] > 0).all()
+
+
+def test_attention_is_the_papers_formula():
+    model = small(env="PredatorPrey-3", attention_dim=5, message_dim=2)
+    agg = model.policy.aggregator
+    m = th.randn(1, 3, 2)
+    m_agg, alpha = agg(m)
+    q, k, v = agg.w_q(m)[0], agg.w_k(m)[0], th.relu(agg.w_v(m)[0])
+    for i in range(3):
+        senders = [j for j in range(3) if j != i]
+        scores = th.stack([q[i] * k[j] for j in senders])  # (senders, D'), element-wise product
+        weights = th.softmax(scores, dim=0)
+        expected = agg.w_p(sum(w * v[j] for w, j in zip(weights, senders)))
+        th.testing.assert_close(m_agg[0, i], expected)
+        th.testing.assert_close(alpha[0, i, senders], weights)
+
+
+def test_qmix_is_monotonic_in_every_agent_utility():
+    th.manual_seed(0)
+    for layers in (1, 2):
+        mixer = QMixer(n_agents=6, state_dim=17, embed_dim=16, hypernet_layers=layers)
+        q = th.randn(256, 6, requires_grad=True)
+        q_tot = mixer(q, th.randn(256, 17) * 3)
+        (grad,) = th.autograd.grad(q_tot.sum(), q)
+        assert (grad >= 0).all() and (grad > 0).any()
+
+
+def loss_on_agent_q(model, obs, receiver: int):
+    """Q_receiver at the current policy's action, with the critic's message input detached."""
+    p = model.policy
+    comm = p.communicate(obs)
+    comm.messages.retain_grad()
+    o, _ = p.split(obs)
+    q = p.q_values(o, p.act(o, comm.aggregated), comm.aggregated.detach())
+    q[:, receiver].sum().backward()
+    return comm.messages.grad
+
+
+@pytest.mark.parametrize("aggregator", ["attention", "concat"])
+def test_eq5_a_receivers_q_reaches_every_senders_encoder(aggregator):
+    model = small(env="PredatorPrey-6", aggregator=aggregator, policy_kwargs={**SMALL, "share_parameters": False})
+    grad_messages = loss_on_agent_q(model, batch_of("PredatorPrey-6"), receiver=2)
+    senders = [j for j in range(6) if j != 2]
+    assert (grad_messages[:, senders].abs().sum(dim=(0, 2)) > 0).all()
+    if aggregator == "concat":  # m^{-i} excludes the receiver's own message
+        assert (grad_messages[:, 2] == 0).all()
+    # with one encoder per agent, each sender's own parameters get the gradient
+    encoder_grad = model.policy.encoder.mlp.net[0].weight.grad  # (N, in, hidden)
+    assert (encoder_grad[senders].abs().sum(dim=(1, 2)) > 0).all()
+
+
+def test_facmac_has_no_encoders_and_its_actors_see_no_messages():
+    model = small(FACMAC)
+    p = model.policy
+    assert p.encoder is None and p.aggregator is None and p.comm_optimizer is None
+    assert p.aggregated_dim == 0
+    assert "encoder" not in dict(p.named_modules()) and "target.encoder" not in dict(p.named_modules())
+    assert p.actor.mlp.net[0].weight.shape[1] == p.obs_dim + p.n_agents  # observation + id only
+
+
+def test_padded_action_entries_are_zero_and_never_reach_the_env():
+    model = small(env=HeterogeneousTeam(), learning_starts=10, batch_size=8)
+    assert model.policy.action_dims == [1, 2]
+    obs = JointView(HeterogeneousTeam()).reset()[0]
+    action, _ = model.predict(obs, deterministic=False)
+    assert action[0, 1] == 0.0
+    model.learn(30)
+    assert (model.replay_buffer.actions[:30, 0].reshape(30, 2, 2)[:, 0, 1] == 0).all()
+
+
+# ---------------------------------------------------------------------- the algorithm's contracts
+
+
+def test_learning_logs_every_component():
+    model = small(learning_starts=30)
+    model.set_logger(configure(None, ["csv"]))
+    model.learn(80)
+    logged = model.logger.name_to_value
+    for key in ("critic_loss", "actor_loss", "q_abs_mean", "q_tot_mean", "message_norm", "attention_entropy"):
+        assert np.isfinite(logged[f"train/{key}"]), key
+    assert logged["train/attention_entropy"] == pytest.approx(np.log(2), abs=0.2)  # two senders
+
+
+def test_aggregated_messages_are_stored_with_each_transition():
+    model = small(learning_starts=1000)  # collect only
+    model.learn(40)
+    stored = model.replay_buffer.aggregated_messages[:40, 0]
+    assert stored.shape == (40, 3 * model.policy.message_dim) and np.abs(stored).sum() > 0
+    # they are the messages the policy aggregates from the stored observation, plus noise
+    obs = {k: th.as_tensor(v[:40, 0]) for k, v in model.replay_buffer.observations.items()}
+    clean = model.policy.communicate(obs).aggregated.reshape(40, -1).detach().numpy()
+    difference = np.abs(stored - clean)
+    assert difference.max() < 1.0 and difference.mean() > 1e-4  # same messages, message noise on top
+
+
+def test_truncations_are_bootstrapped_and_terminations_are_not():
+    truncating = small(learning_starts=1000)  # predator-prey only truncates, at step 25
+    truncating.learn(50)
+    assert truncating.replay_buffer.sample(50).dones.sum() == 0
+    terminating = small(env=PrivateBitGame(), learning_starts=1000)  # every step terminates
+    terminating.learn(20)
+    assert (terminating.replay_buffer.sample(20).dones == 1).all()
+
+
+def test_exploration_noise_only_when_not_deterministic():
+    model = small()
+    obs = ccfpg_envs.make("PredatorPrey-3").reset(seed=0)[0]
+    greedy = [model.predict(obs, deterministic=True)[0] for _ in range(2)]
+    np.testing.assert_array_equal(*greedy)
+    assert not np.array_equal(model.predict(obs, deterministic=False)[0], greedy[0])  # message noise
+    explored = model.policy.explore({k: v[None] for k, v in obs.items()})
+    assert not np.array_equal(explored[0][0], greedy[0])
+    assert model.action_noise is not None and np.allclose(model.action_noise._sigma, 0.1)
+
+
+def test_seeded_runs_give_identical_actions_and_losses():
+    def run():
+        model = small(learning_starts=20, seed=3)
+        model.set_logger(configure(None, ["csv"]))
+        model.learn(60)
+        obs = ccfpg_envs.make("PredatorPrey-3").reset(seed=0)[0]
+        return model.predict(obs, deterministic=True)[0], dict(model.logger.name_to_value)
+
+    (a1, l1), (a2, l2) = run(), run()
+    np.testing.assert_array_equal(a1, a2)
+    assert l1 == l2
+
+
+def test_save_load_round_trip(tmp_path):
+    model = small(learning_starts=20)
+    model.learn(50)
+    obs = ccfpg_envs.make("PredatorPrey-3").reset(seed=2)[0]
+    expected = model.predict(obs, deterministic=True)[0]
+    model.save(tmp_path / "model")
+    model.save_replay_buffer(tmp_path / "buffer")
+    loaded = CCFPG.load(tmp_path / "model", env=ccfpg_envs.make("PredatorPrey-3"))
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], expected)
+    assert loaded.hyperparameters == model.hyperparameters and loaded.aggregator == "attention"
+    loaded.load_replay_buffer(tmp_path / "buffer")
+    np.testing.assert_array_equal(
+        loaded.replay_buffer.aggregated_messages[:50], model.replay_buffer.aggregated_messages[:50]
+    )
+    loaded.learn(20, reset_num_timesteps=False)  # training resumes
+    # get/set_parameters move the weights between models
+    fresh = small(seed=9)
+    fresh.set_parameters(model.get_parameters())
+    np.testing.assert_array_equal(fresh.predict(obs, deterministic=True)[0], expected)
+
+
+def test_loading_another_algorithms_save_fails_clearly(tmp_path):
+    TD3("MlpPolicy", "Pendulum-v1", learning_starts=10).save(tmp_path / "td3")
+    with pytest.raises(ValueError, match="not a CCFPG save .*TD3"):
+        CCFPG.load(tmp_path / "td3")
+    small(FACMAC).save(tmp_path / "facmac")
+    with pytest.raises(ValueError, match=r"not a CCFPG save \(load it with FACMAC.load\)"):
+        CCFPG.load(tmp_path / "facmac")
+    assert isinstance(FACMAC.load(tmp_path / "facmac"), FACMAC)
+    (tmp_path / "junk.zip").write_text("not a zip")
+    with pytest.raises(ValueError, match="not a Stable-Baselines3 save"):
+        CCFPG.load(tmp_path / "junk.zip")
+
+
+def test_sb3_callbacks_and_evaluate_policy_work_unchanged(tmp_path):
+    model = small(learning_starts=20)
+    eval_env = ccfpg_envs.make("PredatorPrey-3")
+    stop = StopTrainingOnRewardThreshold(reward_threshold=1e9)
+    callbacks = CallbackList([
+        EvalCallback(eval_env, eval_freq=50, n_eval_episodes=2, log_path=str(tmp_path), callback_on_new_best=stop),
+        CheckpointCallback(save_freq=50, save_path=str(tmp_path / "ckpt"), save_replay_buffer=True),
+        ProgressBarCallback(),
+    ])  # fmt: skip
+    model.learn(100, callback=callbacks)
+    assert (tmp_path / "evaluations.npz").exists()
+    assert sorted(p.name for p in (tmp_path / "ckpt").iterdir())[:2] == [
+        "rl_model_100_steps.zip",
+        "rl_model_50_steps.zip",
+    ]
+    mean, std = evaluate_policy(model, eval_env, n_eval_episodes=3)
+    assert np.isfinite(mean) and std >= 0
+
+
+def test_stop_training_on_reward_threshold_stops():
+    model = small(learning_starts=10)
+    stop = StopTrainingOnRewardThreshold(reward_threshold=-1.0)  # any return beats it
+    model.learn(1000, callback=EvalCallback(ccfpg_envs.make("PredatorPrey-3"), eval_freq=30, callback_on_new_best=stop))
+    assert model.num_timesteps < 1000
+
+
+@pytest.mark.parametrize("vec_cls", [DummyVecEnv, SubprocVecEnv])
+def test_two_envs(vec_cls):
+    kwargs = {"start_method": "forkserver"} if vec_cls is SubprocVecEnv else {}
+    vec = vec_cls([lambda: ccfpg_envs.make("PredatorPrey-3")] * 2, **kwargs)
+    model = small(env=vec, learning_starts=20, batch_size=16)
+    model.learn(60)
+    assert model.num_timesteps == 60 and model.replay_buffer.pos == 30
+    assert np.abs(model.replay_buffer.aggregated_messages[:30]).sum(axis=(0, 2)).min() > 0  # both envs
+    vec.close()
+
+
+def test_env_inputs_a_user_may_pass():
+    assert small(env=predator_prey_v0.parallel_env(n_predators=3)).env.num_envs == 1  # ParallelEnv, wrapped
+    assert small(env=ccfpg_envs.make("PredatorPrey-3")).policy.n_agents == 3  # joint view
+    assert small(env="ccfpg_envs:PredatorPrey-6").policy.n_agents == 6  # module-qualified id
+
+
+# ---------------------------------------------------------------------- presets
+
+
+def test_presets_apply_to_known_ids_and_explicit_arguments_win():
+    pp = small(env="PredatorPrey-12", policy_kwargs=None)
+    assert (pp.gamma, pp.batch_size, pp.policy.message_dim, pp.policy.actor_lr) == (0.85, 32, 6, 0.01)
+    assert pp.policy.net_arch == {"actor": [64, 64], "critic": [64, 64], "encoder": [32]}
+    hc = CCFPG("MultiAgentHalfCheetah-6x1", learning_starts=None, buffer_size=1000)
+    assert (hc.gamma, hc.tau, hc.batch_size, hc.policy.message_dim) == (0.99, 0.001, 100, 3)
+    assert hc.policy.net_arch["actor"] == [400, 400] and hc.warmup_steps == 10_000 and hc.buffer_size == 1000
+    explicit = small(env="PredatorPrey-6", gamma=0.5, message_dim=4, critic_lr=0.002)
+    assert (explicit.gamma, explicit.policy.message_dim, explicit.policy.critic_optimizer.param_groups[0]["lr"]) == (
+        0.5,
+        4,
+        0.002,
+    )
+
+
+# ---------------------------------------------------------------------- bad input
+
+
+@pytest.mark.parametrize(("env", "error", "message"), [
+    (lambda: DiscreteTeam(), TypeError, r"Box \(continuous\) action spaces"),
+    (lambda: "Pendulum-v1", TypeError, "multi-agent joint view"),
+    (lambda: DummyVecEnv([lambda: __import__("gymnasium").make("Pendulum-v1")]), TypeError, "multi-agent joint view"),
+    (lambda: JointView(SingleAgentTeam()), ValueError, "at least 2 agents"),
+])  # fmt: skip
+def test_envs_ccfpg_cannot_learn_are_refused_at_construction(env, error, message):
+    with pytest.raises(error, match=message):
+        CCFPG(env())
+
+
+@pytest.mark.parametrize(("kwargs", "message"), [
+    ({"message_dim": 0}, "message_dim .* must be an integer >= 1"),
+    ({"aggregator": "mean"}, r"aggregator must be one of \['attention', 'concat'\]"),
+    ({"mixer": "qtran"}, r"mixer must be one of \['qmix', 'vdn'\]"),
+])  # fmt: skip
+def test_impossible_hyperparameters_list_what_is_allowed(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        CCFPG("PredatorPrey-3", **kwargs)
+
+
+def test_facmac_refuses_communication_arguments():
+    with pytest.raises(TypeError, match=r"FACMAC has no communication, so \['message_dim'\] do not apply"):
+        FACMAC("PredatorPrey-3", message_dim=3)
+
+
+def test_a_nan_loss_stops_training_and_names_the_loss():
+    model = small(learning_starts=10)
+    with th.no_grad():
+        model.policy.critic.mlp.net[0].weight.fill_(float("nan"))
+    with pytest.raises(FloatingPointError, match="critic_loss became nan"):
+        model.learn(30)
+
+
+class SingleAgentTeam(HeterogeneousTeam):
+    def __init__(self):
+        super().__init__()
+        self.possible_agents = ["a"]
+
+
+# ---------------------------------------------------------------------- what communication buys
+
+
+@pytest.mark.slow
+def test_only_communication_solves_the_private_bit_game():
+    """Each agent must output the bit only the other sees: no-communication optimum is -1."""
+    kwargs = dict(
+        seed=0,
+        learning_starts=100,
+        warmup_steps=100,
+        batch_size=64,
+        actor_lr=3e-3,
+        critic_lr=3e-3,
+        tau=0.02,
+        policy_kwargs={
+            "net_arch": {"actor": [32], "critic": [32, 32], "encoder": [16]},
+            "hypernet_layers": 1,
+            "mixer_embed_dim": 16,
+        },
+    )
+    ccfpg = CCFPG(PrivateBitGame(), message_dim=2, attention_dim=8, comm_lr=3e-3, **kwargs).learn(2500)
+    facmac = FACMAC(PrivateBitGame(), **kwargs).learn(2500)
+    ccfpg_return, _ = evaluate_policy(ccfpg, JointView(PrivateBitGame()), n_eval_episodes=200, warn=False)
+    facmac_return, _ = evaluate_policy(facmac, JointView(PrivateBitGame()), n_eval_episodes=200, warn=False)
+    assert ccfpg_return > -0.5, "CCFPG should beat the no-communication optimum of -1 clearly"
+    assert facmac_return < -0.9, "without messages no policy can beat -1"
