@@ -216,7 +216,7 @@ def test_save_load_round_trip(tmp_path):
 
 def test_loading_another_algorithms_save_fails_clearly(tmp_path):
     TD3("MlpPolicy", "Pendulum-v1", learning_starts=10).save(tmp_path / "td3")
-    with pytest.raises(ValueError, match="not a CCFPG save .*TD3"):
+    with pytest.raises(ValueError, match=r"not a CCFPG save .*TD3"):
         CCFPG.load(tmp_path / "td3")
     small(FACMAC).save(tmp_path / "facmac")
     with pytest.raises(ValueError, match=r"not a CCFPG save \(load it with FACMAC.load\)"):
