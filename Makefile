@@ -6,8 +6,8 @@ PY := .venv/bin/python
 setup:
 	@scripts/setup.sh
 
-demo: setup  ## render a predator-prey episode to runs/demo/
-	$(PY) scripts/demo.py --out runs/demo
+demo: setup  ## train CCFPG briefly on PredatorPrey-3; learning curve and episode in runs/demo/
+	$(PY) scripts/demo.py --out runs/demo --env PredatorPrey-3 --timesteps 10000
 
 test: setup  ## lint, then the whole test suite
 	$(PY) -m ruff check ccfpg_envs sb3_ccfpg tests benchmarks scripts
@@ -16,3 +16,4 @@ test: setup  ## lint, then the whole test suite
 
 bench: setup  ## the performance tables of the README
 	$(PY) benchmarks/env_throughput.py
+	$(PY) benchmarks/train_throughput.py

@@ -264,6 +264,14 @@ def test_two_envs(vec_cls):
     vec.close()
 
 
+def test_set_env_swaps_in_a_compatible_env_and_refuses_another():
+    model = small()
+    model.set_env(ccfpg_envs.make("PredatorPrey-3", view_radius=0.5))
+    model.learn(10, reset_num_timesteps=False)
+    with pytest.raises(ValueError, match="Observation spaces do not match"):
+        model.set_env(ccfpg_envs.make("PredatorPrey-6"))
+
+
 def test_env_inputs_a_user_may_pass():
     assert small(env=predator_prey_v0.parallel_env(n_predators=3)).env.num_envs == 1  # ParallelEnv, wrapped
     assert small(env=ccfpg_envs.make("PredatorPrey-3")).policy.n_agents == 3  # joint view

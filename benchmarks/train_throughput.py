@@ -1,0 +1,138 @@
+"""Training throughput of CCFPG, CCFPG w/o attention and FACMAC at the paper's MuJoCo sizes.
+
+    python benchmarks/train_throughput.py [--steps 100] [--rounds 3] [--threads 1]
+
+For each algorithm and task: env steps per second of ``learn()`` once updates run (SB3's
+collection plus one gradient step per env step, batch 100), next to the bare cost of the same
+update: the same networks' forward and backward passes on a random batch of the same shape,
+written out below with no framework around them (no buffer, no env, no logging, no callbacks).
+The ratio full / bare is what the framework adds. Full and bare rounds alternate and the best
+round of each counts, as timeit does. SB3's TD3 on single-agent HalfCheetah-v5 with
+(400, 400) and batch 100 is measured in the same run, for orientation.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import torch as th
+from stable_baselines3 import TD3
+from torch.nn import functional as F
+
+from sb3_ccfpg import CCFPG, FACMAC
+
+ALGOS = {
+    "CCFPG": lambda env, **kw: CCFPG(env, **kw),
+    "CCFPG-concat": lambda env, **kw: CCFPG(env, aggregator="concat", **kw),
+    "FACMAC": lambda env, **kw: FACMAC(env, **kw),
+}
+
+
+def learn_rate(model, steps: int) -> float:
+    """Env steps per second of ``learn`` with one update per step (call after a warm-up)."""
+    start = time.perf_counter()
+    model.learn(steps, reset_num_timesteps=False)
+    return steps / (time.perf_counter() - start)
+
+
+def warm_up(model) -> None:
+    model.learn(model.learning_starts + 20)  # fill past learning_starts, warm the update path
+
+
+def bare_update_rate(model, updates: int) -> float:
+    """Updates per second of the same maths on a random batch: critic TD step, actor and
+    communication step (with the same gradient clipping), soft update of every target."""
+    p = model.policy
+    n, d, a, s_dim, b = p.n_agents, p.obs_dim, p.action_width, p.state_dim, model.batch_size
+    o, o2 = th.randn(b, n, d), th.randn(b, n, d)
+    s, s2 = th.randn(b, s_dim), th.randn(b, s_dim)
+    act, r, done = th.rand(b, n, a) * 2 - 1, th.randn(b, 1), th.zeros(b, 1)
+    m_agg_stored = th.randn(b, n, p.aggregated_dim)
+    ids = th.eye(n).expand(b, n, n)
+    t = p.target
+    comm = p.communicates
+    online = [q for name in t for q in getattr(p, name).parameters()]
+    targets = list(t.parameters())
+    critic_params = [*p.critic.parameters(), *p.mixer.parameters()]
+    actor_params = list(p.actor.parameters())
+    comm_params = [*p.encoder.parameters(), *p.aggregator.parameters()] if comm else []
+
+    def aggregated(obs, encoder, aggregator):
+        if not comm:
+            return obs.new_zeros(b, n, 0)
+        return aggregator(encoder(th.cat([obs, ids], -1)))[0]
+
+    def one_update():
+        with th.no_grad():
+            m2 = aggregated(o2, t["encoder"] if comm else None, t["aggregator"] if comm else None)
+            a2 = t["actor"](th.cat([o2, m2, ids], -1))
+            q2 = t["critic"](th.cat([o2, a2, m2, ids], -1))
+            y = r + (1 - done) * 0.99 * t["mixer"](q2, s2)
+        q_tot = p.mixer(p.critic(th.cat([o, act, m_agg_stored, ids], -1)), s)
+        critic_loss = F.mse_loss(q_tot, y)
+        p.critic_optimizer.zero_grad()
+        critic_loss.backward()
+        th.nn.utils.clip_grad_norm_(critic_params, 0.5, foreach=True)
+        p.critic_optimizer.step()
+        m = aggregated(o, p.encoder, p.aggregator)
+        a_pi = p.actor(th.cat([o, m, ids], -1))
+        q_pi = p.critic(th.cat([o, a_pi, m.detach(), ids], -1))
+        actor_loss = -p.mixer(q_pi, s).mean() + 1e-3 * (a_pi**2).mean()
+        p.actor_optimizer.zero_grad()
+        if comm:
+            p.comm_optimizer.zero_grad()
+        actor_loss.backward()
+        th.nn.utils.clip_grad_norm_(actor_params, 0.5, foreach=True)
+        p.actor_optimizer.step()
+        if comm:
+            th.nn.utils.clip_grad_norm_(comm_params, 0.5, foreach=True)
+            p.comm_optimizer.step()
+        with th.no_grad():
+            th._foreach_lerp_(targets, online, 0.001)
+
+    start = time.perf_counter()
+    for _ in range(updates):
+        one_update()
+    return updates / (time.perf_counter() - start)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--steps", type=int, default=100, help="timed env steps (= updates) per measurement")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (CCFPG's default: 1)")
+    parser.add_argument("--rounds", type=int, default=3, help="alternating full/bare rounds; the best counts")
+    parser.add_argument("--envs", nargs="*", default=["MultiAgentHalfCheetah-6x1", "MultiAgentHalfCheetah-2x3"])
+    args = parser.parse_args()
+
+    kwargs = dict(seed=0, learning_starts=100, warmup_steps=100, n_threads=args.threads, buffer_size=20_000)
+    rows = []
+    for env_id in args.envs:
+        for name, make in ALGOS.items():
+            model = make(env_id, **kwargs)
+            warm_up(model)
+            full, bare = [], []
+            for _ in range(args.rounds):  # alternate, so both see the same machine load
+                full.append(learn_rate(model, args.steps))
+                bare.append(bare_update_rate(model, args.steps))
+            rows.append((env_id, name, max(full), max(bare)))
+    td3 = TD3(
+        "MlpPolicy", "HalfCheetah-v5", policy_kwargs={"net_arch": [400, 400]}, batch_size=100, learning_starts=100
+    )
+    warm_up(td3)
+    td3_rate = max(learn_rate(td3, args.steps) for _ in range(args.rounds))
+
+    command = (
+        f"python benchmarks/train_throughput.py --steps {args.steps} --threads {args.threads} --rounds {args.rounds}"
+    )
+    print(f"`{command}`")
+    print()
+    print("| task | algorithm | training steps/s | bare update/s | full / bare cost | vs TD3 |")
+    print("|---|---|---:|---:|---:|---:|")
+    for env_id, name, full, bare in rows:
+        print(f"| {env_id} | {name} | {full:.1f} | {bare:.1f} | {bare / full:.2f}x | {full / td3_rate:.2f}x |")
+    print(f"| HalfCheetah-v5 | SB3 TD3 (400, 400) | {td3_rate:.1f} | — | — | 1.00x |")
+
+
+if __name__ == "__main__":
+    main()
