@@ -84,6 +84,11 @@ class JointView(gymnasium.Env):
         self._active, self._all_active = np.zeros(self.n_agents, dtype=bool), False
         self._finished = True
 
+    @property
+    def max_episode_steps(self) -> int | None:
+        """The env's episode length limit (its ``max_cycles``), where it has one."""
+        return getattr(self.par_env, "max_cycles", None)
+
     # ------------------------------------------------------------------ Gymnasium API
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):

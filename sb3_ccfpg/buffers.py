@@ -11,7 +11,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.buffers import DictReplayBuffer
+from stable_baselines3.common.buffers import BaseBuffer, DictReplayBuffer
 from stable_baselines3.common.type_aliases import TensorDict
 from stable_baselines3.common.vec_env import VecNormalize
 
@@ -89,4 +89,131 @@ class CommReplayBuffer(DictReplayBuffer):
             dones=self.to_torch(dones).reshape(-1, 1),
             rewards=self.to_torch(rewards),
             aggregated_messages=self.to_torch(self.aggregated_messages[batch_inds, env_indices]),
+        )
+
+
+class EpisodeBatch(NamedTuple):
+    """A batch of whole episodes, padded to the longest one the buffer holds.
+
+    ``observations`` have ``T + 1`` steps (the last is the final observation); the rest ``T``.
+    ``mask`` is 1 on an episode's real steps and 0 on its padding.
+    """
+
+    observations: TensorDict
+    actions: th.Tensor
+    rewards: th.Tensor
+    terminated: th.Tensor
+    mask: th.Tensor
+    aggregated_messages: th.Tensor
+
+
+class EpisodeReplayBuffer(DictReplayBuffer):
+    """Whole episodes for recurrent training: ``buffer_size`` and batches count episodes.
+
+    SB3's collection loop still calls ``add`` once per step; each env's episode grows in its own
+    open slot and enters the buffer when it ends. Storage is ``(episodes, T_max, ...)`` with a
+    padding mask. It subclasses ``DictReplayBuffer`` so that SB3's save/load of replay buffers
+    accepts it, but stores episodes, not transitions.
+
+    :param max_episode_steps: T_max, the longest episode the buffer accepts
+    :param aggregated_dim: N * M, one step's aggregated messages (0 without communication)
+    """
+
+    def __init__(
+        self,
+        buffer_size: int,
+        observation_space: spaces.Dict,
+        action_space: spaces.Space,
+        device: th.device | str = "auto",
+        n_envs: int = 1,
+        optimize_memory_usage: bool = False,
+        handle_timeout_termination: bool = True,
+        max_episode_steps: int = 25,
+        aggregated_dim: int = 0,
+    ):
+        # BaseBuffer, not DictReplayBuffer.__init__: its per-transition arrays are not needed.
+        BaseBuffer.__init__(self, buffer_size, observation_space, action_space, device, n_envs)
+        if optimize_memory_usage:
+            raise ValueError("EpisodeReplayBuffer does not support optimize_memory_usage")
+        self.optimize_memory_usage = False
+        self.handle_timeout_termination = handle_timeout_termination
+        self.max_episode_steps, self.aggregated_dim = max_episode_steps, aggregated_dim
+        self.episodes = self._episode_arrays(buffer_size)
+        self.lengths = np.zeros(buffer_size, dtype=np.int64)
+        self._open = self._episode_arrays(n_envs)  # the episode each env is collecting
+        self._t = np.zeros(n_envs, dtype=np.int64)
+        self._staged: np.ndarray | None = None
+
+    def _episode_arrays(self, n: int) -> dict[str, Any]:
+        t = self.max_episode_steps
+        return {
+            "observations": {k: np.zeros((n, t + 1, *s), dtype=np.float32) for k, s in self.obs_shape.items()},
+            "actions": np.zeros((n, t, self.action_dim), dtype=np.float32),
+            "rewards": np.zeros((n, t), dtype=np.float32),
+            "terminated": np.zeros((n, t), dtype=np.float32),
+            "mask": np.zeros((n, t), dtype=np.float32),
+            "aggregated_messages": np.zeros((n, t, self.aggregated_dim), dtype=np.float32),
+        }
+
+    def stage_messages(self, aggregated: np.ndarray) -> None:
+        """Hold the ``(n_envs, ...)`` aggregated messages of the next ``add``."""
+        self._staged = np.asarray(aggregated, dtype=np.float32).reshape(self.n_envs, self.aggregated_dim)
+
+    def add(self, obs, next_obs, action, reward, done, infos: list[dict[str, Any]]) -> None:  # type: ignore[override]
+        envs, t = np.arange(self.n_envs), self._t
+        if (t >= self.max_episode_steps).any():
+            raise ValueError(f"an episode ran past max_episode_steps={self.max_episode_steps}; raise it for this env")
+        episode = self._open
+        for key, value in obs.items():
+            episode["observations"][key][envs, t] = value
+        episode["actions"][envs, t] = np.asarray(action).reshape(self.n_envs, self.action_dim)
+        episode["rewards"][envs, t] = reward
+        timeouts = np.array([info.get("TimeLimit.truncated", False) for info in infos], dtype=bool)
+        ended = np.asarray(done, dtype=bool)
+        terminated = ended & ~timeouts if self.handle_timeout_termination else ended
+        episode["terminated"][envs, t] = terminated
+        episode["mask"][envs, t] = 1.0
+        if self._staged is not None:
+            episode["aggregated_messages"][envs, t] = self._staged
+            self._staged = None
+        for e in np.flatnonzero(ended):
+            for key, value in next_obs.items():
+                episode["observations"][key][e, t[e] + 1] = value[e]
+            self._commit(e, t[e] + 1)
+        self._t = np.where(ended, 0, t + 1)
+
+    def _commit(self, env: int, length: int) -> None:
+        """Move env ``env``'s finished episode into the buffer, padding zeroed."""
+
+        def move(source: np.ndarray, target: np.ndarray, steps: int) -> None:
+            target[self.pos, :steps] = source[env, :steps]
+            target[self.pos, steps:] = 0.0
+            source[env] = 0.0
+
+        for key in self._open["observations"]:
+            move(self._open["observations"][key], self.episodes["observations"][key], length + 1)
+        for key in ("actions", "rewards", "terminated", "mask", "aggregated_messages"):
+            move(self._open[key], self.episodes[key], length)
+        self.lengths[self.pos] = length
+        self.pos += 1
+        if self.pos == self.buffer_size:
+            self.full, self.pos = True, 0
+
+    def sample(self, batch_size: int, env: VecNormalize | None = None) -> EpisodeBatch:  # type: ignore[override]
+        """``batch_size`` episodes drawn uniformly (with replacement) from those stored."""
+        if env is not None:
+            raise ValueError("EpisodeReplayBuffer does not normalise observations (VecNormalize)")
+        if self.size() == 0:
+            raise ValueError("no finished episode in the buffer yet")
+        index = np.random.randint(0, self.size(), size=batch_size)
+        steps = int(self.lengths[index].max())
+        cut = lambda x, n: self.to_torch(x[index, :n])  # noqa: E731  (trim padding common to the batch)
+        episodes = self.episodes
+        return EpisodeBatch(
+            observations={k: cut(v, steps + 1) for k, v in episodes["observations"].items()},
+            actions=cut(episodes["actions"], steps),
+            rewards=cut(episodes["rewards"], steps),
+            terminated=cut(episodes["terminated"], steps),
+            mask=cut(episodes["mask"], steps),
+            aggregated_messages=cut(episodes["aggregated_messages"], steps),
         )

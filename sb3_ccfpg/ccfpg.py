@@ -26,8 +26,8 @@ from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
 
 from sb3_ccfpg import presets
-from sb3_ccfpg.buffers import CommReplayBuffer
-from sb3_ccfpg.policies import CCFPGPolicy, check_choice, joint_view_dims
+from sb3_ccfpg.buffers import CommReplayBuffer, EpisodeBatch, EpisodeReplayBuffer
+from sb3_ccfpg.policies import CCFPGPolicy, Communication, RecurrentCCFPGPolicy, check_choice, joint_view_dims
 
 SelfCCFPG = TypeVar("SelfCCFPG", bound="CCFPG")
 _DEFAULT_NOISE = "default"
@@ -42,7 +42,9 @@ class CCFPG(OffPolicyAlgorithm):
     :param env: a registered id (``"PredatorPrey-6"``, ``"MultiAgentHalfCheetah-6x1"``, or any
         Gymnasium id of a joint view), a joint-view ``gymnasium.Env``, a ``VecEnv`` of them, or a
         PettingZoo ``ParallelEnv`` with Box spaces (wrapped in ``ccfpg_envs.JointView``)
-    :param policy: ``"CCFPGPolicy"`` or a subclass
+    :param policy: ``"CCFPGPolicy"`` (MLP actors), ``"RecurrentPolicy"`` (GRU actors trained on
+        whole episodes from an episode replay buffer; the predator-prey presets' choice) or a
+        subclass
     :param aggregator: ``"attention"`` (CCFPG) or ``"concat"`` (CCFPG w/o attention)
     :param mixer: ``"qmix"`` or ``"vdn"``
     :param message_dim: D, the width of a message
@@ -71,14 +73,18 @@ class CCFPG(OffPolicyAlgorithm):
         ``mixer_embed_dim``, ``hypernet_layers``, ``optimizer_kwargs`` ...), over the preset's
     """
 
-    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"CCFPGPolicy": CCFPGPolicy, "MlpPolicy": CCFPGPolicy}
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        "CCFPGPolicy": CCFPGPolicy,
+        "MlpPolicy": CCFPGPolicy,
+        "RecurrentPolicy": RecurrentCCFPGPolicy,
+    }
     policy: CCFPGPolicy
     replay_buffer: ReplayBuffer
 
     def __init__(
         self,
         env: GymEnv | str | Any,
-        policy: str | type[CCFPGPolicy] = "CCFPGPolicy",
+        policy: str | type[CCFPGPolicy] | None = None,
         aggregator: str = "attention",
         mixer: str = "qmix",
         message_dim: int | None = None,
@@ -117,18 +123,20 @@ class CCFPG(OffPolicyAlgorithm):
             message_dim=message_dim, attention_dim=attention_dim, actor_lr=actor_lr, critic_lr=critic_lr,
             comm_lr=comm_lr, buffer_size=buffer_size, learning_starts=learning_starts, warmup_steps=warmup_steps,
             batch_size=batch_size, tau=tau, gamma=gamma, train_freq=train_freq, gradient_steps=gradient_steps,
-            action_noise_std=action_noise_std, message_noise_std=message_noise_std,
+            action_noise_std=action_noise_std, message_noise_std=message_noise_std, policy=policy,
         ))  # fmt: skip
         if isinstance(hp["message_dim"], bool) or not isinstance(hp["message_dim"], int) or hp["message_dim"] < 1:
             raise ValueError(f"message_dim (D) must be an integer >= 1, got {hp['message_dim']!r}")
         self.algorithm = type(self).__name__  # saved with the model: load() checks it
-        self.hyperparameters = hp
+        self.hyperparameters = json.loads(json.dumps(hp, default=repr))  # as resolved, JSON-shaped as saved
         self.aggregator, self.mixer = aggregator, mixer
         self.warmup_steps, self.action_l2, self.max_grad_norm = hp["warmup_steps"], action_l2, max_grad_norm
         self.actor_lr_schedule = FloatSchedule(hp["actor_lr"]) if not callable(hp["actor_lr"]) else hp["actor_lr"]
         self.comm_lr_schedule = FloatSchedule(hp["comm_lr"]) if not callable(hp["comm_lr"]) else hp["comm_lr"]
         if action_noise == _DEFAULT_NOISE:
             action_noise = self._default_noise(env, hp["action_noise_std"])
+        policy = self.policy_aliases.get(hp["policy"], hp["policy"])
+        self.recurrent = isinstance(policy, type) and issubclass(policy, RecurrentCCFPGPolicy)
         policy_kwargs = self._policy_kwargs(env, hp, policy_kwargs or {})
         super().__init__(
             policy,
@@ -142,7 +150,7 @@ class CCFPG(OffPolicyAlgorithm):
             train_freq=hp["train_freq"],
             gradient_steps=hp["gradient_steps"],
             action_noise=action_noise,
-            replay_buffer_class=CommReplayBuffer if aggregator != "none" else None,
+            replay_buffer_class=self._buffer_class(aggregator),
             replay_buffer_kwargs=self._buffer_kwargs(env, hp, aggregator),
             policy_kwargs=policy_kwargs,
             stats_window_size=stats_window_size,
@@ -155,6 +163,8 @@ class CCFPG(OffPolicyAlgorithm):
             support_multi_env=True,
         )
         self._last_aggregated: np.ndarray | None = None
+        self._recurrent_state: tuple[np.ndarray, np.ndarray] | None = None
+        self._episode_start: np.ndarray | None = None
         if _init_setup_model:
             self._setup_model()
 
@@ -185,17 +195,28 @@ class CCFPG(OffPolicyAlgorithm):
             comm_lr=self.comm_lr_schedule(1.0),
             action_dims=_action_dims(env),
         )
+        if self.recurrent:
+            kwargs["rnn_hidden_dim"] = hp["rnn_hidden_dim"]
         if "net_arch" in user:
             user = {**user, "net_arch": {**hp["net_arch"], **user["net_arch"]}}
         return {**kwargs, **user}
 
-    @staticmethod
-    def _buffer_kwargs(env: Any, hp: dict[str, Any], aggregator: str) -> dict[str, Any] | None:
-        if env is None or aggregator == "none":
+    def _buffer_class(self, aggregator: str) -> type[ReplayBuffer] | None:
+        if self.recurrent:
+            return EpisodeReplayBuffer
+        return CommReplayBuffer if aggregator != "none" else None
+
+    def _buffer_kwargs(self, env: Any, hp: dict[str, Any], aggregator: str) -> dict[str, Any] | None:
+        if env is None:
             return None
         n_agents = env.action_space.shape[0]
-        per_agent = hp["message_dim"] if aggregator == "attention" else (n_agents - 1) * hp["message_dim"]
-        return {"aggregated_dim": n_agents * per_agent}
+        per_agent = {"attention": hp["message_dim"], "concat": (n_agents - 1) * hp["message_dim"], "none": 0}
+        kwargs = {"aggregated_dim": n_agents * per_agent[aggregator]}
+        if self.recurrent:
+            kwargs["max_episode_steps"] = _max_episode_steps(env)
+        elif aggregator == "none":
+            return None
+        return kwargs
 
     # ------------------------------------------------------------------ collection (Algorithm 1, lines 5-9)
 
@@ -204,19 +225,47 @@ class CCFPG(OffPolicyAlgorithm):
     ) -> tuple[np.ndarray, np.ndarray]:
         # SB3's version asks predict() for the action; CCFPG also needs the aggregated messages of
         # the very same forward pass (same message noise), to store them with the transition.
-        actions, m_agg = self.policy.explore(self._last_obs)  # lines 5-7, before action noise
+        if self.recurrent:
+            actions, m_agg = self._explore_recurrent(n_envs)
+        else:
+            actions, m_agg = self.policy.explore(self._last_obs)  # lines 5-7, before action noise
         if self.num_timesteps < self.warmup_steps:
             actions = np.array([self.action_space.sample() for _ in range(n_envs)])
         elif action_noise is not None:
             actions = np.clip(actions + action_noise(), -1.0, 1.0)
         actions = actions * self.policy.actor.action_mask.cpu().numpy()  # padding carries nothing
         self._last_aggregated = m_agg.reshape(n_envs, -1)
+        if self.recurrent:  # the trajectory continues with the action actually taken
+            self._recurrent_state = (self._recurrent_state[0], actions.astype(np.float32))
         return actions, actions  # the joint view's actions live in [-1, 1]: no rescaling
 
+    def _explore_recurrent(self, n_envs: int) -> tuple[np.ndarray, np.ndarray]:
+        """Step every env's GRU, restarting those whose episode just began (one state per env
+        and agent)."""
+        if self._recurrent_state is None or self._episode_start is None:
+            self._recurrent_state, self._episode_start = self.policy.initial_state(n_envs), np.ones(n_envs, bool)
+        hidden, last = (x.copy() for x in self._recurrent_state)
+        hidden[self._episode_start], last[self._episode_start] = 0.0, 0.0
+        policy = self.policy
+        policy.set_training_mode(False)
+        obs, _ = policy.obs_to_tensor(self._last_obs)
+        with th.no_grad():
+            state = policy._state_tensors((hidden, last), n_envs)
+            actions, communication, h_next = policy.step(obs, *state, policy.message_noise_std)
+        self._recurrent_state = (h_next.cpu().numpy(), last)
+        return actions.cpu().numpy(), communication.aggregated.cpu().numpy()
+
     def _store_transition(self, replay_buffer, buffer_action, new_obs, reward, dones, infos) -> None:  # type: ignore[override]
-        if isinstance(replay_buffer, CommReplayBuffer):
+        if isinstance(replay_buffer, (CommReplayBuffer, EpisodeReplayBuffer)):
             replay_buffer.stage_messages(self._last_aggregated)  # line 9: (o, m^agg, a, r, o')
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
+        self._episode_start = np.asarray(dones, dtype=bool).copy()
+
+    def _setup_learn(self, *args: Any, **kwargs: Any) -> Any:
+        result = super()._setup_learn(*args, **kwargs)
+        if self._last_obs is not None and kwargs.get("reset_num_timesteps", args[2] if len(args) > 2 else True):
+            self._recurrent_state, self._episode_start = None, None  # the envs were reset: fresh trajectories
+        return result
 
     # ------------------------------------------------------------------ updates (Algorithm 1, lines 12-27)
 
@@ -237,7 +286,8 @@ class CCFPG(OffPolicyAlgorithm):
         for _ in range(gradient_steps):
             self._n_updates += 1
             batch = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
-            for key, value in self._update(batch).items():
+            update = self._update_episodes if isinstance(batch, EpisodeBatch) else self._update
+            for key, value in update(batch).items():
                 stats.setdefault(key, []).append(value)
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         for key, values in stats.items():
@@ -278,6 +328,65 @@ class CCFPG(OffPolicyAlgorithm):
             th._foreach_lerp_(self._targets, self._online, self.tau)
         return self._diagnostics(critic_loss, actor_loss, q, q_tot, comm)
 
+    def _update_episodes(self, batch: EpisodeBatch) -> dict[str, th.Tensor]:
+        """The same update on whole episodes: GRUs unrolled over time, every loss masked."""
+        p = self.policy
+        critic_loss, stats = self._episode_critic_loss(batch)
+        self._step(critic_loss, "critic_loss", p.critic_optimizer)
+        actor_loss, comm = self._episode_actor_loss(batch)
+        optimizers = [p.actor_optimizer] + ([p.comm_optimizer] if p.comm_optimizer is not None else [])
+        self._step(actor_loss, "actor_loss", *optimizers)
+        with th.no_grad():
+            th._foreach_lerp_(self._targets, self._online, self.tau)
+        real = batch.mask.bool()
+        alpha = None if comm.alpha is None else comm.alpha[real]
+        comm_real = Communication(comm.messages[real], comm.aggregated[real], alpha)
+        return self._diagnostics(critic_loss, actor_loss, stats["q"][real], stats["q_tot"][real], comm_real)
+
+    def _episode_tensors(self, batch: EpisodeBatch) -> dict[str, th.Tensor]:
+        p = self.policy
+        n_eps, steps = batch.rewards.shape
+        n, width = p.n_agents, p.action_width
+        a = batch.actions.view(n_eps, steps, n, width)
+        return {
+            "o": batch.observations["obs"].view(n_eps, steps + 1, n, p.obs_dim),
+            "s": batch.observations["state"].view(n_eps, steps + 1, p.state_dim),
+            "a": a,
+            "prev": th.cat([a.new_zeros(n_eps, 1, n, width), a], dim=1),  # a_{t-1}: what tau_i holds at t
+            "m_agg": batch.aggregated_messages.view(n_eps, steps, n, -1),
+        }
+
+    def _mix_steps(self, q: th.Tensor, state: th.Tensor, target: bool = False) -> th.Tensor:
+        """Q_tot for every (episode, step): ``q`` ``(E, T, N)``, ``state`` ``(E, T, S)`` -> ``(E, T)``."""
+        p = self.policy
+        return p.mix(q.reshape(-1, p.n_agents), state.reshape(-1, p.state_dim), target).view(q.shape[:2])
+
+    def _episode_critic_loss(self, batch: EpisodeBatch) -> tuple[th.Tensor, dict[str, th.Tensor]]:
+        """Eq. 1 over the real steps of whole episodes (padding masked out)."""
+        p, x = self.policy, self._episode_tensors(batch)
+        o, s = x["o"], x["s"]
+        with th.no_grad():  # y for every step, from the target networks' view of tau_{t+1}
+            h_target, _ = p.unroll(o, x["prev"], target=True)
+            comm_next = p.communicate_from(h_target[:, 1:], target=True)
+            a_next = p.act(h_target[:, 1:], comm_next.aggregated, target=True)
+            q_next = p.q_values(o[:, 1:], a_next, comm_next.aggregated, target=True)
+            y = batch.rewards + (1.0 - batch.terminated) * self.gamma * self._mix_steps(q_next, s[:, 1:], True)
+        q = p.q_values(o[:, :-1], x["a"], x["m_agg"])
+        q_tot = self._mix_steps(q, s[:, :-1])
+        loss = (((q_tot - y) ** 2) * batch.mask).sum() / batch.mask.sum()  # Eq. 1
+        return loss, {"q": q, "q_tot": q_tot}
+
+    def _episode_actor_loss(self, batch: EpisodeBatch) -> tuple[th.Tensor, Communication]:
+        """Eq. 3 and 5 over the real steps: actors and encoders see tau_i through the GRU."""
+        p, x = self.policy, self._episode_tensors(batch)
+        o, s = x["o"], x["s"]
+        h, _ = p.unroll(o[:, :-1], x["prev"][:, :-1])
+        comm = p.communicate_from(h)
+        a_pi = p.act(h, comm.aggregated)
+        q_pi = p.q_values(o[:, :-1], a_pi, comm.aggregated.detach())
+        per_step = -self._mix_steps(q_pi, s[:, :-1]) + self.action_l2 * (a_pi**2).mean(dim=(2, 3))
+        return (per_step * batch.mask).sum() / batch.mask.sum(), comm
+
     def _step(self, loss: th.Tensor, name: str, *optimizers: th.optim.Optimizer) -> None:
         if not th.isfinite(loss):
             raise FloatingPointError(
@@ -304,7 +413,7 @@ class CCFPG(OffPolicyAlgorithm):
             stats["message_norm"] = comm.messages.detach().norm(dim=-1).mean()
         if comm.alpha is not None:
             alpha = comm.alpha.detach()
-            entropy = -(alpha * th.log(alpha.clamp_min(1e-12))).sum(dim=2)  # over senders
+            entropy = -(alpha * th.log(alpha.clamp_min(1e-12))).sum(dim=-2)  # over senders
             stats["attention_entropy"] = entropy.mean()
         return stats
 
@@ -370,6 +479,24 @@ def _as_joint_env(env: Any) -> tuple[Any, str | None]:
 
 def _is_parallel_env(env: Any) -> bool:
     return not isinstance(env, (gymnasium.Env, VecEnv)) and hasattr(env, "possible_agents")
+
+
+def _max_episode_steps(env: Any) -> int:
+    """The longest episode of a joint view (its env's ``max_cycles``), for the episode buffer."""
+    try:
+        steps = (
+            env.get_attr("max_episode_steps")
+            if isinstance(env, VecEnv)
+            else [env.get_wrapper_attr("max_episode_steps")]
+        )
+    except AttributeError:
+        steps = [None]
+    if None in steps:
+        raise ValueError(
+            "the recurrent policy stores whole episodes and needs the env's longest episode: give the joint "
+            "view's env a max_cycles attribute, or use policy='CCFPGPolicy'"
+        )
+    return int(max(steps))
 
 
 def _action_dims(env: Any) -> list[int] | None:

@@ -22,6 +22,7 @@ from sb3_ccfpg.aggregator import AttentionAggregator, ConcatAggregator
 from sb3_ccfpg.critic import FactorizedCritic
 from sb3_ccfpg.encoder import MessageEncoder
 from sb3_ccfpg.mixers import QMixer, VDNMixer
+from sb3_ccfpg.trajectory import TrajectoryEncoder
 
 AGGREGATORS = ("attention", "concat", "none")
 MIXERS = ("qmix", "vdn")
@@ -140,31 +141,33 @@ class CCFPGPolicy(BasePolicy):
         return self.aggregator_name != "none"
 
     def _build(self, lr_schedule: Schedule) -> None:
-        n, d, a = self.n_agents, self.obs_dim, self.action_width
+        n, a = self.n_agents, self.action_width
         ids = n if self.agent_id else 0
         shared, arch = self.share_parameters, self.net_arch
         self.register_buffer("one_hot_ids", th.eye(n), persistent=False)
         mask = th.zeros(n, a)
         for i, width in enumerate(self.action_dims):
             mask[i, :width] = 1.0
+        representation = self._build_representation()  # what encoders and actors see of agent i
+        features = self.features_dim
         self.encoder: MessageEncoder | None = None
         self.aggregator: nn.Module | None = None
         m_agg = 0
         if self.communicates:
-            self.encoder = MessageEncoder(n, d + ids, arch["encoder"], self.message_dim, shared)
+            self.encoder = MessageEncoder(n, features + ids, arch["encoder"], self.message_dim, shared)
             if self.aggregator_name == "attention":
                 self.aggregator = AttentionAggregator(n, self.message_dim, self.attention_dim)
             else:
                 self.aggregator = ConcatAggregator(n, self.message_dim)
             m_agg = self.aggregator.output_dim
         self.aggregated_dim = m_agg
-        self.actor = Actor(n, d + m_agg + ids, arch["actor"], mask, shared)
-        self.critic = FactorizedCritic(n, d + a + m_agg + ids, arch["critic"], shared)
+        self.actor = Actor(n, features + m_agg + ids, arch["actor"], mask, shared)
+        self.critic = FactorizedCritic(n, self.obs_dim + a + m_agg + ids, arch["critic"], shared)
         if self.mixer_name == "qmix":
             self.mixer: nn.Module = QMixer(n, self.state_dim, self.mixer_embed_dim, self.hypernet_layers)
         else:
             self.mixer = VDNMixer()
-        online = {"actor": self.actor, "critic": self.critic, "mixer": self.mixer}
+        online = {**representation, "actor": self.actor, "critic": self.critic, "mixer": self.mixer}
         if self.communicates:
             online.update(encoder=self.encoder, aggregator=self.aggregator)
         self.target = nn.ModuleDict({name: copy.deepcopy(module) for name, module in online.items()})
@@ -173,13 +176,20 @@ class CCFPGPolicy(BasePolicy):
         self._mode_dependent = any(isinstance(m, mode_layers) for m in self.modules())
 
         opt = self.optimizer_class
-        self.actor_optimizer = opt(self.actor.parameters(), lr=self.actor_lr, **self.optimizer_kwargs)
+        actor_params = [q for module in (*representation.values(), self.actor) for q in module.parameters()]
+        self.actor_optimizer = opt(actor_params, lr=self.actor_lr, **self.optimizer_kwargs)
         critic_params = [*self.critic.parameters(), *self.mixer.parameters()]
         self.critic_optimizer = opt(critic_params, lr=lr_schedule(1), **self.optimizer_kwargs)
         self.comm_optimizer = None
         if self.communicates:
             comm_params = [*self.encoder.parameters(), *self.aggregator.parameters()]
             self.comm_optimizer = opt(comm_params, lr=self.comm_lr, **self.optimizer_kwargs)
+
+    def _build_representation(self) -> dict[str, nn.Module]:
+        """Modules between an agent's observation and its encoder and actor, trained with the
+        actor (none here: encoders and actors see the observation itself)."""
+        self.features_dim = self.obs_dim
+        return {}
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
@@ -209,7 +219,7 @@ class CCFPGPolicy(BasePolicy):
 
     def _with_id(self, *parts: th.Tensor) -> th.Tensor:
         if self.agent_id:
-            parts = (*parts, self.one_hot_ids.expand(parts[0].shape[0], -1, -1))
+            parts = (*parts, self.one_hot_ids.expand(*parts[0].shape[:-1], -1))
         return th.cat(parts, dim=-1)
 
     def communicate(
@@ -224,20 +234,27 @@ class CCFPGPolicy(BasePolicy):
         if not isinstance(obs["obs"], th.Tensor):
             obs, _ = self.obs_to_tensor(obs)
         o, _ = self.split(obs)
+        return self.communicate_from(o, noise_std, target)
+
+    def communicate_from(self, features: th.Tensor, noise_std: float = 0.0, target: bool = False) -> Communication:
+        """Messages from what the encoders see of each agent, ``(..., N, features)``."""
         if not self.communicates:
-            empty = o.new_zeros(o.shape[0], self.n_agents, 0)
+            empty = features.new_zeros(*features.shape[:-1], 0)
             return Communication(empty, empty, None)
         encoder = self.target["encoder"] if target else self.encoder
         aggregator = self.target["aggregator"] if target else self.aggregator
-        m = encoder(self._with_id(o))  # Figure 1a
+        lead = features.shape[:-2]  # (B,), or (B, T) for whole episodes
+        m = encoder(self._with_id(features.reshape(-1, *features.shape[-2:]) if len(lead) > 1 else features))
         if noise_std > 0:
-            m = m + noise_std * th.randn_like(m)
-        m_agg, alpha = aggregator(m)  # Algorithm 1, line 6
+            m = m + noise_std * th.randn_like(m)  # Algorithm 1, line 5
+        m_agg, alpha = aggregator(m)  # line 6
+        if len(lead) > 1:
+            return Communication(*(None if x is None else x.reshape(*lead, *x.shape[1:]) for x in (m, m_agg, alpha)))
         return Communication(m, m_agg, alpha)
 
-    def act(self, o: th.Tensor, m_agg: th.Tensor, target: bool = False) -> th.Tensor:
-        """``a_i = pi_i(o_i, m_i^agg)`` ``(B, N, a_max)``, zero on padded entries (Figure 1b)."""
-        return (self.target["actor"] if target else self.actor)(self._with_id(o, m_agg))
+    def act(self, features: th.Tensor, m_agg: th.Tensor, target: bool = False) -> th.Tensor:
+        """``a_i = pi_i(o_i, m_i^agg)`` ``(..., N, a_max)``, zero on padded entries (Figure 1b)."""
+        return (self.target["actor"] if target else self.actor)(self._with_id(features, m_agg))
 
     def q_values(self, o: th.Tensor, a: th.Tensor, m_agg: th.Tensor, target: bool = False) -> th.Tensor:
         """``Q_i(o_i, a_i, m_i^agg)`` ``(B, N)`` (Figure 1c)."""
@@ -283,3 +300,94 @@ class CCFPGPolicy(BasePolicy):
 def check_choice(name: str, value: Any, allowed: tuple[str, ...]) -> None:
     if value not in allowed:
         raise ValueError(f"{name} must be one of {list(allowed)}, got {value!r}")
+
+
+class RecurrentCCFPGPolicy(CCFPGPolicy):
+    """CCFPG over trajectories, the paper's predator-prey setup (Table 1: RNN(64) actor).
+
+    A GRU per agent (one set of parameters, agent id in the input) turns
+    ``tau_i = (o_0, a_0, ..., o_t)`` into ``h_i``, which feeds both the actor head and the message
+    encoder, so messages are computed from the trajectory (section 4). The critics stay
+    ``Q_i(o_i, a_i, m_i^agg)``, as FACMAC's.
+
+    Prediction follows SB3's recurrent API (as sb3-contrib's ``RecurrentPPO``):
+    ``action, state = predict(obs, state, episode_start, deterministic)``, where ``state`` is
+    ``(h, last action)`` per env and agent, and rows with ``episode_start`` restart from zeros.
+
+    :param rnn_hidden_dim: H, the GRU's width (the paper's 64)
+    :param kwargs: as :class:`CCFPGPolicy`; ``net_arch["actor"]`` is the head after the GRU
+        (``[]``: one linear layer, as FACMAC)
+    """
+
+    def __init__(self, *args: Any, rnn_hidden_dim: int = 64, **kwargs: Any):
+        self.rnn_hidden_dim = rnn_hidden_dim
+        if kwargs.get("share_parameters", True) is False:
+            raise ValueError(
+                "the recurrent policy shares one GRU across agents (with their ids); drop share_parameters"
+            )
+        super().__init__(*args, **kwargs)
+
+    def _build_representation(self) -> dict[str, nn.Module]:
+        ids = self.n_agents if self.agent_id else 0
+        self.trajectory = TrajectoryEncoder(self.obs_dim + self.action_width + ids, self.rnn_hidden_dim)
+        self.features_dim = self.rnn_hidden_dim
+        return {"trajectory": self.trajectory}
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        return {**super()._get_constructor_parameters(), "rnn_hidden_dim": self.rnn_hidden_dim}
+
+    def initial_state(self, n_envs: int) -> tuple[np.ndarray, np.ndarray]:
+        """Zero hidden states ``(n_envs, N, H)`` and last actions ``(n_envs, N, a_max)``."""
+        return (
+            np.zeros((n_envs, self.n_agents, self.rnn_hidden_dim), dtype=np.float32),
+            np.zeros((n_envs, self.n_agents, self.action_width), dtype=np.float32),
+        )
+
+    def unroll(
+        self, o: th.Tensor, prev_actions: th.Tensor, h0: th.Tensor | None = None, target: bool = False
+    ) -> tuple[th.Tensor, th.Tensor]:
+        """``h`` over whole sequences: ``o`` ``(B, T, N, d)``, ``a_{t-1}`` ``(B, T, N, a_max)``."""
+        trajectory = self.target["trajectory"] if target else self.trajectory
+        return trajectory(self._with_id(o, prev_actions), h0)
+
+    def step(
+        self, obs: PyTorchObs, hidden: th.Tensor, prev_action: th.Tensor, noise_std: float = 0.0
+    ) -> tuple[th.Tensor, Communication, th.Tensor]:
+        """One env step for a batch of envs: actions, communication and the next hidden state."""
+        o, _ = self.split(obs)
+        h, h_next = self.unroll(o[:, None], prev_action[:, None], hidden)
+        communication = self.communicate_from(h[:, 0], noise_std)
+        return self.act(h[:, 0], communication.aggregated), communication, h_next
+
+    def communicate(self, obs, noise_std: float = 0.0, target: bool = False, state=None) -> Communication:
+        """As :meth:`CCFPGPolicy.communicate`, from ``state`` (default: an episode's first step)."""
+        if not isinstance(obs["obs"], th.Tensor):
+            obs, _ = self.obs_to_tensor(obs)
+        hidden, last = self._state_tensors(state, obs["obs"].shape[0])
+        o, _ = self.split(obs)
+        h, _ = self.unroll(o[:, None], last[:, None], hidden, target=target)
+        return self.communicate_from(h[:, 0], noise_std, target)
+
+    def _state_tensors(self, state, n: int) -> tuple[th.Tensor, th.Tensor]:
+        hidden, last = self.initial_state(n) if state is None else state
+        return th.as_tensor(hidden, device=self.device), th.as_tensor(last, device=self.device)
+
+    def predict(self, observation, state=None, episode_start=None, deterministic: bool = False):  # type: ignore[override]
+        self.set_training_mode(False)
+        obs, vectorized = self.obs_to_tensor(observation)
+        n = obs["obs"].shape[0]
+        hidden, last = self.initial_state(n) if state is None else (np.array(state[0]), np.array(state[1]))
+        if episode_start is not None:
+            restart = np.asarray(episode_start, dtype=bool).reshape(n)
+            hidden[restart], last[restart] = 0.0, 0.0
+        with th.no_grad():
+            noise = 0.0 if deterministic else self.message_noise_std
+            actions, _, h_next = self.step(obs, *self._state_tensors((hidden, last), n), noise)
+        actions_np = actions.cpu().numpy()
+        out = actions_np.reshape((-1, *self.action_space.shape))
+        return (out if vectorized else out[0]), (h_next.cpu().numpy(), actions_np)
+
+    def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        hidden, last = self._state_tensors(None, observation["obs"].shape[0])
+        noise = 0.0 if deterministic else self.message_noise_std
+        return self.step(observation, hidden, last, noise)[0]

@@ -34,4 +34,7 @@ def resolve(env_id: str | None, explicit: dict[str, Any]) -> dict[str, Any]:
     unknown = set(explicit) - set(preset_for(None))
     if unknown:
         raise ValueError(f"not hyperparameters of a preset: {sorted(unknown)}")
-    return {**preset_for(env_id), **{k: v for k, v in explicit.items() if v is not None}}
+    resolved = {**preset_for(env_id), **{k: v for k, v in explicit.items() if v is not None}}
+    if isinstance(resolved.get("train_freq"), list):  # YAML has no tuples; SB3 wants (n, "unit")
+        resolved["train_freq"] = tuple(resolved["train_freq"])
+    return resolved

@@ -4,6 +4,7 @@
 # `default`. Keys are the algorithm's own argument names, so a tuned YAML has the same shape.
 
 default: &mujoco
+  policy: CCFPGPolicy         # MLP actors
   gamma: 0.99
   tau: 0.001
   actor_lr: 0.001
@@ -20,6 +21,7 @@ default: &mujoco
   action_noise_std: 0.1       # N(0, 0.1) on actions...
   message_noise_std: 0.1      # ...and on messages, while collecting
   net_arch: {actor: [400, 400], critic: [400, 400], encoder: [100]}
+  rnn_hidden_dim: 64          # used by RecurrentPolicy only
   mixer_embed_dim: 64
   hypernet_layers: 2
 
@@ -28,17 +30,22 @@ MultiAgentHalfCheetah-6x1: *mujoco
 
 predator_prey: &predator_prey
   <<: *mujoco
+  # FACMAC's predator-prey setup: a GRU(64) actor unrolled over whole 25-step episodes, one
+  # update per episode on 32 episodes from a buffer of 5,000 (batch and buffer count episodes).
+  policy: RecurrentPolicy
   gamma: 0.85
   actor_lr: 0.01
   critic_lr: 0.01
   comm_lr: 0.01
   batch_size: 32
-  buffer_size: 125000         # FACMAC's 5,000 episodes of 25 steps
+  buffer_size: 5000
+  train_freq: [1, episode]
+  gradient_steps: 1
   learning_starts: 800        # 32 episodes
   warmup_steps: 0
   message_dim: 2
-  # Until the recurrent actor lands, an MLP of the same width stands in for RNN(64).
-  net_arch: {actor: [64, 64], critic: [64, 64], encoder: [32]}
+  net_arch: {actor: [], critic: [64, 64], encoder: [32]}   # actor: Linear(64, 2) after the GRU
+  rnn_hidden_dim: 64
   hypernet_layers: 1
 
 PredatorPrey-3: *predator_prey

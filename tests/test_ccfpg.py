@@ -27,7 +27,8 @@ SMALL = {"net_arch": {"actor": [16], "critic": [16], "encoder": [8]}, "mixer_emb
 
 
 def small(cls=CCFPG, env="PredatorPrey-3", **kwargs):
-    """A fast model: tiny networks, updates from the first steps."""
+    """A fast model: tiny networks, updates from the first steps; the MLP policy unless told."""
+    kwargs.setdefault("policy", "CCFPGPolicy")
     kwargs.setdefault("policy_kwargs", SMALL)
     kwargs.setdefault("learning_starts", 50)
     kwargs.setdefault("warmup_steps", 0)
@@ -282,9 +283,16 @@ def test_env_inputs_a_user_may_pass():
 
 
 def test_presets_apply_to_known_ids_and_explicit_arguments_win():
-    pp = small(env="PredatorPrey-12", policy_kwargs=None)
+    pp = CCFPG("PredatorPrey-12")
     assert (pp.gamma, pp.batch_size, pp.policy.message_dim, pp.policy.actor_lr) == (0.85, 32, 6, 0.01)
-    assert pp.policy.net_arch == {"actor": [64, 64], "critic": [64, 64], "encoder": [32]}
+    assert pp.policy.net_arch == {"actor": [], "critic": [64, 64], "encoder": [32]}
+    assert type(pp.policy).__name__ == "RecurrentCCFPGPolicy" and pp.policy.rnn_hidden_dim == 64
+    assert (pp.buffer_size, pp.train_freq.frequency, pp.train_freq.unit.value, pp.gradient_steps) == (
+        5000,
+        1,
+        "episode",
+        1,
+    )
     hc = CCFPG("MultiAgentHalfCheetah-6x1", learning_starts=None, buffer_size=1000)
     assert (hc.gamma, hc.tau, hc.batch_size, hc.policy.message_dim) == (0.99, 0.001, 100, 3)
     assert hc.policy.net_arch["actor"] == [400, 400] and hc.warmup_steps == 10_000 and hc.buffer_size == 1000
