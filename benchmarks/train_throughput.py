@@ -1,7 +1,9 @@
-"""Training throughput of CCFPG, CCFPG w/o attention and FACMAC at the paper's MuJoCo sizes.
+"""Training throughput of CCFPG, CCFPG w/o attention and FACMAC at the paper's sizes.
 
     python benchmarks/train_throughput.py [--steps 100] [--rounds 3] [--threads 1]
+    python benchmarks/train_throughput.py --predator-prey [--episodes 40] [--threads 1]
 
+MuJoCo (the default):
 For each algorithm and task: env steps per second of ``learn()`` once updates run (SB3's
 collection plus one gradient step per env step, batch 100), next to the bare cost of the same
 update: the same networks' forward and backward passes on a random batch of the same shape,
@@ -9,6 +11,11 @@ written out below with no framework around them (no buffer, no env, no logging, 
 The ratio full / bare is what the framework adds. Full and bare rounds alternate and the best
 round of each counts, as timeit does. SB3's TD3 on single-agent HalfCheetah-v5 with
 (400, 400) and batch 100 is measured in the same run, for orientation.
+
+``--predator-prey``: the paper's recurrent protocol on PredatorPrey-6: GRU(64) actors, one update
+per 25-step episode on a batch of 32 whole episodes, once the buffer holds 32 episodes;
+evaluation excluded. Reported as env steps per second of ``learn()``, with the split between
+collecting an episode and updating on a batch.
 """
 
 from __future__ import annotations
@@ -97,13 +104,45 @@ def bare_update_rate(model, updates: int) -> float:
     return updates / (time.perf_counter() - start)
 
 
+def predator_prey_rows(episodes: int, threads: int, rounds: int) -> list[tuple[str, float, float, float]]:
+    rows = []
+    for name in ("CCFPG", "FACMAC"):
+        model = ALGOS[name]("PredatorPrey-6", seed=0, n_threads=threads)
+        model.learn(model.learning_starts + 25)  # 33 episodes: updates are running
+        rates = [learn_rate(model, episodes * 25) for _ in range(rounds)]
+        batch = model.replay_buffer.sample(model.batch_size)
+        start = time.perf_counter()
+        for _ in range(10):
+            model._update_episodes(batch)
+        update_ms = (time.perf_counter() - start) / 10 * 1000
+        rows.append((name, max(rates), update_ms, 25 / max(rates) * 1000 - update_ms))
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=100, help="timed env steps (= updates) per measurement")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (CCFPG's default: 1)")
     parser.add_argument("--rounds", type=int, default=3, help="alternating full/bare rounds; the best counts")
     parser.add_argument("--envs", nargs="*", default=["MultiAgentHalfCheetah-6x1", "MultiAgentHalfCheetah-2x3"])
+    parser.add_argument("--predator-prey", action="store_true", help="the recurrent PredatorPrey-6 protocol")
+    parser.add_argument("--episodes", type=int, default=40, help="timed episodes per round (--predator-prey)")
     args = parser.parse_args()
+
+    if args.predator_prey:
+        rows = predator_prey_rows(args.episodes, args.threads, args.rounds)
+        command = (
+            f"python benchmarks/train_throughput.py --predator-prey --episodes {args.episodes} "
+            f"--threads {args.threads} --rounds {args.rounds}"
+        )
+        print(f"`{command}`")
+        print()
+        print("| PredatorPrey-6, recurrent | env steps/s | update (32 episodes) | collect one episode | vs reference |")
+        print("|---|---:|---:|---:|---:|")
+        for name, rate, update_ms, collect_ms in rows:
+            print(f"| {name} | {rate:.0f} | {update_ms:.0f} ms | {collect_ms:.0f} ms | {rate / 110:.1f}x |")
+        print("| FACMAC reference code (issue #4) | 69-110 | 130-250 ms | 85-100 ms | 1.0x |")
+        return
 
     kwargs = dict(seed=0, learning_starts=100, warmup_steps=100, n_threads=args.threads, buffer_size=20_000)
     rows = []

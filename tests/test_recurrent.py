@@ -1,0 +1,211 @@
+"""The recurrent setup: GRU actors over trajectories, whole-episode replay, masked updates."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+import ccfpg_envs
+from sb3_ccfpg import CCFPG, FACMAC
+from sb3_ccfpg.buffers import EpisodeReplayBuffer
+
+TINY = {"net_arch": {"actor": [], "critic": [16], "encoder": [8]}, "rnn_hidden_dim": 16, "mixer_embed_dim": 8}
+
+
+def recurrent(cls=CCFPG, env="PredatorPrey-3", **kwargs):
+    kwargs.setdefault("policy", "RecurrentPolicy")
+    kwargs.setdefault("policy_kwargs", TINY)
+    kwargs.setdefault("learning_starts", 50)
+    return cls(env, seed=kwargs.pop("seed", 0), **kwargs)
+
+
+def rollout(model, env, seed: int, noise: bool = False):
+    """One episode through the recurrent predict API; returns observations, actions and states."""
+    obs, _ = env.reset(seed=seed)
+    observations, actions, states = [obs], [], []
+    state, start, done = None, np.ones(1, dtype=bool), False
+    while not done:
+        action, state = model.predict(obs, state=state, episode_start=start, deterministic=not noise)
+        obs, _, terminated, truncated, _ = env.step(action)
+        observations.append(obs)
+        actions.append(action)
+        states.append(state)
+        start, done = np.zeros(1, dtype=bool), terminated or truncated
+    return observations, np.array(actions), states
+
+
+def test_predator_prey_presets_use_the_recurrent_setup():
+    model = CCFPG("PredatorPrey-6")
+    assert type(model.policy).__name__ == "RecurrentCCFPGPolicy"
+    assert isinstance(model.replay_buffer, EpisodeReplayBuffer)
+    assert (model.replay_buffer.buffer_size, model.replay_buffer.max_episode_steps, model.batch_size) == (5000, 25, 32)
+    assert model.policy.trajectory.gru.hidden_size == 64 and model.policy.message_dim == 2
+    # the MLP path stays what MuJoCo uses, and explicit arguments win
+    assert type(CCFPG("MultiAgentHalfCheetah-2x3", buffer_size=100).policy).__name__ == "CCFPGPolicy"
+    assert type(CCFPG("PredatorPrey-6", policy="CCFPGPolicy").policy).__name__ == "CCFPGPolicy"
+
+
+def test_unrolled_training_forward_equals_step_by_step_collection():
+    model = recurrent()
+    p = model.policy
+    env = ccfpg_envs.make("PredatorPrey-3")
+    observations, actions, _ = rollout(model, env, seed=1)
+    stepwise_messages, stepwise_q = [], []
+    hidden, last = p._state_tensors(None, 1)
+    with th.no_grad():
+        for t, obs in enumerate(observations[:-1]):
+            batch = {k: th.as_tensor(v[None]) for k, v in obs.items()}
+            a, comm, hidden = p.step(batch, hidden, last)
+            np.testing.assert_allclose(a.numpy()[0], actions[t], atol=1e-6)
+            o, _ = p.split(batch)
+            stepwise_q.append(p.q_values(o, a, comm.aggregated))
+            stepwise_messages.append(comm.messages)
+            last = a
+        o_seq = th.as_tensor(np.stack([o["obs"] for o in observations[:-1]]))[None].view(1, 25, 3, -1)
+        a_seq = th.as_tensor(actions)[None]
+        prev = th.cat([th.zeros_like(a_seq[:, :1]), a_seq[:, :-1]], dim=1)
+        h, _ = p.unroll(o_seq, prev)
+        comm = p.communicate_from(h)
+        a_unrolled = p.act(h, comm.aggregated)
+        q_unrolled = p.q_values(o_seq, a_unrolled, comm.aggregated)
+    th.testing.assert_close(a_unrolled[0], a_seq[0], atol=1e-5, rtol=1e-5)
+    th.testing.assert_close(comm.messages[0], th.cat(stepwise_messages), atol=1e-5, rtol=1e-5)
+    th.testing.assert_close(q_unrolled[0], th.cat(stepwise_q), atol=1e-5, rtol=1e-5)
+
+
+def test_hidden_states_restart_at_episode_start_and_stay_per_env():
+    model = recurrent()
+    env_a, env_b = ccfpg_envs.make("PredatorPrey-3"), ccfpg_envs.make("PredatorPrey-3")
+    obs_a, _ = env_a.reset(seed=0)
+    obs_b, _ = env_b.reset(seed=5)
+    both = {k: np.stack([obs_a[k], obs_b[k]]) for k in obs_a}
+    alone_a, state_a = model.predict(obs_a, deterministic=True)
+    joint, state = model.predict(both, deterministic=True)
+    np.testing.assert_allclose(joint[0], alone_a, atol=1e-6)
+    for _ in range(3):  # carry both envs on; env b's history must not touch env a's actions
+        obs_a, *_ = env_a.step(alone_a)
+        obs_b, *_ = env_b.step(joint[1])
+        both = {k: np.stack([obs_a[k], obs_b[k]]) for k in obs_a}
+        alone_a, state_a = model.predict(obs_a, state=state_a, deterministic=True)
+        joint, state = model.predict(both, state=state, episode_start=np.zeros(2, bool), deterministic=True)
+        np.testing.assert_allclose(joint[0], alone_a, atol=1e-6)
+    # an episode start clears only that env's row: env b acts as from a fresh state
+    fresh_b, _ = model.predict({k: v[1] for k, v in both.items()}, deterministic=True)
+    restarted, _ = model.predict(both, state=state, episode_start=np.array([False, True]), deterministic=True)
+    np.testing.assert_allclose(restarted[1], fresh_b, atol=1e-6)
+    np.testing.assert_allclose(restarted[0], model.predict(obs_a, state=state_a, deterministic=True)[0], atol=1e-6)
+
+
+def test_collection_stores_whole_episodes_from_fresh_hidden_states():
+    model = recurrent(env=two_lengths(), learning_starts=10_000, action_noise=None, message_noise_std=0.0)
+    model.learn(42)  # 21 steps per env: four 5-step episodes and three 7-step ones
+    buffer = model.replay_buffer
+    assert buffer.max_episode_steps == 7
+    lengths = sorted(buffer.lengths[: buffer.size()].tolist())
+    assert lengths == [5, 5, 5, 5, 7, 7, 7]  # episodes of different lengths, each whole
+    p = model.policy
+    for e in range(buffer.size()):
+        length = int(buffer.lengths[e])
+        assert buffer.episodes["mask"][e].sum() == length and (buffer.episodes["mask"][e, :length] == 1).all()
+        o = th.as_tensor(buffer.episodes["observations"]["obs"][e, :length]).view(1, length, 3, -1)
+        a = th.as_tensor(buffer.episodes["actions"][e, :length]).view(1, length, 3, 2)
+        prev = th.cat([th.zeros_like(a[:, :1]), a[:, :-1]], dim=1)
+        with th.no_grad():
+            expected = p.communicate_from(p.unroll(o, prev)[0]).aggregated.reshape(length, -1)
+        # the messages stored are those of a trajectory started from zeros at the episode's start
+        np.testing.assert_allclose(buffer.episodes["aggregated_messages"][e, :length], expected.numpy(), atol=1e-5)
+
+
+def two_lengths() -> DummyVecEnv:
+    """Two envs whose episodes last 5 and 7 steps."""
+    return DummyVecEnv([lambda n=n: ccfpg_envs.make("PredatorPrey-3", max_cycles=n) for n in (5, 7)])
+
+
+def test_padding_contributes_nothing_to_any_loss():
+    model = recurrent(env=two_lengths(), learning_starts=10_000)
+    model.learn(42)
+    np.random.seed(0)
+    batch = model.replay_buffer.sample(8)
+    assert (batch.mask.sum(dim=1) == 5).any() and (batch.mask.sum(dim=1) == 7).any()
+    params = [q for q in model.policy.parameters() if q.requires_grad]
+
+    def gradients(b):
+        critic_loss, _ = model._episode_critic_loss(b)
+        actor_loss, _ = model._episode_actor_loss(b)
+        return [g for loss in (critic_loss, actor_loss) for g in th.autograd.grad(loss, params, allow_unused=True)]
+
+    clean = gradients(batch)
+    rng = th.Generator().manual_seed(0)
+    pad = batch.mask == 0  # (episodes, T): the padded steps
+    pad_obs = th.cat([th.zeros_like(pad[:, :1]), pad], dim=1)  # obs[t + 1] is padding when step t is
+    noisy_obs = {k: v.clone() for k, v in batch.observations.items()}
+    for v in noisy_obs.values():
+        v[pad_obs] = th.randn(v[pad_obs].shape, generator=rng) * 50
+    junk = batch._replace(
+        observations=noisy_obs,
+        actions=th.where(pad[..., None], th.rand(batch.actions.shape, generator=rng), batch.actions),
+        rewards=th.where(pad, th.randn(batch.rewards.shape, generator=rng) * 100, batch.rewards),
+        terminated=th.where(pad, th.ones_like(batch.terminated), batch.terminated),
+        aggregated_messages=th.where(pad[..., None], th.randn(batch.aggregated_messages.shape, generator=rng), 0.0)
+        + batch.aggregated_messages,
+    )
+    for g_clean, g_junk in zip(clean, gradients(junk)):
+        if g_clean is None:
+            assert g_junk is None
+        else:
+            th.testing.assert_close(g_clean, g_junk, atol=1e-6, rtol=1e-5)
+
+
+def test_save_load_round_trip_gives_identical_action_sequences(tmp_path):
+    model = recurrent(learning_starts=50)
+    model.learn(150)
+    env = ccfpg_envs.make("PredatorPrey-3")
+    _, expected, _ = rollout(model, env, seed=3)
+    model.save(tmp_path / "model")
+    model.save_replay_buffer(tmp_path / "buffer")
+    loaded = CCFPG.load(tmp_path / "model")
+    _, actions, _ = rollout(loaded, env, seed=3)
+    np.testing.assert_array_equal(actions, expected)
+    loaded.load_replay_buffer(tmp_path / "buffer")
+    assert isinstance(loaded.replay_buffer, EpisodeReplayBuffer) and loaded.replay_buffer.size() == 6
+    loaded.set_env(ccfpg_envs.make("PredatorPrey-3"))
+    loaded.learn(50, reset_num_timesteps=False)
+
+
+def test_evaluate_policy_carries_the_recurrent_state():
+    model = recurrent(FACMAC)
+    model.learn(100)
+    mean, _ = evaluate_policy(model, ccfpg_envs.make("PredatorPrey-3"), n_eval_episodes=2, warn=False)
+    assert np.isfinite(mean)
+
+
+def test_an_episode_longer_than_the_buffer_allows_fails_clearly():
+    model = recurrent(env=ccfpg_envs.make("PredatorPrey-3"))
+    dim = model.replay_buffer.aggregated_dim  # a buffer sized for 10 steps, as if the env declared 10
+    model.replay_buffer = EpisodeReplayBuffer(
+        5, model.observation_space, model.action_space, max_episode_steps=10, aggregated_dim=dim
+    )
+    with pytest.raises(ValueError, match="ran past max_episode_steps=10"):
+        model.learn(30)
+
+
+@pytest.mark.slow
+def test_a_short_predator_prey_run_beats_random_play():
+    """Recurrent CCFPG with the paper's PredatorPrey-6 preset, 7,500 steps (about 30 s)."""
+    model = CCFPG("PredatorPrey-6", seed=0)
+    model.learn(7500)
+    trained, _ = evaluate_policy(model, ccfpg_envs.make("PredatorPrey-6"), n_eval_episodes=30, warn=False)
+    env = ccfpg_envs.make("PredatorPrey-6")
+    env.action_space.seed(0)
+    returns = []
+    for i in range(30):
+        env.reset(seed=100 + i)
+        total, done = 0.0, False
+        while not done:
+            _, r, terminated, truncated, _ = env.step(env.action_space.sample())
+            total, done = total + r, terminated or truncated
+        returns.append(total)
+    assert trained > np.mean(returns) + 3.0, (trained, np.mean(returns))
