@@ -6,8 +6,8 @@ PY := .venv/bin/python
 setup:
 	@scripts/setup.sh
 
-demo: setup  ## train CCFPG briefly on PredatorPrey-3; learning curve and episode in runs/demo/
-	$(PY) scripts/demo.py --out runs/demo --env PredatorPrey-3 --timesteps 10000
+demo: setup  ## train CCFPG briefly on PredatorPrey-6; learning curve and episode in runs/demo/
+	$(PY) scripts/demo.py --out runs/demo --env PredatorPrey-6 --timesteps 10000
 
 test: setup  ## lint, then the whole test suite
 	$(PY) -m ruff check ccfpg_envs sb3_ccfpg tests benchmarks scripts

@@ -15,7 +15,7 @@ class FACMAC(CCFPG):
     Takes CCFPG's arguments except the communication ones; the presets are CCFPG's.
     """
 
-    def __init__(self, env: Any, policy: Any = "CCFPGPolicy", **kwargs: Any):
+    def __init__(self, env: Any, policy: Any = None, **kwargs: Any):
         given = [name for name in _COMMUNICATION_ARGS if kwargs.get(name) is not None]
         if given:
             raise TypeError(f"FACMAC has no communication, so {given} do not apply; use CCFPG for messages")

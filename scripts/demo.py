@@ -1,6 +1,6 @@
 """The main job, short: train CCFPG on Continuous Predator-Prey and show what it learned.
 
-    python scripts/demo.py --out runs/demo [--env PredatorPrey-3] [--timesteps 10000] [--seed 0]
+    python scripts/demo.py --out runs/demo [--env PredatorPrey-6] [--timesteps 10000] [--seed 0]
 
 Trains with the task's preset, evaluating 10 greedy episodes every 1,000 steps (SB3's
 EvalCallback), then writes to ``--out``:
@@ -81,7 +81,7 @@ def plot(evaluations: Path, baseline: float, env_id: str, out: Path) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", type=Path, default=Path("runs/demo"))
-    parser.add_argument("--env", default="PredatorPrey-3", choices=[i for i in ccfpg_envs.ENV_IDS if "Predator" in i])
+    parser.add_argument("--env", default="PredatorPrey-6", choices=[i for i in ccfpg_envs.ENV_IDS if "Predator" in i])
     parser.add_argument("--timesteps", type=int, default=10_000)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()

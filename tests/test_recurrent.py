@@ -43,6 +43,7 @@ def test_predator_prey_presets_use_the_recurrent_setup():
     assert isinstance(model.replay_buffer, EpisodeReplayBuffer)
     assert (model.replay_buffer.buffer_size, model.replay_buffer.max_episode_steps, model.batch_size) == (5000, 25, 32)
     assert model.policy.trajectory.gru.hidden_size == 64 and model.policy.message_dim == 2
+    assert type(FACMAC("PredatorPrey-6").policy).__name__ == "RecurrentCCFPGPolicy"
     # the MLP path stays what MuJoCo uses, and explicit arguments win
     assert type(CCFPG("MultiAgentHalfCheetah-2x3", buffer_size=100).policy).__name__ == "CCFPGPolicy"
     assert type(CCFPG("PredatorPrey-6", policy="CCFPGPolicy").policy).__name__ == "CCFPGPolicy"
