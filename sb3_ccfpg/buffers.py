@@ -199,6 +199,13 @@ class EpisodeReplayBuffer(DictReplayBuffer):
         if self.pos == self.buffer_size:
             self.full, self.pos = True, 0
 
+    def discard_open_episodes(self) -> None:
+        """Drop the episodes being collected (their envs were reset before they ended)."""
+        for value in self._open.values():
+            for array in value.values() if isinstance(value, dict) else [value]:
+                array[:] = 0.0
+        self._t[:] = 0
+
     def sample(self, batch_size: int, env: VecNormalize | None = None) -> EpisodeBatch:  # type: ignore[override]
         """``batch_size`` episodes drawn uniformly (with replacement) from those stored."""
         if env is not None:

@@ -261,10 +261,20 @@ class CCFPG(OffPolicyAlgorithm):
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
         self._episode_start = np.asarray(dones, dtype=bool).copy()
 
-    def _setup_learn(self, *args: Any, **kwargs: Any) -> Any:
-        result = super()._setup_learn(*args, **kwargs)
-        if self._last_obs is not None and kwargs.get("reset_num_timesteps", args[2] if len(args) > 2 else True):
-            self._recurrent_state, self._episode_start = None, None  # the envs were reset: fresh trajectories
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> Any:
+        envs_reset = reset_num_timesteps or self._last_obs is None  # what SB3 does next
+        result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        if envs_reset:  # fresh episodes: fresh trajectories, and no half-collected episode goes on
+            self._recurrent_state, self._episode_start = None, None
+            if isinstance(self.replay_buffer, EpisodeReplayBuffer):
+                self.replay_buffer.discard_open_episodes()
         return result
 
     # ------------------------------------------------------------------ updates (Algorithm 1, lines 12-27)

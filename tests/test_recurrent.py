@@ -160,6 +160,15 @@ def test_padding_contributes_nothing_to_any_loss():
             th.testing.assert_close(g_clean, g_junk, atol=1e-6, rtol=1e-5)
 
 
+def test_a_new_learn_call_drops_the_half_collected_episode():
+    model = recurrent(learning_starts=10_000, train_freq=1)  # collection stops mid-episode
+    model.learn(30)  # one whole episode and 5 steps of the next
+    model.learn(50)  # the envs are reset: the 5 steps must not be glued to a new episode
+    buffer = model.replay_buffer
+    assert buffer.lengths[: buffer.size()].tolist() == [25, 25, 25]
+    assert (buffer.episodes["mask"][: buffer.size()].sum(axis=1) == 25).all()
+
+
 def test_save_load_round_trip_gives_identical_action_sequences(tmp_path):
     model = recurrent(learning_starts=50)
     model.learn(150)
