@@ -93,6 +93,14 @@ def test_qmix_is_monotonic_in_every_agent_utility():
         assert (grad >= 0).all() and (grad > 0).any()
 
 
+def test_vdn_mixes_by_summing_and_trains():
+    model = small(mixer="vdn", learning_starts=20)
+    q, state = th.randn(4, 3), th.randn(4, 48)
+    th.testing.assert_close(model.policy.mix(q, state), q.sum(dim=1, keepdim=True))
+    model.learn(60)
+    assert np.isfinite(model.logger.name_to_value["train/critic_loss"])
+
+
 def loss_on_agent_q(model, obs, receiver: int):
     """Q_receiver at the current policy's action, with the critic's message input detached."""
     p = model.policy
