@@ -32,6 +32,13 @@ import ccfpg_envs
 from sb3_ccfpg import CCFPG
 
 
+def seeded_env(env_id: str, seed: int) -> Monitor:
+    """An evaluation env whose episodes are reproducible: seeded once, then its own generator."""
+    env = Monitor(ccfpg_envs.make(env_id))
+    env.reset(seed=seed)
+    return env
+
+
 def random_return(env_id: str, episodes: int, seed: int) -> float:
     env = ccfpg_envs.make(env_id)
     env.action_space.seed(seed)
@@ -90,7 +97,7 @@ def main() -> None:
     start = time.perf_counter()
     model = CCFPG(args.env, seed=args.seed)
     evaluation = EvalCallback(
-        Monitor(ccfpg_envs.make(args.env)), eval_freq=1000, n_eval_episodes=10, log_path=str(args.out), verbose=0
+        seeded_env(args.env, args.seed + 1), eval_freq=1000, n_eval_episodes=10, log_path=str(args.out), verbose=0
     )
     model.learn(args.timesteps, callback=evaluation)
     model.save(args.out / "model")
@@ -98,7 +105,7 @@ def main() -> None:
 
     baseline = random_return(args.env, 50, seed=1000)
     plot(args.out / "evaluations.npz", baseline, args.env, args.out)
-    final, _ = evaluate_policy(model, Monitor(ccfpg_envs.make(args.env)), n_eval_episodes=50)
+    final, _ = evaluate_policy(model, seeded_env(args.env, args.seed + 2), n_eval_episodes=50)
     episode = render_episode(model, args.env, args.seed, args.out)
     print(f"CCFPG on {args.env}, {args.timesteps} steps in {minutes:.1f} min (seed {args.seed})")
     print(f"greedy return over 50 episodes: {final:.1f}   uniform random actions: {baseline:.1f}")
