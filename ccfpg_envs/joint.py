@@ -82,6 +82,7 @@ class JointView(gymnasium.Env):
         self._agent_index = {agent: i for i, agent in enumerate(self.possible_agents)}
         self._all_true = np.ones(self.n_agents, dtype=bool)
         self._active, self._all_active = np.zeros(self.n_agents, dtype=bool), False
+        self.registered_id: str | None = None  # set by ccfpg_envs.make
         self._finished = True
 
     @property

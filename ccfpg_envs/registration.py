@@ -45,7 +45,9 @@ def make(env_id: str, **kwargs: Any) -> JointView:
     """
     _spec(env_id)
     view_kwargs = {k: kwargs.pop(k) for k in JOINT_VIEW_KWARGS if k in kwargs}
-    return JointView(make_parallel(env_id, **kwargs), **view_kwargs)
+    view = JointView(make_parallel(env_id, **kwargs), **view_kwargs)
+    view.registered_id = env_id  # lets algorithms find the id's preset
+    return view
 
 
 def _spec(env_id: str) -> tuple[str, dict[str, Any]]:

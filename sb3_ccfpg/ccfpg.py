@@ -119,12 +119,20 @@ class CCFPG(OffPolicyAlgorithm):
         if n_threads is not None:
             th.set_num_threads(n_threads)
         env, env_id = _as_joint_env(env)
-        hp = presets.resolve(env_id, dict(
+        explicit = dict(
             message_dim=message_dim, attention_dim=attention_dim, actor_lr=actor_lr, critic_lr=critic_lr,
             comm_lr=comm_lr, buffer_size=buffer_size, learning_starts=learning_starts, warmup_steps=warmup_steps,
             batch_size=batch_size, tau=tau, gamma=gamma, train_freq=train_freq, gradient_steps=gradient_steps,
             action_noise_std=action_noise_std, message_noise_std=message_noise_std, policy=policy,
-        ))  # fmt: skip
+        )  # fmt: skip
+        hp = presets.resolve(env_id, explicit)
+        policy = self.policy_aliases.get(hp["policy"], hp["policy"])
+        self.recurrent = isinstance(policy, type) and issubclass(policy, RecurrentCCFPGPolicy)
+        mlp_overrides = hp.pop("mlp_policy", {})
+        if not self.recurrent:  # a preset's episode-based settings do not fit MLP actors
+            hp.update({k: v for k, v in presets.normalized(mlp_overrides).items() if explicit.get(k) is None})
+        if self.recurrent:
+            self._fit_episodes_to_envs(env, hp, verbose)
         if isinstance(hp["message_dim"], bool) or not isinstance(hp["message_dim"], int) or hp["message_dim"] < 1:
             raise ValueError(f"message_dim (D) must be an integer >= 1, got {hp['message_dim']!r}")
         self.algorithm = type(self).__name__  # saved with the model: load() checks it
@@ -135,8 +143,6 @@ class CCFPG(OffPolicyAlgorithm):
         self.comm_lr_schedule = FloatSchedule(hp["comm_lr"]) if not callable(hp["comm_lr"]) else hp["comm_lr"]
         if action_noise == _DEFAULT_NOISE:
             action_noise = self._default_noise(env, hp["action_noise_std"])
-        policy = self.policy_aliases.get(hp["policy"], hp["policy"])
-        self.recurrent = isinstance(policy, type) and issubclass(policy, RecurrentCCFPGPolicy)
         policy_kwargs = self._policy_kwargs(env, hp, policy_kwargs or {})
         super().__init__(
             policy,
@@ -173,6 +179,22 @@ class CCFPG(OffPolicyAlgorithm):
     @staticmethod
     def _aggregators() -> tuple[str, ...]:
         return ("attention", "concat")
+
+    @staticmethod
+    def _fit_episodes_to_envs(env: Any, hp: dict[str, Any], verbose: int) -> None:
+        """One update per episode with several envs: SB3 counts episodes with one env only.
+
+        With N envs stepping together through episodes of T steps, N episodes end every T steps:
+        ``(k, "episode")`` becomes ``(k * T, "step")`` with N times the gradient steps.
+        """
+        n_envs = env.num_envs if isinstance(env, VecEnv) else 1
+        freq = hp["train_freq"]
+        if n_envs == 1 or not (isinstance(freq, tuple) and freq[1] == "episode"):
+            return
+        steps = _max_episode_steps(env)
+        hp["train_freq"], hp["gradient_steps"] = (freq[0] * steps, "step"), hp["gradient_steps"] * n_envs
+        if verbose >= 1:
+            print(f"{n_envs} envs: training every {freq[0] * steps} steps, {hp['gradient_steps']} updates each")
 
     @staticmethod
     def _default_noise(env: Any, std: float) -> ActionNoise | None:
@@ -277,6 +299,21 @@ class CCFPG(OffPolicyAlgorithm):
                 self.replay_buffer.discard_open_episodes()
         return result
 
+    def collect_rollouts(
+        self, env, callback, train_freq, replay_buffer, action_noise=None, learning_starts=0, log_interval=None
+    ):  # type: ignore[override]
+        result = super().collect_rollouts(
+            env, callback, train_freq, replay_buffer, action_noise, learning_starts, log_interval
+        )
+        if not result.continue_training:
+            # SB3 returns right after the env step when a callback stops training, without storing
+            # that transition: the open episodes now have a gap. Drop them, and reset the envs on
+            # the next learn() (_last_obs=None) so trajectories restart cleanly.
+            if isinstance(replay_buffer, EpisodeReplayBuffer):
+                replay_buffer.discard_open_episodes()
+            self._last_obs = None
+        return result
+
     # ------------------------------------------------------------------ updates (Algorithm 1, lines 12-27)
 
     def _setup_model(self) -> None:
@@ -303,21 +340,26 @@ class CCFPG(OffPolicyAlgorithm):
         for key, values in stats.items():
             self.logger.record(f"train/{key}", th.stack(values).mean().item())
 
+    @th.no_grad()
+    def _td_target(self, batch: Any) -> th.Tensor:
+        """``y = r + gamma (1 - terminated) Q_tot^-(s', {Q_i^-(o'_i, mu_i^-(o'_i, m'^agg_i))})`` (Eq. 1)."""
+        p = self.policy
+        o_next, s_next = p.split(batch.next_observations)
+        comm_next = p.communicate(batch.next_observations, target=True)
+        a_next = p.act(o_next, comm_next.aggregated, target=True)
+        q_next = p.q_values(o_next, a_next, comm_next.aggregated, target=True)
+        return batch.rewards + (1.0 - batch.dones) * self.gamma * p.mix(q_next, s_next, target=True)
+
     def _update(self, batch: Any) -> dict[str, th.Tensor]:
         p = self.policy
         o, s = p.split(batch.observations)
-        o_next, s_next = p.split(batch.next_observations)
         a = batch.actions.view(-1, p.n_agents, p.action_width)
         m_agg_stored = getattr(batch, "aggregated_messages", o.new_zeros(o.shape[0], 0)).view(
             o.shape[0], p.n_agents, -1
         )
 
         # Critic and mixer: the TD loss of Eq. 1, every component's target network for y.
-        with th.no_grad():
-            comm_next = p.communicate(batch.next_observations, target=True)
-            a_next = p.act(o_next, comm_next.aggregated, target=True)
-            q_next = p.q_values(o_next, a_next, comm_next.aggregated, target=True)
-            y = batch.rewards + (1.0 - batch.dones) * self.gamma * p.mix(q_next, s_next, target=True)
+        y = self._td_target(batch)
         q = p.q_values(o, a, m_agg_stored)
         q_tot = p.mix(q, s)
         critic_loss = F.mse_loss(q_tot, y)  # Eq. 1
@@ -330,7 +372,7 @@ class CCFPG(OffPolicyAlgorithm):
         comm = p.communicate(batch.observations)
         a_pi = p.act(o, comm.aggregated)
         q_pi = p.q_values(o, a_pi, comm.aggregated.detach())
-        actor_loss = -p.mix(q_pi, s).mean() + self.action_l2 * (a_pi**2).mean()  # Eq. 2-3, 5
+        actor_loss = -p.mix(q_pi, s).mean() + self.action_l2 * self._action_sq(a_pi).mean()  # Eq. 2-3, 5
         optimizers = [p.actor_optimizer] + ([p.comm_optimizer] if p.comm_optimizer is not None else [])
         self._step(actor_loss, "actor_loss", *optimizers)
 
@@ -394,8 +436,12 @@ class CCFPG(OffPolicyAlgorithm):
         comm = p.communicate_from(h)
         a_pi = p.act(h, comm.aggregated)
         q_pi = p.q_values(o[:, :-1], a_pi, comm.aggregated.detach())
-        per_step = -self._mix_steps(q_pi, s[:, :-1]) + self.action_l2 * (a_pi**2).mean(dim=(2, 3))
+        per_step = -self._mix_steps(q_pi, s[:, :-1]) + self.action_l2 * self._action_sq(a_pi)
         return (per_step * batch.mask).sum() / batch.mask.sum(), comm
+
+    def _action_sq(self, actions: th.Tensor) -> th.Tensor:
+        """Mean squared action over the agents' real action entries (padding excluded)."""
+        return (actions**2).sum(dim=(-2, -1)) / self.policy.actor.action_mask.sum()
 
     def _step(self, loss: th.Tensor, name: str, *optimizers: th.optim.Optimizer) -> None:
         if not th.isfinite(loss):
@@ -447,6 +493,11 @@ class CCFPG(OffPolicyAlgorithm):
             progress_bar=progress_bar,
         )
 
+    @staticmethod
+    def _wrap_env(env: GymEnv, verbose: int = 0, monitor_wrapper: bool = True) -> VecEnv:
+        # set_env() and load(env=...) accept what the constructor accepts (ParallelEnv, ids).
+        return OffPolicyAlgorithm._wrap_env(_as_joint_env(env)[0], verbose, monitor_wrapper)
+
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_online", "_targets", "_last_aggregated"]
 
@@ -477,14 +528,28 @@ def _as_joint_env(env: Any) -> tuple[Any, str | None]:
         env_id = env.split(":")[-1]
         env = gymnasium.make(env)
     else:
-        spec = getattr(env, "spec", None)
-        env_id = spec.id if spec is not None else None
+        env_id = _registered_id(env)
     if _is_parallel_env(env):
         from ccfpg_envs import JointView
 
         env = JointView(env)
     joint_view_dims(env.observation_space, env.action_space)
     return env, env_id
+
+
+def _registered_id(env: Any) -> str | None:
+    """The registered id an env was made from (a VecEnv's first env's), if any."""
+    try:
+        if isinstance(env, VecEnv):
+            ids = env.get_attr("registered_id")
+            spec = env.get_attr("spec")[0]
+            return ids[0] or (spec.id if spec is not None else None)
+        spec = getattr(env, "spec", None)
+        if spec is not None:
+            return spec.id
+        return env.get_wrapper_attr("registered_id") if isinstance(env, gymnasium.Env) else None
+    except AttributeError:
+        return None
 
 
 def _is_parallel_env(env: Any) -> bool:

@@ -31,10 +31,14 @@ def preset_for(env_id: str | None) -> dict[str, Any]:
 
 def resolve(env_id: str | None, explicit: dict[str, Any]) -> dict[str, Any]:
     """The preset of ``env_id`` overridden by every explicitly passed (non-``None``) argument."""
-    unknown = set(explicit) - set(preset_for(None))
+    unknown = set(explicit) - set(preset_for(None)) - {"policy"}
     if unknown:
         raise ValueError(f"not hyperparameters of a preset: {sorted(unknown)}")
-    resolved = {**preset_for(env_id), **{k: v for k, v in explicit.items() if v is not None}}
-    if isinstance(resolved.get("train_freq"), list):  # YAML has no tuples; SB3 wants (n, "unit")
-        resolved["train_freq"] = tuple(resolved["train_freq"])
-    return resolved
+    return normalized({**preset_for(env_id), **{k: v for k, v in explicit.items() if v is not None}})
+
+
+def normalized(hyperparameters: dict[str, Any]) -> dict[str, Any]:
+    """YAML has no tuples: ``train_freq: [1, episode]`` becomes SB3's ``(1, "episode")``."""
+    if isinstance(hyperparameters.get("train_freq"), list):
+        hyperparameters = {**hyperparameters, "train_freq": tuple(hyperparameters["train_freq"])}
+    return hyperparameters

@@ -47,6 +47,10 @@ predator_prey: &predator_prey
   net_arch: {actor: [], critic: [64, 64], encoder: [32]}   # actor: Linear(64, 2) after the GRU
   rnn_hidden_dim: 64
   hypernet_layers: 1
+  mlp_policy:                 # with policy="CCFPGPolicy": transitions, not episodes
+    buffer_size: 125000       # the same 5,000 episodes of 25 steps
+    train_freq: 1
+    net_arch: {actor: [64, 64], critic: [64, 64], encoder: [32]}
 
 PredatorPrey-3: *predator_prey
 PredatorPrey-6: *predator_prey

@@ -381,3 +381,87 @@ def test_only_communication_solves_the_private_bit_game():
     facmac_return, _ = evaluate_policy(facmac, JointView(PrivateBitGame()), n_eval_episodes=200, warn=False)
     assert ccfpg_return > -0.5, "CCFPG should beat the no-communication optimum of -1 clearly"
     assert facmac_return < -0.9, "without messages no policy can beat -1"
+
+
+# ---------------------------------------------------------------------- the update itself
+
+
+def test_the_real_update_moves_every_senders_encoder_through_the_actor_loss():
+    """Eq. 5 in the algorithm's own update: with actor and critic frozen (lr 0), only the actor
+    loss's gradient through the aggregator and the actors can move the encoders."""
+    model = small(env="PredatorPrey-6", actor_lr=0.0, critic_lr=0.0, comm_lr=0.05, learning_starts=30)
+    model.learn(40)
+    before = [q.detach().clone() for q in model.policy.encoder.parameters()]
+    actor_before = [q.detach().clone() for q in model.policy.actor.parameters()]
+    model.train(gradient_steps=1, batch_size=16)
+    assert any(not th.equal(a, b) for a, b in zip(before, model.policy.encoder.parameters()))
+    assert all(th.equal(a, b) for a, b in zip(actor_before, model.policy.actor.parameters()))
+
+
+def test_td_target_bootstraps_truncations_but_not_terminations():
+    terminating = small(env=PrivateBitGame(), learning_starts=1000)
+    terminating.learn(20)
+    batch = terminating.replay_buffer.sample(20)
+    th.testing.assert_close(terminating._td_target(batch), batch.rewards)  # y = r
+    truncating = small(learning_starts=1000)
+    truncating.learn(50)
+    batch = truncating.replay_buffer.sample(50)
+    p = truncating.policy
+    with th.no_grad():
+        o2, s2 = p.split(batch.next_observations)
+        comm = p.communicate(batch.next_observations, target=True)
+        q2 = p.mix(p.q_values(o2, p.act(o2, comm.aggregated, True), comm.aggregated, True), s2, True)
+    th.testing.assert_close(truncating._td_target(batch), batch.rewards + truncating.gamma * q2)
+
+
+def test_every_target_network_moves_tau_towards_its_online_network():
+    model = small(learning_starts=30, tau=0.3)
+    model.learn(40)
+    old = [q.detach().clone() for q in model.policy.target.parameters()]
+    model.train(gradient_steps=1, batch_size=8)
+    online = [q for name in model.policy.target for q in getattr(model.policy, name).parameters()]
+    for target_old, target_new, q in zip(old, model.policy.target.parameters(), online):
+        th.testing.assert_close(target_new, target_old + 0.3 * (q.detach() - target_old))
+
+
+def test_stored_messages_are_those_the_stored_actions_were_chosen_from():
+    model = small(learning_starts=1000, action_noise=None)
+    model.learn(40)
+    buffer, p = model.replay_buffer, model.policy
+    o = th.as_tensor(buffer.observations["obs"][:40, 0]).view(40, 3, -1)
+    m_agg = th.as_tensor(buffer.aggregated_messages[:40, 0]).view(40, 3, -1)
+    with th.no_grad():
+        recomputed = p.act(o, m_agg).reshape(40, -1).numpy()
+    np.testing.assert_allclose(recomputed, buffer.actions[:40, 0], atol=1e-6)
+
+
+def test_optimizer_states_survive_save_and_load(tmp_path):
+    model = small(learning_starts=20)
+    model.learn(60)
+    model.save(tmp_path / "m")
+    loaded = CCFPG.load(tmp_path / "m")
+    for name in ("actor_optimizer", "critic_optimizer", "comm_optimizer"):
+        saved, restored = getattr(model.policy, name).state_dict(), getattr(loaded.policy, name).state_dict()
+        assert saved["state"].keys() == restored["state"].keys() and saved["state"]
+        for key, value in saved["state"].items():
+            th.testing.assert_close(value["exp_avg"], restored["state"][key]["exp_avg"])
+
+
+def test_presets_follow_envs_made_by_this_package_and_vec_envs():
+    assert small(env=ccfpg_envs.make("PredatorPrey-6"), policy_kwargs=None).gamma == 0.85
+    vec = DummyVecEnv([lambda: ccfpg_envs.make("PredatorPrey-6")])
+    assert small(env=vec, policy_kwargs=None).gamma == 0.85
+
+
+def test_mlp_actors_on_predator_prey_get_transition_settings():
+    model = CCFPG("PredatorPrey-6", policy="CCFPGPolicy")
+    assert model.policy.net_arch["actor"] == [64, 64] and model.buffer_size == 125_000
+    assert model.train_freq.unit.value == "step" and model.batch_size == 32
+
+
+def test_set_env_and_load_accept_a_parallel_env(tmp_path):
+    model = small()
+    model.set_env(predator_prey_v0.parallel_env(n_predators=3))
+    model.save(tmp_path / "m")
+    loaded = CCFPG.load(tmp_path / "m", env=predator_prey_v0.parallel_env(n_predators=3))
+    loaded.learn(10, reset_num_timesteps=False)

@@ -221,3 +221,41 @@ def test_a_short_predator_prey_run_beats_random_play():
             total, done = total + r, terminated or truncated
         returns.append(total)
     assert trained > np.mean(returns) + 3.0, (trained, np.mean(returns))
+
+
+def test_two_envs_train_once_per_episode():
+    vec = DummyVecEnv([lambda: ccfpg_envs.make("PredatorPrey-3")] * 2)
+    model = recurrent(env=vec, learning_starts=60)
+    assert (model.train_freq.frequency, model.train_freq.unit.value, model.gradient_steps) == (25, "step", 2)
+    model.learn(200)
+    assert model.replay_buffer.size() == 8 and model._n_updates == 6  # two per pair of episodes
+
+
+def test_a_callback_stopping_mid_episode_leaves_no_broken_episode():
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class StopAt(BaseCallback):
+        def _on_step(self) -> bool:
+            return self.num_timesteps < 13
+
+    model = recurrent(learning_starts=10_000, train_freq=1, action_noise=None, message_noise_std=0.0)
+    model.learn(100, callback=StopAt())
+    model.learn(50, reset_num_timesteps=False)
+    buffer, p = model.replay_buffer, model.policy
+    assert buffer.lengths[: buffer.size()].tolist() == [25, 25]
+    for e in range(buffer.size()):
+        o = th.as_tensor(buffer.episodes["observations"]["obs"][e, :25]).view(1, 25, 3, -1)
+        a = th.as_tensor(buffer.episodes["actions"][e]).view(1, 25, 3, 2)
+        with th.no_grad():
+            h, _ = p.unroll(o, th.cat([th.zeros_like(a[:, :1]), a[:, :-1]], dim=1))
+            recomputed = p.act(h, p.communicate_from(h).aggregated)
+        th.testing.assert_close(recomputed, a, atol=1e-5, rtol=1e-5)
+
+
+def test_episode_tensors_feed_the_previous_action():
+    model = recurrent(learning_starts=10_000)
+    model.learn(50)
+    batch = model.replay_buffer.sample(2)
+    x = model._episode_tensors(batch)
+    th.testing.assert_close(x["prev"][:, 1:], x["a"])
+    assert (x["prev"][:, 0] == 0).all()
