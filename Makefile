@@ -17,3 +17,4 @@ test: setup  ## lint, then the whole test suite
 bench: setup  ## the performance tables of the README
 	$(PY) benchmarks/env_throughput.py
 	$(PY) benchmarks/train_throughput.py
+	$(PY) benchmarks/train_throughput.py --predator-prey
