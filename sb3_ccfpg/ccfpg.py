@@ -499,7 +499,8 @@ class CCFPG(OffPolicyAlgorithm):
         return OffPolicyAlgorithm._wrap_env(_as_joint_env(env)[0], verbose, monitor_wrapper)
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_online", "_targets", "_last_aggregated"]
+        transient = ["_online", "_targets", "_last_aggregated", "_recurrent_state", "_episode_start"]
+        return [*super()._excluded_save_params(), *transient]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts = ["policy", "policy.actor_optimizer", "policy.critic_optimizer"]
