@@ -1,0 +1,267 @@
+"""``ccfpg train``: training runs from the command line, one folder per run.
+
+    ccfpg train --env PredatorPrey-6 --algo ccfpg --seed 0 --timesteps 300000 --log-dir runs/
+    ccfpg train --env MultiAgentHalfCheetah-6x1 --algo facmac --seeds 0-2 --set gamma=0.98
+    ccfpg train --resume runs/PredatorPrey-6__ccfpg__seed0
+
+A run folder holds ``config.yaml`` (the command's settings and the resolved hyperparameters),
+SB3's logs (``progress.csv`` and tensorboard events), ``checkpoints/`` (model and replay buffer),
+the evaluation curve under the paper's protocol (``evaluations.npz`` and ``.csv``) and, when the
+run finishes, ``model.zip``. Bad input ends with a one-line message and exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+ALGOS = {
+    "ccfpg": {"aggregator": "attention"},
+    "ccfpg-concat": {"aggregator": "concat"},
+    "facmac": {},
+}
+CONFIG = "config.yaml"
+CHECKPOINTS = "checkpoints"
+
+
+class UsageError(Exception):
+    """Bad input: reported in one line, exit code 2."""
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``"0-8"`` (inclusive) or ``"0,3,5"``."""
+    if re.fullmatch(r"\d+-\d+", text):
+        low, high = (int(x) for x in text.split("-"))
+        seeds = list(range(low, high + 1))
+    elif re.fullmatch(r"\d+(,\d+)*", text):
+        seeds = [int(x) for x in text.split(",")]
+    else:
+        raise UsageError(f"--seeds expects a range like 0-8 or a list like 0,3,5; got {text!r}")
+    if not seeds:
+        raise UsageError(f"--seeds {text} is an empty range; expected LOW-HIGH with LOW <= HIGH")
+    return seeds
+
+
+def parse_overrides(items: list[str]) -> dict[str, Any]:
+    """``key=value`` pairs, values read as YAML (``0.85``, ``[1, episode]``, ``true``)."""
+    overrides = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise UsageError(f"--set expects key=value, got {item!r}")
+        try:
+            overrides[key] = yaml.safe_load(value)
+        except yaml.YAMLError:
+            raise UsageError(f"--set {key}: cannot read {value!r} as a value") from None
+    return overrides
+
+
+def algorithm_kwargs(algo: str, settings: dict[str, Any]) -> dict[str, Any]:
+    """Keyword arguments for CCFPG/FACMAC, refusing names they do not take."""
+    import inspect
+
+    from sb3_ccfpg import CCFPG, FACMAC
+
+    cls = FACMAC if algo == "facmac" else CCFPG
+    allowed = set(inspect.signature(CCFPG.__init__).parameters) - {"self", "env", "_init_setup_model", "aggregator"}
+    unknown = sorted(set(settings) - allowed)
+    if unknown:
+        raise UsageError(f"unknown hyperparameters {unknown}; {cls.__name__} takes {sorted(allowed)}")
+    return {**ALGOS[algo], **settings}
+
+
+def run_name(env_id: str, algo: str, seed: int) -> str:
+    return f"{env_id}__{algo}__seed{seed}"
+
+
+def train(args: argparse.Namespace) -> Path:
+    """One run; returns its folder."""
+    if args.resume:
+        return resume(Path(args.resume))
+    settings = dict(yaml.safe_load(Path(args.config).read_text()) or {}) if args.config else {}
+    settings.update(parse_overrides(args.set))
+    run_dir = Path(args.log_dir) / run_name(args.env, args.algo, args.seed)
+    if (run_dir / CONFIG).exists():
+        raise UsageError(f"{run_dir} exists already; continue it with --resume {run_dir}, or pick another --log-dir")
+    config = {
+        "env": args.env,
+        "algo": args.algo,
+        "seed": args.seed,
+        "timesteps": args.timesteps,
+        "eval_every": args.eval_every,
+        "eval_episodes": args.eval_episodes,
+        "checkpoint_every": args.checkpoint_every,
+        "settings": settings,
+    }
+    model = make_model(config, run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    config["hyperparameters"] = model.hyperparameters
+    (run_dir / CONFIG).write_text(yaml.safe_dump(config, sort_keys=False))
+    return learn(model, config, run_dir)
+
+
+def make_model(config: dict[str, Any], run_dir: Path):
+    import ccfpg_envs
+    from sb3_ccfpg import CCFPG, FACMAC
+
+    if config["env"] not in ccfpg_envs.ENV_IDS:
+        raise UsageError(f"unknown env {config['env']!r}; registered ids are {list(ccfpg_envs.ENV_IDS)}")
+    cls = FACMAC if config["algo"] == "facmac" else CCFPG
+    kwargs = algorithm_kwargs(config["algo"], config["settings"])
+    try:
+        return cls(config["env"], seed=config["seed"], verbose=0, **kwargs)
+    except (TypeError, ValueError) as error:
+        raise UsageError(str(error).splitlines()[0]) from None
+
+
+def callbacks(model, config: dict[str, Any], run_dir: Path):
+    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback, ProgressBarCallback
+    from stable_baselines3.common.monitor import Monitor
+
+    import ccfpg_envs
+    from sb3_ccfpg.evaluation import PaperEvaluation
+
+    eval_env = Monitor(ccfpg_envs.make(config["env"]))
+    eval_env.reset(seed=config["seed"] + 10_000)
+    evaluation = PaperEvaluation(
+        eval_env, run_dir, every_steps=config["eval_every"], n_episodes=config["eval_episodes"], env_id=config["env"]
+    )
+    every = max(config["checkpoint_every"] // model.n_envs, 1)
+    checkpoint = CheckpointCallback(every, str(run_dir / CHECKPOINTS), save_replay_buffer=True)
+    extra = [ProgressBarCallback()] if sys.stderr.isatty() else []
+    return CallbackList([evaluation, checkpoint, *extra])
+
+
+def learn(model, config: dict[str, Any], run_dir: Path) -> Path:
+    from stable_baselines3.common.logger import configure
+
+    model.set_logger(configure(str(run_dir), ["csv", "tensorboard"]))
+    remaining = config["timesteps"] - model.num_timesteps
+    start = time.perf_counter()
+    if remaining > 0:
+        model.learn(remaining, callback=callbacks(model, config, run_dir), reset_num_timesteps=False)
+    model.save(run_dir / "model")
+    minutes = (time.perf_counter() - start) / 60
+    print(f"{run_dir}: {model.num_timesteps} steps ({minutes:.1f} min this call)")
+    return run_dir
+
+
+def resume(run_dir: Path) -> Path:
+    """Continue a stopped run from its latest checkpoint: model, replay buffer, step counter."""
+    from sb3_ccfpg import CCFPG, FACMAC
+
+    if not (run_dir / CONFIG).exists():
+        raise UsageError(f"{run_dir} is not a run folder (no {CONFIG}); expected a folder made by ccfpg train")
+    config = yaml.safe_load((run_dir / CONFIG).read_text())
+    checkpoint = latest_checkpoint(run_dir)
+    if checkpoint is None:
+        raise UsageError(f"{run_dir} has no checkpoint yet; start it again without --resume")
+    cls = FACMAC if config["algo"] == "facmac" else CCFPG
+    import ccfpg_envs
+
+    try:
+        model = cls.load(checkpoint, env=ccfpg_envs.make(config["env"]))
+    except ValueError as error:
+        raise UsageError(str(error)) from None
+    buffer = checkpoint.with_name(checkpoint.name.replace("rl_model_", "rl_model_replay_buffer_"))
+    if buffer.exists():
+        model.load_replay_buffer(buffer)
+    trim_evaluations(run_dir, model.num_timesteps)
+    return learn(model, config, run_dir)
+
+
+def latest_checkpoint(run_dir: Path) -> Path | None:
+    found = []
+    for path in (run_dir / CHECKPOINTS).glob("rl_model_*_steps.zip"):
+        match = re.fullmatch(r"rl_model_(\d+)_steps\.zip", path.name)
+        if match:
+            found.append((int(match.group(1)), path))
+    return max(found)[1] if found else None
+
+
+def trim_evaluations(run_dir: Path, timesteps: int) -> None:
+    """Drop evaluations made after the checkpoint a run resumes from: they will be made again."""
+    import csv
+
+    import numpy as np
+
+    npz = run_dir / "evaluations.npz"
+    if npz.exists():
+        data = dict(np.load(npz))
+        keep = data["timesteps"] <= timesteps
+        np.savez(npz, **{k: v[keep] for k, v in data.items()})
+    path = run_dir / "evaluations.csv"
+    if path.exists():
+        rows = list(csv.reader(path.open()))
+        kept = [rows[0]] + [r for r in rows[1:] if int(float(r[0])) <= timesteps]
+        with path.open("w", newline="") as f:
+            csv.writer(f).writerows(kept)
+
+
+def train_seeds(args: argparse.Namespace) -> None:
+    """Several seeds as parallel processes, at most one per core at a time."""
+    seeds = parse_seeds(args.seeds)
+    base = [sys.executable, "-m", "sb3_ccfpg", "train", "--env", args.env, "--algo", args.algo]
+    base += ["--timesteps", str(args.timesteps), "--log-dir", args.log_dir]
+    base += ["--eval-every", str(args.eval_every or 0), "--eval-episodes", str(args.eval_episodes)]
+    base += ["--checkpoint-every", str(args.checkpoint_every)]
+    base += [f"--set={s}" for s in args.set] + (["--config", args.config] if args.config else [])
+    limit = max(1, min(args.jobs or os.cpu_count() or 1, len(seeds)))
+    running: list[subprocess.Popen] = []
+    failed = []
+    for seed in seeds:
+        while len(running) >= limit:
+            failed += [p for p in running if p.poll() not in (None, 0)]
+            running = [p for p in running if p.poll() is None]
+            time.sleep(0.2)
+        running.append(subprocess.Popen([*base, "--seed", str(seed)]))
+    for process in running:
+        if process.wait() != 0:
+            failed.append(process)
+    if failed:
+        raise SystemExit(f"{len(failed)} of {len(seeds)} seeds failed")
+
+
+def parser() -> argparse.ArgumentParser:
+    main = argparse.ArgumentParser(prog="ccfpg", description="CCFPG training runs")
+    commands = main.add_subparsers(dest="command", required=True)
+    t = commands.add_parser("train", help="train one run (or several seeds)", description=__doc__,
+                            formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    t.add_argument("--env", default="PredatorPrey-6")
+    t.add_argument("--algo", default="ccfpg", choices=list(ALGOS))
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--seeds", help="several seeds in parallel processes: 0-8 or 0,3,5")
+    t.add_argument("--jobs", type=int, help="parallel seeds at once (default: the number of cores)")
+    t.add_argument("--timesteps", type=int, default=300_000)
+    t.add_argument("--log-dir", default="runs")
+    t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a hyperparameter override")
+    t.add_argument("--config", help="a YAML file of hyperparameters (e.g. the tuner's best.yaml)")
+    t.add_argument("--resume", metavar="RUN_DIR", help="continue a stopped run from its latest checkpoint")
+    t.add_argument("--eval-every", type=int, help="env steps between evaluations (default: the paper's)")
+    t.add_argument("--eval-episodes", type=int, default=10)
+    t.add_argument("--checkpoint-every", type=int, default=10_000, help="env steps between checkpoints")
+    return main
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parser().parse_args(argv)
+    try:
+        if args.command == "train":
+            if args.eval_every == 0:
+                args.eval_every = None
+            train_seeds(args) if args.seeds else train(args)
+    except UsageError as error:
+        print(f"ccfpg {args.command}: {error}", file=sys.stderr)
+        raise SystemExit(2) from None
+
+
+if __name__ == "__main__":
+    main()

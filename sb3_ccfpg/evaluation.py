@@ -1,0 +1,100 @@
+"""The paper's evaluation protocol as an SB3 callback.
+
+"We pause training every fixed number of timesteps (2000 timesteps for Continuous Predator-Prey
+and 4000 timesteps for MAMuJoCo) and run a fixed number of evaluation episodes (10) with each
+agent performing action selection greedily" (section 5).
+"""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+from typing import Any
+
+import gymnasium
+import numpy as np
+from stable_baselines3.common.callbacks import EvalCallback
+from stable_baselines3.common.env_util import is_wrapped
+from stable_baselines3.common.monitor import Monitor
+
+#: env steps between evaluations, by task family (the paper's protocol)
+EVAL_INTERVALS = {"PredatorPrey": 2000, "MultiAgentHalfCheetah": 4000}
+CSV_FIELDS = ["timesteps", "mean", "std", "min", "max", "episodes"]
+
+
+def eval_interval(env_id: str | None) -> int:
+    """The paper's evaluation interval for ``env_id`` (4,000 steps for any other env)."""
+    family = (env_id or "").split("-")[0]
+    return EVAL_INTERVALS.get(family, 4000)
+
+
+class PaperEvaluation(EvalCallback):
+    """Every ``every_steps`` env steps, ``n_episodes`` greedy episodes in a separate env.
+
+    Counts env steps (all training envs together), not callback calls, so the interval does not
+    depend on the number of envs. Writes SB3's ``evaluations.npz`` and an ``evaluations.csv``
+    (timestep, mean, std, min, max, episodes) to ``run_dir``; when these already exist (a resumed
+    run) the curve continues where it stopped.
+
+    :param eval_env: the evaluation env (not the training env)
+    :param run_dir: folder of the run
+    :param every_steps: env steps between evaluations (default: the paper's for ``env_id``)
+    :param n_episodes: greedy episodes per evaluation
+    :param env_id: the task, for the default interval
+    """
+
+    def __init__(
+        self,
+        eval_env: Any,
+        run_dir: str | Path,
+        every_steps: int | None = None,
+        n_episodes: int = 10,
+        env_id: str | None = None,
+        verbose: int = 0,
+    ):
+        if isinstance(eval_env, gymnasium.Env) and not is_wrapped(eval_env, Monitor):
+            eval_env = Monitor(eval_env)  # episode returns as the env gives them, whatever wraps it
+        super().__init__(eval_env, n_eval_episodes=n_episodes, eval_freq=0, log_path=str(run_dir), verbose=verbose)
+        self.every_steps = every_steps or eval_interval(env_id)
+        if self.every_steps < 1:
+            raise ValueError(f"every_steps must be >= 1, got {self.every_steps}")
+        self.run_dir = Path(run_dir)
+        self.csv_path = self.run_dir / "evaluations.csv"
+        self._next_eval = self.every_steps
+        self._load_previous()
+
+    def _load_previous(self) -> None:
+        npz = self.run_dir / "evaluations.npz"
+        if npz.exists():
+            data = np.load(npz)
+            self.evaluations_timesteps = [int(t) for t in data["timesteps"]]
+            self.evaluations_results = [list(r) for r in data["results"]]
+            self.evaluations_length = [list(r) for r in data["ep_lengths"]]
+
+    def _init_callback(self) -> None:
+        super()._init_callback()
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        done = self.evaluations_timesteps[-1] if self.evaluations_timesteps else 0
+        self._next_eval = (max(done, self.model.num_timesteps) // self.every_steps + 1) * self.every_steps
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps < self._next_eval:
+            return True
+        while self._next_eval <= self.num_timesteps:
+            self._next_eval += self.every_steps
+        self.eval_freq = 1  # EvalCallback evaluates when n_calls % eval_freq == 0
+        try:
+            continue_training = super()._on_step()
+        finally:
+            self.eval_freq = 0
+        self._append_csv(self.evaluations_timesteps[-1], self.evaluations_results[-1])
+        return continue_training
+
+    def _append_csv(self, timestep: int, returns: list[float]) -> None:
+        new = not self.csv_path.exists()
+        with self.csv_path.open("a", newline="") as f:
+            writer = csv.writer(f)
+            if new:
+                writer.writerow(CSV_FIELDS)
+            r = np.asarray(returns, dtype=float)
+            writer.writerow([timestep, r.mean(), r.std(), r.min(), r.max(), len(r)])

@@ -1,0 +1,27 @@
+"""The paper's evaluation protocol as a callback."""
+
+from __future__ import annotations
+
+import numpy as np
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+import ccfpg_envs
+from sb3_ccfpg import CCFPG
+from sb3_ccfpg.evaluation import PaperEvaluation, eval_interval
+
+
+def test_the_papers_intervals():
+    assert eval_interval("PredatorPrey-6") == 2000 and eval_interval("MultiAgentHalfCheetah-2x3") == 4000
+
+
+def test_evaluations_follow_env_steps_whatever_the_number_of_envs(tmp_path):
+    vec = DummyVecEnv([lambda: ccfpg_envs.make("PredatorPrey-3")] * 2)
+    model = CCFPG(vec, policy="CCFPGPolicy", learning_starts=1000, seed=0)
+    evaluation = PaperEvaluation(ccfpg_envs.make("PredatorPrey-3"), tmp_path, every_steps=100, n_episodes=3)
+    model.learn(400, callback=evaluation)
+    data = np.load(tmp_path / "evaluations.npz")
+    assert data["timesteps"].tolist() == [100, 200, 300, 400]  # env steps: 50 calls each with two envs
+    assert data["results"].shape == (4, 3) and (data["ep_lengths"] == 25).all()
+    rows = [line.split(",") for line in (tmp_path / "evaluations.csv").read_text().splitlines()[1:]]
+    for row, returns in zip(rows, data["results"]):
+        assert float(row[1]) == np.mean(returns) and float(row[3]) == returns.min() and float(row[4]) == returns.max()
