@@ -7,9 +7,19 @@
 
 from sb3_ccfpg.buffers import CommReplayBuffer
 from sb3_ccfpg.ccfpg import CCFPG
+from sb3_ccfpg.evaluation import PaperEvaluation
 from sb3_ccfpg.facmac import FACMAC
 from sb3_ccfpg.policies import CCFPGPolicy, Communication
 from sb3_ccfpg.presets import preset_for, preset_ids
 
-__all__ = ["CCFPG", "FACMAC", "CCFPGPolicy", "CommReplayBuffer", "Communication", "preset_for", "preset_ids"]
+__all__ = [
+    "CCFPG",
+    "FACMAC",
+    "CCFPGPolicy",
+    "CommReplayBuffer",
+    "Communication",
+    "PaperEvaluation",
+    "preset_for",
+    "preset_ids",
+]
 __version__ = "0.1.0"
