@@ -1,4 +1,4 @@
-"""``ccfpg train``: training runs from the command line, one folder per run.
+"""``ccfpg train | evaluate | compare``: training runs from the command line, one folder per run.
 
     ccfpg train --env PredatorPrey-6 --algo ccfpg --seed 0 --timesteps 300000 --log-dir runs/
     ccfpg train --env MultiAgentHalfCheetah-6x1 --algo facmac --seeds 0-2 --set gamma=0.98
@@ -230,6 +230,95 @@ def train_seeds(args: argparse.Namespace) -> None:
         raise SystemExit(f"{len(failed)} of {len(seeds)} seeds failed")
 
 
+def evaluate(args: argparse.Namespace) -> None:
+    """Greedy returns of a trained model (mean ± standard error), optionally a GIF of an episode."""
+    import numpy as np
+    from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.monitor import Monitor
+
+    import ccfpg_envs
+
+    model_path, env_id = _model_and_env(Path(args.target), args.env)
+    model = _load_any(model_path)
+    env = Monitor(ccfpg_envs.make(env_id))
+    env.reset(seed=args.seed)
+    returns, _ = evaluate_policy(model, env, n_eval_episodes=args.episodes, return_episode_rewards=True, warn=False)
+    returns = np.asarray(returns, dtype=float)
+    se = returns.std(ddof=1) / np.sqrt(len(returns)) if len(returns) > 1 else float("nan")
+    summary = f"{returns.mean():.2f} ± {se:.2f} (mean ± standard error, {len(returns)} greedy episodes)"
+    print(f"{model_path} on {env_id}: {summary}")
+    if args.render:
+        _render_gif(model, env_id, args.seed, Path(args.render))
+
+
+def _model_and_env(target: Path, env_id: str | None) -> tuple[Path, str]:
+    if (target / CONFIG).exists():
+        config = yaml.safe_load((target / CONFIG).read_text())
+        model = target / "model.zip"
+        if not model.exists():
+            model = latest_checkpoint(target)
+        if model is None:
+            raise UsageError(f"{target} has no model yet (no model.zip, no checkpoint)")
+        return model, env_id or config["env"]
+    if not target.exists():
+        raise UsageError(f"{target} is neither a run folder nor a model file")
+    if env_id is None:
+        raise UsageError(f"{target} is a model file: pass --env with the id it was trained on")
+    return target, env_id
+
+
+def _load_any(path: Path):
+    from sb3_ccfpg import CCFPG, FACMAC
+    from sb3_ccfpg.ccfpg import _saved_algorithm
+
+    try:
+        saved = _saved_algorithm(path)
+    except ValueError as error:
+        raise UsageError(str(error)) from None
+    classes = {"CCFPG": CCFPG, "FACMAC": FACMAC}
+    if saved not in classes:
+        raise UsageError(f"{path} is a {saved or 'non-sb3_ccfpg'} save; expected a CCFPG or FACMAC model")
+    return classes[saved].load(path)
+
+
+def _render_gif(model, env_id: str, seed: int, out: Path) -> None:
+    from PIL import Image
+
+    import ccfpg_envs
+
+    try:
+        view = ccfpg_envs.make(env_id, render_mode="rgb_array")
+        obs, _ = view.reset(seed=seed)
+        frames = [view.render()]
+    except Exception as error:  # MuJoCo needs an offscreen GL context (MUJOCO_GL=egl or osmesa)
+        print(f"no GIF: {env_id} cannot render offscreen here ({type(error).__name__}: {error})", file=sys.stderr)
+        return
+    state, start, done = None, True, False
+    while not done:
+        action, state = model.predict(obs, state=state, episode_start=[start], deterministic=True)
+        obs, _, terminated, truncated, _ = view.step(action)
+        frames.append(view.render())
+        start, done = False, terminated or truncated
+    images = [Image.fromarray(f) for f in frames]
+    out.parent.mkdir(parents=True, exist_ok=True)
+    images[0].save(out, save_all=True, append_images=images[1:], duration=100, loop=0)
+    print(f"wrote {out} ({len(frames)} frames)")
+
+
+def compare(args: argparse.Namespace) -> None:
+    """The paper's curves and tables for every run under the given paths."""
+    from sb3_ccfpg import analysis
+
+    try:
+        runs = analysis.find_runs(args.paths)
+    except ValueError as error:
+        raise UsageError(str(error)) from None
+    written = analysis.write_report(runs, args.out, last=args.last)
+    print((Path(args.out) / "final_returns.md").read_text())
+    print((Path(args.out) / "bootstrap.md").read_text())
+    print(f"wrote {len(written)} files to {args.out}")
+
+
 def parser() -> argparse.ArgumentParser:
     main = argparse.ArgumentParser(prog="ccfpg", description="CCFPG training runs")
     commands = main.add_subparsers(dest="command", required=True)
@@ -248,6 +337,16 @@ def parser() -> argparse.ArgumentParser:
     t.add_argument("--eval-every", type=int, help="env steps between evaluations (default: the paper's)")
     t.add_argument("--eval-episodes", type=int, default=10)
     t.add_argument("--checkpoint-every", type=int, default=10_000, help="env steps between checkpoints")
+    e = commands.add_parser("evaluate", help="greedy returns of a trained model")
+    e.add_argument("target", metavar="RUN_DIR_or_MODEL")
+    e.add_argument("--episodes", type=int, default=100)
+    e.add_argument("--env", help="the env id (needed for a bare model file)")
+    e.add_argument("--seed", type=int, default=0, help="seed of the evaluation episodes")
+    e.add_argument("--render", metavar="OUT.gif", help="also write a GIF of one greedy episode")
+    c = commands.add_parser("compare", help="curves and tables across runs (the paper's Figure 2, Tables 2-4)")
+    c.add_argument("paths", nargs="+", metavar="RUNS")
+    c.add_argument("--out", default="report")
+    c.add_argument("--last", type=int, default=10, help="evaluations per run that make its final return")
     return main
 
 
@@ -258,6 +357,10 @@ def main(argv: list[str] | None = None) -> None:
             if args.eval_every == 0:
                 args.eval_every = None
             train_seeds(args) if args.seeds else train(args)
+        elif args.command == "evaluate":
+            evaluate(args)
+        else:
+            compare(args)
     except UsageError as error:
         print(f"ccfpg {args.command}: {error}", file=sys.stderr)
         raise SystemExit(2) from None

@@ -81,3 +81,71 @@ def test_an_unknown_algo_is_refused_by_the_parser(capsys):
     with pytest.raises(SystemExit) as exit_info:
         main(["train", "--algo", "maddpg"])
     assert exit_info.value.code == 2 and "invalid choice: 'maddpg'" in capsys.readouterr().err
+
+
+def fake_run(root, env, algo, seed, curve):
+    """A run folder with a known evaluation curve (3 episodes per evaluation, mean = curve)."""
+    run = root / f"{env}__{algo}__seed{seed}"
+    run.mkdir(parents=True)
+    (run / "config.yaml").write_text(yaml.safe_dump({"env": env, "algo": algo, "seed": seed}))
+    curve = np.asarray(curve, dtype=float)
+    results = np.stack([curve - 1, curve, curve + 1], axis=1)
+    steps = np.arange(1, len(curve) + 1) * 2000
+    np.savez(run / "evaluations.npz", timesteps=steps, results=results, ep_lengths=np.full(results.shape, 25))
+    return run
+
+
+def test_compare_writes_the_papers_curves_and_tables(tmp_path, capsys):
+    for seed, final in enumerate([10.0, 20.0, 30.0]):
+        fake_run(tmp_path / "runs", "PredatorPrey-6", "ccfpg", seed, [0.0, final / 2, final])
+        fake_run(tmp_path / "runs", "PredatorPrey-6", "facmac", seed, [0.0, 1.0, 2.0 + seed])
+    main(["compare", str(tmp_path / "runs"), "--out", str(tmp_path / "report"), "--last", "1"])
+    report = tmp_path / "report"
+    assert (report / "curves_PredatorPrey-6.png").exists()
+    curves = (report / "curves.csv").read_text().splitlines()
+    assert "PredatorPrey-6,ccfpg,6000,20.0,10.0,30.0,3" in curves  # mean and min-max across seeds
+    table = (report / "final_returns.md").read_text()
+    assert "| PredatorPrey-6 | ccfpg | 20.00 ± 5.77 | 3 | 6000 |" in table  # se = std(10, 20, 30) / sqrt(3)
+    assert "| PredatorPrey-6 | facmac | 3.00 ± 0.58 | 3 | 6000 |" in table
+    boot = (report / "bootstrap.csv").read_text().splitlines()[1].split(",")
+    assert boot[:2] == ["PredatorPrey-6", "ccfpg"] and 10.0 <= float(boot[3]) < 20.0 < float(boot[4]) <= 30.0
+    assert "ccfpg | 20.00 ± 5.77" in capsys.readouterr().out
+
+
+def test_evaluate_a_run_prints_mean_and_standard_error_and_renders(tmp_path, capsys):
+    run = train(tmp_path)
+    main(["evaluate", str(run), "--episodes", "4", "--render", str(tmp_path / "episode.gif")])
+    out = capsys.readouterr().out
+    assert "(mean ± standard error, 4 greedy episodes)" in out
+    from PIL import Image
+
+    assert Image.open(tmp_path / "episode.gif").n_frames == 26
+
+
+@pytest.mark.parametrize(("command", "message"), [
+    (lambda p: ["compare", str(p / "empty")], "no runs in"),
+    (lambda p: ["compare", str(fake_empty(p))], "has no evaluations yet"),
+    (lambda p: ["evaluate", str(td3_model(p)), "--env", "PredatorPrey-3"], "is a TD3 save; expected a CCFPG or FACMAC"),
+    (lambda p: ["evaluate", str(p / "nothing.zip")], "neither a run folder nor a model file"),
+])  # fmt: skip
+def test_evaluate_and_compare_bad_input(tmp_path, capsys, command, message):
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(SystemExit) as exit_info:
+        main(command(tmp_path))
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and message in err
+
+
+def fake_empty(root):
+    run = root / "runs" / "PredatorPrey-6__ccfpg__seed0"
+    run.mkdir(parents=True)
+    (run / "config.yaml").write_text(yaml.safe_dump({"env": "PredatorPrey-6", "algo": "ccfpg", "seed": 0}))
+    return root / "runs"
+
+
+def td3_model(root):
+    from stable_baselines3 import TD3
+
+    TD3("MlpPolicy", "Pendulum-v1").save(root / "td3")
+    return root / "td3.zip"

@@ -1,0 +1,178 @@
+"""From run folders to the paper's figures and tables (used by ``ccfpg compare`` and the notebooks).
+
+- :func:`learning_curves`: per (env, algorithm) and evaluation step, the mean over seeds of each
+  evaluation's mean greedy return, with the min-max band across seeds (Figure 2).
+- :func:`final_returns`: per run, the mean of its last evaluations; per (env, algorithm), the
+  mean ± standard error over seeds (Tables 2 and 3).
+- :func:`bootstrap`: the bootstrap mean over seeds of those final returns with its confidence
+  bounds (Table 4). Seeds are the resampled unit: episodes within one run are not independent
+  evidence about the algorithm.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import yaml
+
+
+@dataclass
+class Run:
+    """One training run: its task, algorithm, seed and evaluation curve."""
+
+    path: Path
+    env: str
+    algo: str
+    seed: int
+    timesteps: np.ndarray  # (E,)
+    returns: np.ndarray  # (E, episodes)
+    config: dict
+
+    @property
+    def curve(self) -> np.ndarray:
+        """Mean greedy return of each evaluation."""
+        return self.returns.mean(axis=1)
+
+
+def load_run(path: str | Path) -> Run:
+    """A run folder made by ``ccfpg train``.
+
+    :raises ValueError: when it is not a run folder or holds no evaluation yet
+    """
+    path = Path(path)
+    config_file = path / "config.yaml"
+    if not config_file.exists():
+        raise ValueError(f"{path} is not a run folder (no config.yaml); expected a folder made by ccfpg train")
+    evaluations = path / "evaluations.npz"
+    if not evaluations.exists():
+        raise ValueError(f"{path} has no evaluations yet; the first comes after the first evaluation interval")
+    config = yaml.safe_load(config_file.read_text())
+    data = np.load(evaluations)
+    if len(data["timesteps"]) == 0:
+        raise ValueError(f"{path} has no evaluations yet")
+    return Run(path, config["env"], config["algo"], int(config["seed"]), data["timesteps"], data["results"], config)
+
+
+def find_runs(paths: list[str | Path]) -> list[Run]:
+    """Every run in ``paths``: run folders themselves, or folders holding run folders.
+
+    :raises ValueError: when no run is found, or a run folder holds no evaluations
+    """
+    folders: list[Path] = []
+    for path in map(Path, paths):
+        if (path / "config.yaml").exists():
+            folders.append(path)
+        elif path.is_dir():
+            folders += sorted(p.parent for p in path.glob("*/config.yaml"))
+    if not folders:
+        raise ValueError(f"no runs in {[str(p) for p in paths]}; expected folders made by ccfpg train")
+    return [load_run(folder) for folder in folders]
+
+
+def learning_curves(runs: list[Run]) -> pd.DataFrame:
+    """Columns: env, algo, timesteps, mean, min, max (across seeds), seeds."""
+    rows = []
+    for (env, algo), group in _groups(runs).items():
+        steps = sorted(set.intersection(*(set(r.timesteps.tolist()) for r in group)))
+        for t in steps:
+            values = np.array([r.curve[list(r.timesteps).index(t)] for r in group])
+            rows.append((env, algo, t, values.mean(), values.min(), values.max(), len(group)))
+    return pd.DataFrame(rows, columns=["env", "algo", "timesteps", "mean", "min", "max", "seeds"])
+
+
+def final_returns(runs: list[Run], last: int = 10) -> pd.DataFrame:
+    """Per (env, algo): mean ± standard error over seeds of each run's last ``last`` evaluations."""
+    rows = []
+    for (env, algo), group in _groups(runs).items():
+        finals = np.array([r.curve[-last:].mean() for r in group])
+        se = finals.std(ddof=1) / np.sqrt(len(finals)) if len(finals) > 1 else float("nan")
+        rows.append((env, algo, finals.mean(), se, len(finals), int(min(r.timesteps[-1] for r in group))))
+    return pd.DataFrame(rows, columns=["env", "algo", "mean", "standard_error", "seeds", "timesteps"])
+
+
+def bootstrap(runs: list[Run], last: int = 10, confidence: float = 0.95, samples: int = 10_000, seed: int = 0):
+    """Per (env, algo): bootstrap mean over seeds of the final returns, with its bounds."""
+    rng = np.random.default_rng(seed)
+    rows = []
+    for (env, algo), group in _groups(runs).items():
+        finals = np.array([r.curve[-last:].mean() for r in group])
+        means = rng.choice(finals, size=(samples, len(finals)), replace=True).mean(axis=1)
+        tail = (1 - confidence) / 2 * 100
+        rows.append(
+            (env, algo, means.mean(), np.percentile(means, tail), np.percentile(means, 100 - tail), len(finals))
+        )
+    return pd.DataFrame(rows, columns=["env", "algo", "mean", "low", "high", "seeds"])
+
+
+def plot_learning_curves(curves: pd.DataFrame, out_dir: str | Path) -> list[Path]:
+    """One PNG per env: each algorithm's mean curve with its min-max band across seeds."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written = []
+    for env, frame in curves.groupby("env"):
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for algo, part in frame.groupby("algo"):
+            ax.plot(part["timesteps"], part["mean"], label=f"{algo} ({part['seeds'].iloc[0]} seeds)")
+            ax.fill_between(part["timesteps"], part["min"], part["max"], alpha=0.2)
+        ax.set(xlabel="env steps", ylabel="mean greedy return", title=env)
+        ax.legend()
+        fig.tight_layout()
+        path = Path(out_dir) / f"curves_{env}.png"
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+        written.append(path)
+    return written
+
+
+def write_report(runs: list[Run], out_dir: str | Path, last: int = 10) -> list[Path]:
+    """Curves (PNG, CSV), the final-return table and the bootstrap table (CSV, Markdown)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    curves = learning_curves(runs)
+    curves.to_csv(out / "curves.csv", index=False)
+    written = [out / "curves.csv", *plot_learning_curves(curves, out)]
+    finals, boot = final_returns(runs, last), bootstrap(runs, last)
+    finals.to_csv(out / "final_returns.csv", index=False)
+    boot.to_csv(out / "bootstrap.csv", index=False)
+    (out / "final_returns.md").write_text(_markdown_final(finals, last))
+    (out / "bootstrap.md").write_text(_markdown_bootstrap(boot))
+    return [*written, out / "final_returns.csv", out / "final_returns.md", out / "bootstrap.csv", out / "bootstrap.md"]
+
+
+def _groups(runs: list[Run]) -> dict[tuple[str, str], list[Run]]:
+    groups: dict[tuple[str, str], list[Run]] = {}
+    for run in sorted(runs, key=lambda r: (r.env, r.algo, r.seed)):
+        groups.setdefault((run.env, run.algo), []).append(run)
+    return groups
+
+
+def _markdown_final(finals: pd.DataFrame, last: int) -> str:
+    lines = [
+        f"Mean ± standard error over seeds of each run's last {last} evaluations (greedy returns).",
+        "",
+        "| env | algorithm | return | seeds | steps |",
+        "|---|---|---:|---:|---:|",
+    ]
+    for row in finals.itertuples():
+        lines.append(
+            f"| {row.env} | {row.algo} | {row.mean:.2f} ± {row.standard_error:.2f} | {row.seeds} | {row.timesteps} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def _markdown_bootstrap(boot: pd.DataFrame) -> str:
+    lines = [
+        "Bootstrap mean over seeds (95% bounds).",
+        "",
+        "| env | algorithm | mean (low, high) | seeds |",
+        "|---|---|---:|---:|",
+    ]
+    for row in boot.itertuples():
+        lines.append(f"| {row.env} | {row.algo} | {row.mean:.1f} ({row.low:.1f}, {row.high:.1f}) | {row.seeds} |")
+    return "\n".join(lines) + "\n"
