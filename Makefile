@@ -10,8 +10,8 @@ demo: setup  ## train CCFPG briefly on PredatorPrey-6; learning curve and episod
 	$(PY) scripts/demo.py --out runs/demo --env PredatorPrey-6 --timesteps 10000
 
 test: setup  ## lint, then the whole test suite
-	$(PY) -m ruff check ccfpg_envs sb3_ccfpg tests benchmarks scripts
-	$(PY) -m ruff format --check ccfpg_envs sb3_ccfpg tests benchmarks scripts
+	$(PY) -m ruff check ccfpg_envs sb3_ccfpg tests benchmarks scripts notebooks
+	$(PY) -m ruff format --check ccfpg_envs sb3_ccfpg tests benchmarks scripts notebooks
 	$(PY) -m pytest
 
 bench: setup  ## the performance tables of the README

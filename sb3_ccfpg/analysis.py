@@ -176,3 +176,56 @@ def _markdown_bootstrap(boot: pd.DataFrame) -> str:
     for row in boot.itertuples():
         lines.append(f"| {row.env} | {row.algo} | {row.mean:.1f} ({row.low:.1f}, {row.high:.1f}) | {row.seeds} |")
     return "\n".join(lines) + "\n"
+
+
+def message_dim_table(runs: list[Run], last: int = 10) -> pd.DataFrame:
+    """Final returns by message dimension D (section 5.3, Figures 7/8): one row per env, algo, D."""
+    rows = []
+    for run in runs:
+        d = (run.config.get("hyperparameters") or {}).get("message_dim")
+        if run.algo != "facmac" and d is not None:
+            rows.append((run.env, run.algo, int(d), run.seed, run.curve[-last:].mean()))
+    frame = pd.DataFrame(rows, columns=["env", "algo", "message_dim", "seed", "final"])
+    return frame.groupby(["env", "algo", "message_dim"], as_index=False)["final"].agg(["mean", "std", "count"])
+
+
+def episode_with_attention(model, env_id: str, seed: int = 0) -> tuple[list[np.ndarray], np.ndarray, float]:
+    """One greedy episode: its rendered frames, the attention weights of every step and its return.
+
+    :return: frames, ``alpha`` ``(T, receivers, senders)`` averaged over the D' weights, return
+    """
+    import torch as th
+
+    import ccfpg_envs
+
+    view = ccfpg_envs.make(env_id, render_mode="rgb_array")
+    obs, _ = view.reset(seed=seed)
+    frames, weights, total = [view.render()], [], 0.0
+    state, start, done = None, True, False
+    policy = model.policy
+    recurrent = hasattr(policy, "initial_state")
+    while not done:
+        batch = {k: v[None] for k, v in obs.items()}
+        with th.no_grad():
+            comm = policy.communicate(batch, state=state) if recurrent else policy.communicate(batch)
+        if comm.alpha is not None:
+            weights.append(comm.alpha[0].mean(dim=-1).numpy())
+        action, state = model.predict(obs, state=state, episode_start=[start], deterministic=True)
+        obs, reward, terminated, truncated, _ = view.step(action)
+        frames.append(view.render())
+        total, start, done = total + reward, False, terminated or truncated
+    return frames, np.array(weights), total
+
+
+def plot_attention(alpha: np.ndarray, steps: list[int], path: str | Path | None = None):
+    """Heat maps of who listens to whom (rows: receivers, columns: senders) at the given steps."""
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(steps), figsize=(3 * len(steps), 3), squeeze=False)
+    for ax, t in zip(axes[0], steps):
+        ax.imshow(alpha[t], vmin=0, vmax=1, cmap="viridis")
+        ax.set(title=f"step {t}", xlabel="sender", ylabel="receiver")
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(path, dpi=100)
+    return fig

@@ -1,0 +1,67 @@
+"""Writes ``evaluate.ipynb`` (kept as code so that its diff stays readable): python make_evaluate_notebook.py"""
+
+from pathlib import Path
+
+import nbformat as nbf
+
+cells = [
+    nbf.v4.new_markdown_cell(
+        "# Evaluating CCFPG runs\n\n"
+        "Point `RUNS` at a folder of runs made by `ccfpg train` (or set the `CCFPG_RUNS` environment "
+        "variable). Everything below uses the functions of `sb3_ccfpg.analysis`, the same ones as "
+        "`ccfpg compare`."
+    ),
+    nbf.v4.new_code_cell(
+        "import os\n"
+        "from pathlib import Path\n\n"
+        "import matplotlib.pyplot as plt\n"
+        "import numpy as np\n"
+        "from IPython.display import Image, display\n\n"
+        "from sb3_ccfpg import CCFPG, FACMAC, analysis\n\n"
+        'RUNS = Path(os.environ.get("CCFPG_RUNS", "../runs"))\n'
+        'OUT = Path(os.environ.get("CCFPG_REPORT", "../report"))\n'
+        "runs = analysis.find_runs([RUNS])\n"
+        'print(f"{len(runs)} runs:", sorted({(r.env, r.algo) for r in runs}))'
+    ),
+    nbf.v4.new_markdown_cell("## Learning curves (mean over seeds, min-max band; the paper's Figure 2)"),
+    nbf.v4.new_code_cell(
+        "OUT.mkdir(parents=True, exist_ok=True)\n"
+        "curves = analysis.learning_curves(runs)\n"
+        "for path in analysis.plot_learning_curves(curves, OUT):\n"
+        "    display(Image(filename=str(path)))"
+    ),
+    nbf.v4.new_markdown_cell("## Final returns (Tables 2/3) and bootstrap means with 95% bounds (Table 4)"),
+    nbf.v4.new_code_cell("analysis.final_returns(runs)"),
+    nbf.v4.new_code_cell("analysis.bootstrap(runs)"),
+    nbf.v4.new_markdown_cell("## Message dimension (section 5.3, Figures 7/8), when runs with several D exist"),
+    nbf.v4.new_code_cell(
+        "dims = analysis.message_dim_table(runs)\n"
+        "if dims['message_dim'].nunique() > 1:\n"
+        "    for (env, algo), part in dims.groupby(['env', 'algo']):\n"
+        "        plt.errorbar(part['message_dim'], part['mean'], yerr=part['std'], marker='o', label=f'{env} {algo}')\n"
+        "    plt.xlabel('message dimension D'); plt.ylabel('final return'); plt.legend(); plt.show()\n"
+        "dims"
+    ),
+    nbf.v4.new_markdown_cell(
+        "## Who listens to whom: attention weights of a trained predator-prey model over one episode"
+    ),
+    nbf.v4.new_code_cell(
+        "attentive = [r for r in runs if r.env.startswith('PredatorPrey') and r.algo == 'ccfpg']\n"
+        "if attentive:\n"
+        "    run = attentive[0]\n"
+        "    model = CCFPG.load(run.path / 'model.zip')\n"
+        "    frames, alpha, episode_return = analysis.episode_with_attention(model, run.env, seed=0)\n"
+        "    print(f'{run.path.name}: greedy episode return {episode_return}')\n"
+        "    analysis.plot_attention(alpha, [0, len(alpha) // 2, len(alpha) - 1]); plt.show()\n"
+        "else:\n"
+        "    print('no CCFPG predator-prey run with attention here')"
+    ),
+    nbf.v4.new_markdown_cell("## Frames of that episode"),
+    nbf.v4.new_code_cell(
+        "if attentive:\n"
+        "    strip = np.concatenate(frames[:: max(len(frames) // 5, 1)][:5], axis=1)\n"
+        "    plt.figure(figsize=(15, 3)); plt.imshow(strip); plt.axis('off'); plt.show()"
+    ),
+]
+notebook = nbf.v4.new_notebook(cells=cells, metadata={"kernelspec": {"name": "python3", "display_name": "Python 3"}})
+nbf.write(notebook, Path(__file__).with_name("evaluate.ipynb"))
