@@ -291,7 +291,12 @@ def _render_gif(model, env_id: str, seed: int, out: Path) -> None:
         obs, _ = view.reset(seed=seed)
         frames = [view.render()]
     except Exception as error:  # MuJoCo needs an offscreen GL context (MUJOCO_GL=egl or osmesa)
-        print(f"no GIF: {env_id} cannot render offscreen here ({type(error).__name__}: {error})", file=sys.stderr)
+        reason = str(error).splitlines()[0] if str(error) else type(error).__name__
+        print(
+            f"no GIF: {env_id} cannot render offscreen here ({reason}); MuJoCo needs MUJOCO_GL=egl or osmesa "
+            "with that library installed",
+            file=sys.stderr,
+        )
         return
     state, start, done = None, True, False
     while not done:
