@@ -15,7 +15,6 @@ cells = [
         "import os\n"
         "from pathlib import Path\n\n"
         "import matplotlib.pyplot as plt\n"
-        "import numpy as np\n"
         "from IPython.display import Image, display\n\n"
         "from sb3_ccfpg import CCFPG, FACMAC, analysis\n\n"
         'RUNS = Path(os.environ.get("CCFPG_RUNS", "../runs"))\n'
@@ -37,9 +36,8 @@ cells = [
     nbf.v4.new_code_cell(
         "dims = analysis.message_dim_table(runs)\n"
         "if dims['message_dim'].nunique() > 1:\n"
-        "    for (env, algo), part in dims.groupby(['env', 'algo']):\n"
-        "        plt.errorbar(part['message_dim'], part['mean'], yerr=part['std'], marker='o', label=f'{env} {algo}')\n"
-        "    plt.xlabel('message dimension D'); plt.ylabel('final return'); plt.legend(); plt.show()\n"
+        "    analysis.plot_message_dims(dims)\n"
+        "    plt.show()\n"
         "dims"
     ),
     nbf.v4.new_markdown_cell(
@@ -59,8 +57,10 @@ cells = [
     nbf.v4.new_markdown_cell("## Frames of that episode"),
     nbf.v4.new_code_cell(
         "if attentive:\n"
-        "    strip = np.concatenate(frames[:: max(len(frames) // 5, 1)][:5], axis=1)\n"
-        "    plt.figure(figsize=(15, 3)); plt.imshow(strip); plt.axis('off'); plt.show()"
+        "    plt.figure(figsize=(15, 3))\n"
+        "    plt.imshow(analysis.frame_strip(frames))\n"
+        "    plt.axis('off')\n"
+        "    plt.show()"
     ),
 ]
 notebook = nbf.v4.new_notebook(cells=cells, metadata={"kernelspec": {"name": "python3", "display_name": "Python 3"}})

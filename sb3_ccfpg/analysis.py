@@ -49,11 +49,15 @@ def load_run(path: str | Path) -> Run:
     evaluations = path / "evaluations.npz"
     if not evaluations.exists():
         raise ValueError(f"{path} has no evaluations yet; the first comes after the first evaluation interval")
-    config = yaml.safe_load(config_file.read_text())
+    try:
+        config = yaml.safe_load(config_file.read_text())
+        env, algo, seed = config["env"], config["algo"], int(config["seed"])
+    except (yaml.YAMLError, TypeError, KeyError, ValueError) as error:
+        raise ValueError(f"{config_file} is not a run config with env, algo and seed ({error!r})") from None
     data = np.load(evaluations)
     if len(data["timesteps"]) == 0:
         raise ValueError(f"{path} has no evaluations yet")
-    return Run(path, config["env"], config["algo"], int(config["seed"]), data["timesteps"], data["results"], config)
+    return Run(path, env, algo, seed, data["timesteps"], data["results"], config)
 
 
 def find_runs(paths: list[str | Path]) -> list[Run]:
@@ -84,13 +88,24 @@ def learning_curves(runs: list[Run]) -> pd.DataFrame:
 
 
 def final_returns(runs: list[Run], last: int = 10) -> pd.DataFrame:
-    """Per (env, algo): mean ± standard error over seeds of each run's last ``last`` evaluations."""
+    """Per (env, algo): mean ± standard error over seeds of each run's last ``last`` evaluations.
+
+    ``timesteps`` is where the group's runs end (``low-high`` when they end at different steps).
+    """
     rows = []
     for (env, algo), group in _groups(runs).items():
-        finals = np.array([r.curve[-last:].mean() for r in group])
+        finals = _finals(group, last)
         se = finals.std(ddof=1) / np.sqrt(len(finals)) if len(finals) > 1 else float("nan")
-        rows.append((env, algo, finals.mean(), se, len(finals), int(min(r.timesteps[-1] for r in group))))
+        ends = sorted({int(r.timesteps[-1]) for r in group})
+        steps = str(ends[0]) if len(ends) == 1 else f"{ends[0]}-{ends[-1]}"
+        rows.append((env, algo, finals.mean(), se, len(finals), steps))
     return pd.DataFrame(rows, columns=["env", "algo", "mean", "standard_error", "seeds", "timesteps"])
+
+
+def _finals(group: list[Run], last: int) -> np.ndarray:
+    if last < 1:
+        raise ValueError(f"last must be >= 1, got {last}")
+    return np.array([r.curve[-last:].mean() for r in group])
 
 
 def bootstrap(runs: list[Run], last: int = 10, confidence: float = 0.95, samples: int = 10_000, seed: int = 0):
@@ -98,7 +113,7 @@ def bootstrap(runs: list[Run], last: int = 10, confidence: float = 0.95, samples
     rng = np.random.default_rng(seed)
     rows = []
     for (env, algo), group in _groups(runs).items():
-        finals = np.array([r.curve[-last:].mean() for r in group])
+        finals = _finals(group, last)
         means = rng.choice(finals, size=(samples, len(finals)), replace=True).mean(axis=1)
         tail = (1 - confidence) / 2 * 100
         rows.append(
@@ -145,10 +160,25 @@ def write_report(runs: list[Run], out_dir: str | Path, last: int = 10) -> list[P
     return [*written, out / "final_returns.csv", out / "final_returns.md", out / "bootstrap.csv", out / "bootstrap.md"]
 
 
+def _message_dim(run: Run) -> int | None:
+    d = (run.config.get("hyperparameters") or {}).get("message_dim")
+    return None if run.algo == "facmac" or d is None else int(d)
+
+
 def _groups(runs: list[Run]) -> dict[tuple[str, str], list[Run]]:
+    """Runs by (env, algorithm); an algorithm run with several message dimensions is split by D."""
+    dims: dict[tuple[str, str], set] = {}
+    for run in runs:
+        dims.setdefault((run.env, run.algo), set()).add(_message_dim(run))
     groups: dict[tuple[str, str], list[Run]] = {}
-    for run in sorted(runs, key=lambda r: (r.env, r.algo, r.seed)):
-        groups.setdefault((run.env, run.algo), []).append(run)
+    for run in sorted(runs, key=lambda r: (r.env, r.algo, _message_dim(r) or 0, r.seed)):
+        label = run.algo if len(dims[(run.env, run.algo)]) == 1 else f"{run.algo} (D={_message_dim(run)})"
+        group = groups.setdefault((run.env, label), [])
+        if any(other.seed == run.seed for other in group):
+            raise ValueError(
+                f"two runs of {run.env} {label} with seed {run.seed} ({run.path}); compare them separately"
+            )
+        group.append(run)
     return groups
 
 
@@ -182,9 +212,9 @@ def message_dim_table(runs: list[Run], last: int = 10) -> pd.DataFrame:
     """Final returns by message dimension D (section 5.3, Figures 7/8): one row per env, algo, D."""
     rows = []
     for run in runs:
-        d = (run.config.get("hyperparameters") or {}).get("message_dim")
-        if run.algo != "facmac" and d is not None:
-            rows.append((run.env, run.algo, int(d), run.seed, run.curve[-last:].mean()))
+        d = _message_dim(run)
+        if d is not None:
+            rows.append((run.env, run.algo, d, run.seed, run.curve[-last:].mean()))
     frame = pd.DataFrame(rows, columns=["env", "algo", "message_dim", "seed", "final"])
     return frame.groupby(["env", "algo", "message_dim"], as_index=False)["final"].agg(["mean", "std", "count"])
 
@@ -229,3 +259,21 @@ def plot_attention(alpha: np.ndarray, steps: list[int], path: str | Path | None 
     if path is not None:
         fig.savefig(path, dpi=100)
     return fig
+
+
+def plot_message_dims(table: pd.DataFrame):
+    """Final return against message dimension D, one line per (env, algorithm) (Figures 7/8)."""
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    for (env, algo), part in table.groupby(["env", "algo"]):
+        ax.errorbar(part["message_dim"], part["mean"], yerr=part["std"], marker="o", label=f"{env} {algo}")
+    ax.set(xlabel="message dimension D", ylabel="final return")
+    ax.legend()
+    return fig
+
+
+def frame_strip(frames: list[np.ndarray], count: int = 5) -> np.ndarray:
+    """``count`` evenly spaced frames side by side."""
+    picks = np.linspace(0, len(frames) - 1, num=min(count, len(frames))).round().astype(int)
+    return np.concatenate([frames[i] for i in picks], axis=1)

@@ -29,6 +29,7 @@ ALGOS = {
     "facmac": {},
 }
 CONFIG = "config.yaml"
+DEFAULT_TIMESTEPS = 300_000
 CHECKPOINTS = "checkpoints"
 
 
@@ -58,10 +59,53 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
         if not sep or not key:
             raise UsageError(f"--set expects key=value, got {item!r}")
         try:
-            overrides[key] = yaml.safe_load(value)
+            parsed = yaml.safe_load(value)
         except yaml.YAMLError:
             raise UsageError(f"--set {key}: cannot read {value!r} as a value") from None
+        overrides[key] = _number(parsed)
     return overrides
+
+
+def _number(value: Any) -> Any:
+    """YAML 1.1 reads ``1e-3`` as a string; such a value is the float it looks like."""
+    if isinstance(value, str):
+        try:
+            return float(value)
+        except ValueError:
+            return value
+    return value
+
+
+def read_yaml(path: Path, what: str) -> dict[str, Any]:
+    """A YAML mapping from ``path``, or a one-line error naming the file."""
+    try:
+        data = yaml.safe_load(Path(path).read_text())
+    except (OSError, yaml.YAMLError) as error:
+        raise UsageError(f"cannot read {what} {path}: {str(error).splitlines()[0]}") from None
+    if not isinstance(data, dict):
+        raise UsageError(f"{what} {path} must hold a mapping of names to values, got {type(data).__name__}")
+    return {k: _number(v) for k, v in data.items()}
+
+
+def settings_of(args: argparse.Namespace) -> dict[str, Any]:
+    """The hyperparameters of a new run: ``--config`` then ``--set``, checked against the algorithm."""
+    settings = read_yaml(Path(args.config), "--config") if args.config else {}
+    settings.update(parse_overrides(args.set))
+    algorithm_kwargs(args.algo, settings)  # refuses unknown names now, not in a child process
+    return settings
+
+
+def check_train_args(args: argparse.Namespace) -> None:
+    import ccfpg_envs
+
+    if args.resume and (args.seeds is not None or args.set or args.config):
+        raise UsageError("--resume continues a run as it was configured; drop --seeds, --set and --config")
+    for name in ("timesteps", "eval_every", "eval_episodes", "checkpoint_every"):
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            raise UsageError(f"--{name.replace('_', '-')} must be >= 1, got {value}")
+    if not args.resume and args.env not in ccfpg_envs.ENV_IDS:
+        raise UsageError(f"unknown env {args.env!r}; registered ids are {list(ccfpg_envs.ENV_IDS)}")
 
 
 def algorithm_kwargs(algo: str, settings: dict[str, Any]) -> dict[str, Any]:
@@ -85,9 +129,8 @@ def run_name(env_id: str, algo: str, seed: int) -> str:
 def train(args: argparse.Namespace) -> Path:
     """One run; returns its folder."""
     if args.resume:
-        return resume(Path(args.resume))
-    settings = dict(yaml.safe_load(Path(args.config).read_text()) or {}) if args.config else {}
-    settings.update(parse_overrides(args.set))
+        return resume(Path(args.resume), args.timesteps)
+    settings = settings_of(args)
     run_dir = Path(args.log_dir) / run_name(args.env, args.algo, args.seed)
     if (run_dir / CONFIG).exists():
         raise UsageError(f"{run_dir} exists already; continue it with --resume {run_dir}, or pick another --log-dir")
@@ -95,7 +138,7 @@ def train(args: argparse.Namespace) -> Path:
         "env": args.env,
         "algo": args.algo,
         "seed": args.seed,
-        "timesteps": args.timesteps,
+        "timesteps": args.timesteps or DEFAULT_TIMESTEPS,
         "eval_every": args.eval_every,
         "eval_episodes": args.eval_episodes,
         "checkpoint_every": args.checkpoint_every,
@@ -118,7 +161,7 @@ def make_model(config: dict[str, Any], run_dir: Path):
     kwargs = algorithm_kwargs(config["algo"], config["settings"])
     try:
         return cls(config["env"], seed=config["seed"], verbose=0, **kwargs)
-    except (TypeError, ValueError) as error:
+    except (TypeError, ValueError, AssertionError) as error:
         raise UsageError(str(error).splitlines()[0]) from None
 
 
@@ -143,6 +186,9 @@ def callbacks(model, config: dict[str, Any], run_dir: Path):
 def learn(model, config: dict[str, Any], run_dir: Path) -> Path:
     from stable_baselines3.common.logger import configure
 
+    progress = run_dir / "progress.csv"
+    if progress.exists():  # SB3's csv logger starts its file anew: keep the part before the resume
+        progress.rename(run_dir / f"progress_until_{model.num_timesteps}.csv")
     model.set_logger(configure(str(run_dir), ["csv", "tensorboard"]))
     remaining = config["timesteps"] - model.num_timesteps
     start = time.perf_counter()
@@ -154,13 +200,19 @@ def learn(model, config: dict[str, Any], run_dir: Path) -> Path:
     return run_dir
 
 
-def resume(run_dir: Path) -> Path:
-    """Continue a stopped run from its latest checkpoint: model, replay buffer, step counter."""
+def resume(run_dir: Path, timesteps: int | None = None) -> Path:
+    """Continue a stopped run from its latest checkpoint: model, replay buffer, step counter.
+
+    :param timesteps: a new total for the run (default: the one it was started with)
+    """
     from sb3_ccfpg import CCFPG, FACMAC
 
     if not (run_dir / CONFIG).exists():
         raise UsageError(f"{run_dir} is not a run folder (no {CONFIG}); expected a folder made by ccfpg train")
-    config = yaml.safe_load((run_dir / CONFIG).read_text())
+    config = read_yaml(run_dir / CONFIG, "run config")
+    if timesteps is not None:
+        config["timesteps"] = timesteps
+        (run_dir / CONFIG).write_text(yaml.safe_dump(config, sort_keys=False))
     checkpoint = latest_checkpoint(run_dir)
     if checkpoint is None:
         raise UsageError(f"{run_dir} has no checkpoint yet; start it again without --resume")
@@ -171,9 +223,11 @@ def resume(run_dir: Path) -> Path:
         model = cls.load(checkpoint, env=ccfpg_envs.make(config["env"]))
     except ValueError as error:
         raise UsageError(str(error)) from None
-    buffer = checkpoint.with_name(checkpoint.name.replace("rl_model_", "rl_model_replay_buffer_"))
-    if buffer.exists():
-        model.load_replay_buffer(buffer)
+    steps = checkpoint.name.removeprefix("rl_model_").removesuffix("_steps.zip")
+    buffer = checkpoint.with_name(f"rl_model_replay_buffer_{steps}_steps.pkl")
+    if not buffer.exists():
+        raise UsageError(f"{checkpoint} has no replay buffer beside it ({buffer.name}); cannot resume faithfully")
+    model.load_replay_buffer(buffer)
     trim_evaluations(run_dir, model.num_timesteps)
     return learn(model, config, run_dir)
 
@@ -209,9 +263,12 @@ def trim_evaluations(run_dir: Path, timesteps: int) -> None:
 def train_seeds(args: argparse.Namespace) -> None:
     """Several seeds as parallel processes, at most one per core at a time."""
     seeds = parse_seeds(args.seeds)
+    settings_of(args)  # bad settings fail here, once, with exit code 2
     base = [sys.executable, "-m", "sb3_ccfpg", "train", "--env", args.env, "--algo", args.algo]
-    base += ["--timesteps", str(args.timesteps), "--log-dir", args.log_dir]
-    base += ["--eval-every", str(args.eval_every or 0), "--eval-episodes", str(args.eval_episodes)]
+    base += ["--timesteps", str(args.timesteps or DEFAULT_TIMESTEPS), "--log-dir", args.log_dir]
+    base += ["--eval-episodes", str(args.eval_episodes)] + (
+        ["--eval-every", str(args.eval_every)] if args.eval_every else []
+    )
     base += ["--checkpoint-every", str(args.checkpoint_every)]
     base += [f"--set={s}" for s in args.set] + (["--config", args.config] if args.config else [])
     limit = max(1, min(args.jobs or os.cpu_count() or 1, len(seeds)))
@@ -219,8 +276,9 @@ def train_seeds(args: argparse.Namespace) -> None:
     failed = []
     for seed in seeds:
         while len(running) >= limit:
-            failed += [p for p in running if p.poll() not in (None, 0)]
-            running = [p for p in running if p.poll() is None]
+            codes = [(p, p.poll()) for p in running]  # one poll per process: no exit is missed
+            failed += [p for p, code in codes if code not in (None, 0)]
+            running = [p for p, code in codes if code is None]
             time.sleep(0.2)
         running.append(subprocess.Popen([*base, "--seed", str(seed)]))
     for process in running:
@@ -238,8 +296,16 @@ def evaluate(args: argparse.Namespace) -> None:
 
     import ccfpg_envs
 
+    if args.episodes < 1:
+        raise UsageError(f"--episodes must be >= 1, got {args.episodes}")
     model_path, env_id = _model_and_env(Path(args.target), args.env)
+    if env_id not in ccfpg_envs.ENV_IDS:
+        raise UsageError(f"unknown env {env_id!r}; registered ids are {list(ccfpg_envs.ENV_IDS)}")
     model = _load_any(model_path)
+    try:
+        model.set_env(ccfpg_envs.make(env_id))
+    except (ValueError, AssertionError):
+        raise UsageError(f"{model_path} was not trained on {env_id}: its spaces differ") from None
     env = Monitor(ccfpg_envs.make(env_id))
     env.reset(seed=args.seed)
     returns, _ = evaluate_policy(model, env, n_eval_episodes=args.episodes, return_episode_rewards=True, warn=False)
@@ -253,7 +319,7 @@ def evaluate(args: argparse.Namespace) -> None:
 
 def _model_and_env(target: Path, env_id: str | None) -> tuple[Path, str]:
     if (target / CONFIG).exists():
-        config = yaml.safe_load((target / CONFIG).read_text())
+        config = read_yaml(target / CONFIG, "run config")
         model = target / "model.zip"
         if not model.exists():
             model = latest_checkpoint(target)
@@ -314,11 +380,13 @@ def compare(args: argparse.Namespace) -> None:
     """The paper's curves and tables for every run under the given paths."""
     from sb3_ccfpg import analysis
 
+    if args.last < 1:
+        raise UsageError(f"--last must be >= 1, got {args.last}")
     try:
         runs = analysis.find_runs(args.paths)
-    except ValueError as error:
-        raise UsageError(str(error)) from None
-    written = analysis.write_report(runs, args.out, last=args.last)
+        written = analysis.write_report(runs, args.out, last=args.last)
+    except (ValueError, OSError) as error:
+        raise UsageError(str(error).splitlines()[0]) from None
     print((Path(args.out) / "final_returns.md").read_text())
     print((Path(args.out) / "bootstrap.md").read_text())
     print(f"wrote {len(written)} files to {args.out}")
@@ -334,7 +402,7 @@ def parser() -> argparse.ArgumentParser:
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--seeds", help="several seeds in parallel processes: 0-8 or 0,3,5")
     t.add_argument("--jobs", type=int, help="parallel seeds at once (default: the number of cores)")
-    t.add_argument("--timesteps", type=int, default=300_000)
+    t.add_argument("--timesteps", type=int, help=f"total env steps (default {DEFAULT_TIMESTEPS:,})")
     t.add_argument("--log-dir", default="runs")
     t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a hyperparameter override")
     t.add_argument("--config", help="a YAML file of hyperparameters (e.g. the tuner's best.yaml)")
@@ -359,9 +427,8 @@ def main(argv: list[str] | None = None) -> None:
     args = parser().parse_args(argv)
     try:
         if args.command == "train":
-            if args.eval_every == 0:
-                args.eval_every = None
-            train_seeds(args) if args.seeds else train(args)
+            check_train_args(args)
+            train_seeds(args) if args.seeds is not None else train(args)
         elif args.command == "evaluate":
             evaluate(args)
         else:

@@ -48,6 +48,13 @@ def test_resume_continues_model_buffer_and_curve(tmp_path):
 
     model = CCFPG.load(run / "model")
     assert model.num_timesteps == 800
+    # The replay buffer came back with the checkpoint. SB3 checkpoints just before a step's
+    # transition is stored, so each 400-step leg leaves 15 finished episodes: 30 with the buffer
+    # restored, 15 without it.
+    from stable_baselines3.common.save_util import load_from_pkl
+
+    assert load_from_pkl(run / "checkpoints" / "rl_model_replay_buffer_800_steps.pkl").size() == 30
+    assert (run / "progress_until_400.csv").exists() and (run / "progress.csv").exists()
 
 
 def test_seeds_run_in_parallel_processes(tmp_path):
@@ -68,6 +75,12 @@ def test_seeds_run_in_parallel_processes(tmp_path):
     (["--set", "gamma"], "--set expects key=value"),
     (["--set", "gamm=0.9"], r"unknown hyperparameters \['gamm'\]"),
     (["--resume", "/nonexistent"], "is not a run folder"),
+    (["--seeds", ""], "--seeds expects a range"),
+    (["--seeds", "0-1", "--set", "gamm=0.9"], "unknown hyperparameters"),
+    (["--resume", "x", "--seeds", "0-1"], "--resume continues a run as it was configured"),
+    (["--eval-every", "-5"], "--eval-every must be >= 1"),
+    (["--checkpoint-every", "0"], "--checkpoint-every must be >= 1"),
+    (["--config", "/nonexistent.yaml"], "cannot read --config"),
 ])  # fmt: skip
 def test_bad_input_is_one_line_and_exit_code_2(tmp_path, capsys, args, message):
     with pytest.raises(SystemExit) as exit_info:
@@ -75,6 +88,26 @@ def test_bad_input_is_one_line_and_exit_code_2(tmp_path, capsys, args, message):
     assert exit_info.value.code == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and message.split(r"\[")[0] in err.replace("\\", "")
+
+
+def test_numbers_in_exponent_form_are_numbers(tmp_path):
+    run = train(tmp_path, "--set", "actor_lr=1e-3")
+    assert yaml.safe_load((run / "config.yaml").read_text())["hyperparameters"]["actor_lr"] == 0.001
+
+
+def test_compare_splits_a_message_dimension_sweep_and_refuses_repeated_seeds(tmp_path):
+    for d, final in [(2, 10.0), (6, 20.0)]:
+        run = fake_run(tmp_path / f"runs_d{d}", "PredatorPrey-6", "ccfpg", 0, [0.0, final])
+        config = yaml.safe_load((run / "config.yaml").read_text())
+        (run / "config.yaml").write_text(yaml.safe_dump({**config, "hyperparameters": {"message_dim": d}}))
+    main(["compare", str(tmp_path / "runs_d2"), str(tmp_path / "runs_d6"), "--out", str(tmp_path / "r"), "--last", "1"])
+    table = (tmp_path / "r" / "final_returns.md").read_text()
+    assert "| PredatorPrey-6 | ccfpg (D=2) | 10.00" in table and "| PredatorPrey-6 | ccfpg (D=6) | 20.00" in table
+    fake_run(tmp_path / "again", "PredatorPrey-6", "facmac", 0, [1.0])
+    fake_run(tmp_path / "again2", "PredatorPrey-6", "facmac", 0, [2.0])
+    with pytest.raises(SystemExit) as exit_info:
+        main(["compare", str(tmp_path / "again"), str(tmp_path / "again2")])
+    assert exit_info.value.code == 2
 
 
 def test_an_unknown_algo_is_refused_by_the_parser(capsys):
@@ -127,6 +160,8 @@ def test_evaluate_a_run_prints_mean_and_standard_error_and_renders(tmp_path, cap
     (lambda p: ["compare", str(fake_empty(p))], "has no evaluations yet"),
     (lambda p: ["evaluate", str(td3_model(p)), "--env", "PredatorPrey-3"], "is a TD3 save; expected a CCFPG or FACMAC"),
     (lambda p: ["evaluate", str(p / "nothing.zip")], "neither a run folder nor a model file"),
+    (lambda p: ["evaluate", str(td3_model(p)), "--env", "Pendulum-v1"], "unknown env 'Pendulum-v1'"),
+    (lambda p: ["compare", str(p), "--last", "0"], "--last must be >= 1"),
 ])  # fmt: skip
 def test_evaluate_and_compare_bad_input(tmp_path, capsys, command, message):
     (tmp_path / "empty").mkdir()
