@@ -22,43 +22,42 @@ import ccfpg_envs
 REFERENCE_STEPS_PER_S = {"PredatorPrey-3": 2139, "PredatorPrey-6": 704, "PredatorPrey-9": 295}
 
 
+def steps_per_second(step, reset, action_shape: tuple[int, ...], seconds: float, seed: int) -> float:
+    """Env steps per second of ``step(action) -> episode over`` with uniform random actions."""
+    rng = np.random.default_rng(seed)
+    reset(seed)
+    steps, start = 0, time.perf_counter()
+    while True:
+        for action in rng.uniform(-1.0, 1.0, (100, *action_shape)).astype(np.float32):
+            if step(action):
+                reset(None)
+        steps += 100
+        if time.perf_counter() > start + seconds:
+            return steps / (time.perf_counter() - start)
+
+
 def raw_rate(env_id: str, seconds: float, seed: int) -> float:
     env = ccfpg_envs.make_parallel(env_id)
-    rng = np.random.default_rng(seed)
     agents = env.possible_agents
-    width = env.action_space(agents[0]).shape[0]
-    env.reset(seed=seed)
-    steps, start = 0, time.perf_counter()
-    deadline = start + seconds
-    while True:
-        for action in rng.uniform(-1.0, 1.0, (100, len(agents), width)).astype(np.float32):
-            env.step(dict(zip(agents, action)))
-            if not env.agents:
-                env.reset()
-        steps += 100
-        if time.perf_counter() > deadline:
-            break
-    rate = steps / (time.perf_counter() - start)
+
+    def step(action: np.ndarray) -> bool:
+        env.step(dict(zip(agents, action)))
+        return not env.agents
+
+    shape = (len(agents), env.action_space(agents[0]).shape[0])
+    rate = steps_per_second(step, lambda s: env.reset(seed=s), shape, seconds, seed)
     env.close()
     return rate
 
 
 def joint_rate(env_id: str, seconds: float, seed: int) -> float:
     env = ccfpg_envs.make(env_id)
-    rng = np.random.default_rng(seed)
-    shape = env.action_space.shape
-    env.reset(seed=seed)
-    steps, start = 0, time.perf_counter()
-    deadline = start + seconds
-    while True:
-        for action in rng.uniform(-1.0, 1.0, (100, *shape)).astype(np.float32):
-            _, _, terminated, truncated, _ = env.step(action)
-            if terminated or truncated:
-                env.reset()
-        steps += 100
-        if time.perf_counter() > deadline:
-            break
-    rate = steps / (time.perf_counter() - start)
+
+    def step(action: np.ndarray) -> bool:
+        _, _, terminated, truncated, _ = env.step(action)
+        return terminated or truncated
+
+    rate = steps_per_second(step, lambda s: env.reset(seed=s), env.action_space.shape, seconds, seed)
     env.close()
     return rate
 

@@ -26,7 +26,19 @@ class CommReplayBufferSamples(NamedTuple):
     discounts: th.Tensor | None = None
 
 
-class CommReplayBuffer(DictReplayBuffer):
+class _StagedMessages:
+    """The algorithm hands over a step's aggregated messages before SB3's loop calls ``add``."""
+
+    n_envs: int
+    aggregated_dim: int
+    _staged: np.ndarray | None
+
+    def stage_messages(self, aggregated: np.ndarray) -> None:
+        """Hold the ``(n_envs, ...)`` aggregated messages of the next ``add``."""
+        self._staged = np.asarray(aggregated, dtype=np.float32).reshape(self.n_envs, self.aggregated_dim)
+
+
+class CommReplayBuffer(_StagedMessages, DictReplayBuffer):
     """SB3's ``DictReplayBuffer`` plus one ``(N * M)`` row of aggregated messages per transition.
 
     The algorithm stages the messages of the step about to be stored (``stage_messages``) before
@@ -58,10 +70,6 @@ class CommReplayBuffer(DictReplayBuffer):
         self.aggregated_dim = aggregated_dim
         self.aggregated_messages = np.zeros((self.buffer_size, self.n_envs, aggregated_dim), dtype=np.float32)
         self._staged: np.ndarray | None = None
-
-    def stage_messages(self, aggregated: np.ndarray) -> None:
-        """Hold the ``(n_envs, ...)`` aggregated messages of the next ``add``."""
-        self._staged = np.asarray(aggregated, dtype=np.float32).reshape(self.n_envs, self.aggregated_dim)
 
     def add(self, obs, next_obs, action, reward, done, infos: list[dict[str, Any]]) -> None:  # type: ignore[override]
         if self._staged is None:
@@ -107,7 +115,7 @@ class EpisodeBatch(NamedTuple):
     aggregated_messages: th.Tensor
 
 
-class EpisodeReplayBuffer(DictReplayBuffer):
+class EpisodeReplayBuffer(_StagedMessages, DictReplayBuffer):
     """Whole episodes for recurrent training: ``buffer_size`` and batches count episodes.
 
     SB3's collection loop still calls ``add`` once per step; each env's episode grows in its own
@@ -154,10 +162,6 @@ class EpisodeReplayBuffer(DictReplayBuffer):
             "mask": np.zeros((n, t), dtype=np.float32),
             "aggregated_messages": np.zeros((n, t, self.aggregated_dim), dtype=np.float32),
         }
-
-    def stage_messages(self, aggregated: np.ndarray) -> None:
-        """Hold the ``(n_envs, ...)`` aggregated messages of the next ``add``."""
-        self._staged = np.asarray(aggregated, dtype=np.float32).reshape(self.n_envs, self.aggregated_dim)
 
     def add(self, obs, next_obs, action, reward, done, infos: list[dict[str, Any]]) -> None:  # type: ignore[override]
         envs, t = np.arange(self.n_envs), self._t

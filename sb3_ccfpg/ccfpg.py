@@ -255,7 +255,7 @@ class CCFPG(OffPolicyAlgorithm):
             actions = np.array([self.action_space.sample() for _ in range(n_envs)])
         elif action_noise is not None:
             actions = np.clip(actions + action_noise(), -1.0, 1.0)
-        actions = actions * self.policy.actor.action_mask.cpu().numpy()  # padding carries nothing
+        actions = actions * self._action_mask  # padding carries nothing
         self._last_aggregated = m_agg.reshape(n_envs, -1)
         if self.recurrent:  # the trajectory continues with the action actually taken
             self._recurrent_state = (self._recurrent_state[0], actions.astype(np.float32))
@@ -319,6 +319,7 @@ class CCFPG(OffPolicyAlgorithm):
     def _setup_model(self) -> None:
         super()._setup_model()
         policy = self.policy
+        self._action_mask = policy.actor.action_mask.cpu().numpy()  # hoisted out of every collection step
         self._online = [q for name in policy.target for q in getattr(policy, name).parameters()]
         self._targets = list(policy.target.parameters())
 
@@ -499,7 +500,7 @@ class CCFPG(OffPolicyAlgorithm):
         return OffPolicyAlgorithm._wrap_env(_as_joint_env(env)[0], verbose, monitor_wrapper)
 
     def _excluded_save_params(self) -> list[str]:
-        transient = ["_online", "_targets", "_last_aggregated", "_recurrent_state", "_episode_start"]
+        transient = ["_online", "_targets", "_action_mask", "_last_aggregated", "_recurrent_state", "_episode_start"]
         return [*super()._excluded_save_params(), *transient]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
