@@ -9,10 +9,10 @@ setup:
 demo: setup  ## train CCFPG briefly on PredatorPrey-6; learning curve and episode in runs/demo/
 	$(PY) scripts/demo.py --out runs/demo --env PredatorPrey-6 --timesteps 10000
 
-test: setup  ## lint, then the whole test suite
-	$(PY) -m ruff check ccfpg_envs sb3_ccfpg tests benchmarks scripts notebooks
-	$(PY) -m ruff format --check ccfpg_envs sb3_ccfpg tests benchmarks scripts notebooks
-	$(PY) -m pytest
+test: setup  ## lint, then the whole test suite (beside a throwaway PostgreSQL server, for the tuner)
+	$(PY) -m ruff check ccfpg_envs sb3_ccfpg tuning tests benchmarks scripts notebooks
+	$(PY) -m ruff format --check ccfpg_envs sb3_ccfpg tuning tests benchmarks scripts notebooks
+	scripts/with_postgres.sh $(PY) -m pytest
 
 bench: setup  ## the performance tables of the README
 	$(PY) benchmarks/env_throughput.py

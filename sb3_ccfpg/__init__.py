@@ -7,7 +7,7 @@
 
 from sb3_ccfpg.buffers import CommReplayBuffer
 from sb3_ccfpg.ccfpg import CCFPG
-from sb3_ccfpg.evaluation import PaperEvaluation
+from sb3_ccfpg.evaluation import PaperEvaluation, eval_interval, greedy_returns
 from sb3_ccfpg.facmac import FACMAC
 from sb3_ccfpg.policies import CCFPGPolicy, Communication
 from sb3_ccfpg.presets import preset_for, preset_ids
@@ -19,6 +19,8 @@ __all__ = [
     "CommReplayBuffer",
     "Communication",
     "PaperEvaluation",
+    "eval_interval",
+    "greedy_returns",
     "preset_for",
     "preset_ids",
 ]

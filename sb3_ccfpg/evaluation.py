@@ -28,6 +28,20 @@ def eval_interval(env_id: str | None) -> int:
     return EVAL_INTERVALS.get(family, 4000)
 
 
+def greedy_returns(model: Any, eval_env: Any, n_episodes: int = 10) -> np.ndarray:
+    """The returns of ``n_episodes`` greedy episodes of ``model`` in ``eval_env``: one evaluation
+    of the paper's protocol, as :class:`PaperEvaluation` makes it, for callers that drive training
+    themselves (the tuner)."""
+    from stable_baselines3.common.evaluation import evaluate_policy
+
+    if isinstance(eval_env, gymnasium.Env) and not is_wrapped(eval_env, Monitor):
+        eval_env = Monitor(eval_env)
+    returns, _ = evaluate_policy(
+        model, eval_env, n_eval_episodes=n_episodes, deterministic=True, return_episode_rewards=True, warn=False
+    )
+    return np.asarray(returns, dtype=float)
+
+
 class PaperEvaluation(EvalCallback):
     """Every ``every_steps`` env steps, ``n_episodes`` greedy episodes in a separate env.
 

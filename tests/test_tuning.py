@@ -1,0 +1,305 @@
+"""``tuning/search.py``: a sweep's outputs, resuming, shared storages (SQLite and a real PostgreSQL
+server), killed workers, pruning, the search space, and bad input."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import optuna
+import pytest
+import yaml
+from PIL import Image
+
+from sb3_ccfpg import CCFPG
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO_ROOT))
+
+from tuning import search  # noqa: E402
+from tuning import space as search_space  # noqa: E402
+from tuning.storage import StorageError, open_storage, open_study  # noqa: E402
+
+SEARCH = [sys.executable, str(REPO_ROOT / "tuning" / "search.py")]
+# PredatorPrey-3, a few hundred steps: updates start after 4 episodes, on batches of 4
+TINY = ["--env", "PredatorPrey-3", "--timesteps", "300", "--eval-every", "100", "--eval-episodes", "2", "--last", "2",
+        "--set", "learning_starts=100", "--set", "batch_size=4", "--set", "buffer_size=50"]  # fmt: skip
+OUTPUTS = ("trials.csv", "best.yaml", "history.png", "importances.png", "message_dim.png")
+
+
+def run_search(cwd: Path, *args: str, check: bool = True) -> subprocess.CompletedProcess:
+    done = subprocess.run([*SEARCH, *args], cwd=cwd, capture_output=True, text=True, timeout=600)
+    if check:
+        assert done.returncode == 0, done.stderr
+    return done
+
+
+def load(cwd: Path, name: str = "PredatorPrey-3__ccfpg", url: str | None = None) -> optuna.Study:
+    return optuna.load_study(study_name=name, storage=url or f"sqlite:///{cwd / 'runs/tuning/optuna.db'}")
+
+
+def trial_lines(output: str) -> list[str]:
+    return [line for line in output.splitlines() if line.startswith("trial ")]
+
+
+@pytest.fixture(scope="module")
+def sweep(tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess]:
+    """One tiny 2-trial sweep, shared: tests that change it work on a copy."""
+    cwd = tmp_path_factory.mktemp("sweep")
+    return cwd, run_search(cwd, *TINY, "--n-trials", "2")
+
+
+def copy_of(sweep, tmp_path: Path) -> Path:
+    shutil.copytree(sweep[0], tmp_path, dirs_exist_ok=True)
+    return tmp_path
+
+
+def test_a_tiny_sweep_writes_every_output_and_a_config_the_trainer_takes(sweep, tmp_path):
+    cwd, done = sweep
+    lines = trial_lines(done.stdout)
+    assert len(lines) == 2 and all("message_dim=" in line and "actor_lr=" in line for line in lines)
+    assert "best value" in done.stdout
+    out = cwd / "runs/tuning/PredatorPrey-3__ccfpg"
+    for name in OUTPUTS:
+        assert (out / name).stat().st_size > 0, name
+    for name in OUTPUTS[2:]:
+        assert Image.open(out / name).format == "PNG"
+    study = load(cwd)
+    assert [t.state for t in study.trials] == [optuna.trial.TrialState.COMPLETE] * 2
+    for trial in study.trials:  # one report per evaluation; the value is the mean of the last two
+        assert sorted(trial.intermediate_values) == [100, 200, 300]
+        assert trial.value == pytest.approx(np.mean([trial.intermediate_values[s] for s in (200, 300)]))
+    best = yaml.safe_load((out / "best.yaml").read_text())
+    assert set(best) == {"learning_starts", "batch_size", "buffer_size", "message_dim", "actor_lr", "critic_lr",
+                         "comm_lr"}  # fmt: skip
+    assert best["message_dim"] == study.best_trial.params["message_dim"]
+    model = CCFPG("PredatorPrey-3", **best)  # the YAML is the algorithm's keyword arguments...
+    assert model.hyperparameters["message_dim"] == best["message_dim"]
+    trained = subprocess.run(  # ...and the training command's --config
+        [sys.executable, "-m", "sb3_ccfpg", "train", "--env", "PredatorPrey-3", "--config", str(out / "best.yaml"),
+         "--timesteps", "100", "--eval-every", "100", "--eval-episodes", "1", "--log-dir", str(tmp_path / "train")],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert trained.returncode == 0, trained.stderr
+    config = yaml.safe_load((tmp_path / "train/PredatorPrey-3__ccfpg__seed0/config.yaml").read_text())
+    assert config["hyperparameters"]["actor_lr"] == pytest.approx(best["actor_lr"])
+
+
+def test_a_second_invocation_resumes_the_study(sweep, tmp_path):
+    copy_of(sweep, tmp_path)
+    first = [(t.params, t.value) for t in load(tmp_path).trials]
+    done = run_search(tmp_path, *TINY, "--n-trials", "3")
+    assert len(trial_lines(done.stdout)) == 1  # only the missing trial runs
+    trials = load(tmp_path).trials
+    assert len(trials) == 3 and [(t.params, t.value) for t in trials[:2]] == first
+    again = run_search(tmp_path, *TINY, "--n-trials", "3")  # nothing left to do
+    assert trial_lines(again.stdout) == [] and len(load(tmp_path).trials) == 3
+
+
+def test_the_first_worker_on_a_fresh_embedded_study_is_reproducible(sweep, tmp_path):
+    run_search(tmp_path, *TINY, "--n-trials", "2")
+    assert [t.params for t in load(tmp_path).trials] == [t.params for t in load(sweep[0]).trials]
+
+
+def two_workers(cwd: Path, *args: str) -> list[subprocess.CompletedProcess]:
+    workers = [subprocess.Popen([*SEARCH, *args], cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+               for _ in range(2)]  # fmt: skip
+    results = []
+    for worker in workers:
+        out, err = worker.communicate(timeout=600)
+        assert worker.returncode == 0, err
+        results.append(subprocess.CompletedProcess(worker.args, worker.returncode, out, err))
+    return results
+
+
+def check_shared(study: optuna.Study, results: list[subprocess.CompletedProcess], n_trials: int) -> None:
+    numbers = [t.number for t in study.trials]
+    assert numbers == list(range(len(numbers)))  # no trial number twice
+    finished = [t for t in study.trials if t.state.is_finished()]
+    # Optuna's own n_trials semantics: concurrent workers may start one trial each past the total
+    assert n_trials <= len(finished) <= n_trials + 1 and len(finished) == len(study.trials)
+    reported = [line.split()[1] for r in results for line in trial_lines(r.stdout)]
+    assert sorted(reported, key=int) == [str(n) for n in numbers]  # each trial run by exactly one worker
+    assert all(trial_lines(r.stdout) for r in results), "both workers should have run trials"
+
+
+def test_two_workers_share_an_embedded_study(tmp_path):
+    results = two_workers(tmp_path, *TINY, "--n-trials", "4")
+    check_shared(load(tmp_path), results, 4)
+
+
+@pytest.fixture
+def postgres_url() -> str:
+    url = os.environ.get("CCFPG_TEST_POSTGRES_URL")
+    if not url:
+        reason = os.environ.get("CCFPG_TEST_POSTGRES_SKIP", "CCFPG_TEST_POSTGRES_URL is not set")
+        pytest.skip(f"no PostgreSQL server ({reason}); `make test` and .ci/run start one via scripts/with_postgres.sh")
+    return url
+
+
+def test_two_workers_share_a_study_on_postgresql(tmp_path, postgres_url):
+    name = f"pytest-{os.getpid()}-{time.time_ns()}"
+    results = two_workers(tmp_path, *TINY, "--n-trials", "4", "--storage", postgres_url, "--study-name", name)
+    check_shared(load(tmp_path, name, postgres_url), results, 4)
+    assert not (tmp_path / "runs/tuning/optuna.db").exists()  # the shared storage, not the embedded one
+    assert (tmp_path / f"runs/tuning/{name}/best.yaml").exists()
+
+
+def test_a_killed_workers_trial_is_failed_by_heartbeat_and_run_again(tmp_path):
+    slow = [*TINY, "--timesteps", "2000", "--heartbeat", "1", "--n-trials", "1"]
+    worker = subprocess.Popen([*SEARCH, *slow], cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while time.time() < deadline:  # wait until its trial has reported once: it is surely running
+        time.sleep(0.5)
+        if (tmp_path / "runs/tuning/optuna.db").exists():
+            trials = load(tmp_path).trials
+            if trials and trials[0].intermediate_values:
+                break
+    else:
+        pytest.fail("the first worker never started a trial")
+    os.kill(worker.pid, signal.SIGKILL)
+    worker.wait()
+    killed = load(tmp_path).trials[0]
+    assert killed.state == optuna.trial.TrialState.RUNNING  # nobody has noticed yet
+    time.sleep(2.5)  # past the grace period (twice the heartbeat)
+    done = run_search(tmp_path, *slow)  # the same command, restarted
+    trials = load(tmp_path).trials
+    assert [t.state.name for t in trials] == ["FAIL", "COMPLETE"]
+    assert trials[1].params == killed.params and trials[1].system_attrs["failed_trial"] == 0
+    assert trial_lines(done.stdout)[0].startswith("trial   1  value")
+
+
+def test_study_settings_must_match_to_join(sweep):
+    done = run_search(sweep[0], *TINY, "--n-trials", "3", "--seeds", "2", check=False)
+    assert done.returncode == 2 and "made for other settings" in done.stderr and "seeds" in done.stderr
+    assert len(load(sweep[0]).trials) == 2
+
+
+class AlwaysPrune(optuna.pruners.BasePruner):
+    def prune(self, study, trial) -> bool:
+        return True
+
+
+def make_task(**changes) -> search.Task:
+    args = search.parser().parse_args([*TINY, "--seeds", "2"])
+    for key, value in changes.items():
+        setattr(args, key, value)
+    return search.make_task(args)
+
+
+def test_a_trial_reports_every_evaluation_and_is_pruned_at_the_first_one_the_pruner_refuses():
+    task = make_task()
+    study = optuna.create_study(direction="maximize", pruner=AlwaysPrune())
+    study.optimize(lambda trial: search.train_and_score(trial, task), n_trials=1)
+    trial = study.trials[0]
+    assert trial.state == optuna.trial.TrialState.PRUNED and list(trial.intermediate_values) == [100]
+    assert trial.user_attrs["curve"] == [[100, trial.intermediate_values[100]]]
+
+
+def test_seeds_are_averaged_in_lockstep(monkeypatch):
+    import sb3_ccfpg
+
+    seen = []
+
+    def fake_returns(model, env, n_episodes):  # seed 0 scores 1, seed 1 scores 3
+        seen.append((model.seed, model.num_timesteps))
+        return np.full(n_episodes, 1.0 + 2 * model.seed)
+
+    monkeypatch.setattr(sb3_ccfpg, "greedy_returns", fake_returns)
+    study = optuna.create_study(direction="maximize")
+    study.optimize(lambda trial: search.train_and_score(trial, make_task()), n_trials=1)
+    assert seen == [(0, 100), (1, 100), (0, 200), (1, 200), (0, 300), (1, 300)]
+    assert study.trials[0].intermediate_values == {100: 2.0, 200: 2.0, 300: 2.0} and study.trials[0].value == 2.0
+
+
+def test_the_search_space():
+    default = search_space.build("ccfpg", recurrent=True)
+    assert list(default) == ["message_dim", "actor_lr", "critic_lr", "comm_lr"]
+    assert default["message_dim"].low == 1 and default["message_dim"].high >= 8 and default["actor_lr"].log
+    assert list(search_space.build("facmac", recurrent=True)) == ["actor_lr", "critic_lr"]  # no messages
+    optional = search_space.build("ccfpg-concat", True, tune=["tau", "attention_dim", "batch_size"])
+    assert "attention_dim" not in optional and optional["batch_size"].choices == (16, 32, 64)  # episodes
+    assert search_space.build("ccfpg", False, tune=["batch_size"])["batch_size"].choices == (64, 100, 256)
+    assert "message_dim" not in search_space.build("ccfpg", True, fixed={"message_dim": 3})
+    overrides = {
+        "comm_lr": None,
+        "message_dim": {"type": "int", "low": 2, "high": 12},
+        "tau": {"type": "float", "low": "1e-3", "high": 0.1, "log": True},  # YAML 1.1 reads 1e-3 as a string
+    }
+    edited = search_space.build("ccfpg", True, overrides=overrides)
+    assert "comm_lr" not in edited and edited["message_dim"].high == 12 and edited["tau"].low == 1e-3
+    with pytest.raises(ValueError, match="choose from"):
+        search_space.build("ccfpg", True, tune=["gamma"])
+    with pytest.raises(ValueError, match="low <= high"):
+        search_space.build("ccfpg", True, overrides={"tau": {"type": "float", "low": 1, "high": 0}})
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--env", "PredatorPrey-7"], "unknown env 'PredatorPrey-7'; registered ids are"),
+        (["--env", "PredatorPrey-3", "--algo", "td3"], "unknown algo 'td3'; expected one of"),
+        (["--env", "PredatorPrey-3", "--set", "gamma"], "--set expects key=value, got 'gamma'"),
+        (["--env", "PredatorPrey-3", "--set", "gama=0.9"], "unknown hyperparameters ['gama']"),
+        (["--env", "PredatorPrey-3", "--tune", "gamma"], "--tune: unknown parameters ['gamma']"),
+        (["--env", "PredatorPrey-3", "--storage", "postgresql://nobody@127.0.0.1:1/none"], "cannot reach storage"),
+        (["--env", "PredatorPrey-3", "--storage", "mongodb://host/db"], "unknown database kind 'mongodb'"),
+        (["--env", "PredatorPrey-3", "--storage", "not a url"], "is not a database URL"),
+        (["--env", "PredatorPrey-3", "--timesteps", "10"], "below one evaluation interval"),
+    ],
+)
+def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path, args, message):
+    done = run_search(tmp_path, *args, check=False)
+    assert done.returncode == 2 and message in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1 and done.stderr.startswith("search.py: ")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_study_with_another_direction_is_refused(tmp_path):
+    db = tmp_path / "shared.db"
+    optuna.create_study(study_name="loss", storage=f"sqlite:///{db}", direction="minimize")
+    done = run_search(tmp_path, *TINY, "--storage", f"sqlite:///{db}", "--study-name", "loss", check=False)
+    assert done.returncode == 2 and "direction ['minimize']" in done.stderr
+    assert "pick another --study-name" in done.stderr
+    assert len(optuna.load_study(study_name="loss", storage=f"sqlite:///{db}").trials) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["shared.db"]
+
+
+def test_open_study_refuses_other_settings_in_python(tmp_path):
+    storage = open_storage(f"sqlite:///{tmp_path / 's.db'}", heartbeat=5)
+    open_study(storage, "s", {"env": "PredatorPrey-3"})
+    assert open_study(storage, "s", {"env": "PredatorPrey-3"}).user_attrs["env"] == "PredatorPrey-3"
+    with pytest.raises(StorageError, match="env: study has 'PredatorPrey-3', this command 'PredatorPrey-6'"):
+        open_study(storage, "s", {"env": "PredatorPrey-6"})
+
+
+def test_optuna_dashboard_reads_the_embedded_storage(sweep):
+    import socket
+    import urllib.request
+
+    tmp_path = sweep[0]
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    dashboard = Path(sys.executable).with_name("optuna-dashboard")
+    server = subprocess.Popen([str(dashboard), f"sqlite:///{tmp_path / 'runs/tuning/optuna.db'}", "--port", str(port)],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+    try:
+        for _ in range(60):
+            try:
+                body = urllib.request.urlopen(f"http://127.0.0.1:{port}/api/studies", timeout=2).read().decode()
+                break
+            except OSError:
+                time.sleep(0.5)
+        else:
+            pytest.fail("optuna-dashboard did not answer")
+        assert "PredatorPrey-3__ccfpg" in body
+    finally:
+        server.terminate()
+        server.wait()

@@ -1,0 +1,1 @@
+"""The hyperparameter search of ``tuning/search.py``: its space, storage and report."""

@@ -1,0 +1,276 @@
+"""Optuna search over the message dimension D and the learning rates of CCFPG, CCFPG-concat or FACMAC.
+
+    python tuning/search.py --env MultiAgentHalfCheetah-6x1 --algo ccfpg --n-trials 40 --timesteps 200000
+    python tuning/search.py ... --storage postgresql://user@host/db --study-name hc6x1-ccfpg   # on each machine
+
+Each trial trains its seeds side by side under the paper's protocol: every ``--eval-every`` env
+steps, ``--eval-episodes`` greedy episodes in a separate env; the mean over seeds is reported to
+Optuna (and may prune the trial), and the trial's value is the mean of its last ``--last``
+evaluations. ``--n-trials`` is the study's total: a worker joining a study (another machine, or
+the same command run again after a stop) runs trials until the study has that many, finished or
+running. Without ``--storage`` the study lives in ``<out-dir>/optuna.db`` (SQLite).
+
+At the end: ``<out-dir>/<study>/best.yaml`` (for ``ccfpg train --config`` and
+``CCFPG(..., **params)``), ``trials.csv``, and ``history.png``, ``importances.png``,
+``message_dim.png``. Bad input ends with a one-line message and exit code 2, nothing written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import optuna
+from optuna.trial import TrialState
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run as a script from anywhere
+
+from tuning import space as search_space
+from tuning import storage as studies
+from tuning.report import best_trial, write_outputs
+
+ALGOS = ("ccfpg", "ccfpg-concat", "facmac")
+FINISHED = (TrialState.COMPLETE, TrialState.PRUNED)
+MAX_FAILURES_IN_A_ROW = 3
+
+
+class UsageError(Exception):
+    """Bad input: one line, exit code 2."""
+
+
+@dataclass(frozen=True)
+class Task:
+    """What every trial of a study trains and how it is scored."""
+
+    env: str
+    algo: str
+    timesteps: int
+    eval_every: int
+    eval_episodes: int
+    seeds: int
+    last: int
+    fixed: dict[str, Any]
+    space: dict[str, search_space.Param]
+
+    def attrs(self) -> dict[str, Any]:
+        """The settings a joining worker must share (stored with the study)."""
+        return {
+            "env": self.env,
+            "algo": self.algo,
+            "timesteps": self.timesteps,
+            "eval_every": self.eval_every,
+            "eval_episodes": self.eval_episodes,
+            "seeds": self.seeds,
+            "last": self.last,
+            "fixed": self.fixed,
+            "space": {name: param.to_dict() for name, param in self.space.items()},
+        }
+
+
+def train_and_score(trial: optuna.Trial, task: Task) -> float:
+    """Train the trial's seeds in lockstep, report each evaluation, return the final return."""
+    import ccfpg_envs
+    from sb3_ccfpg import CCFPG, FACMAC, greedy_returns
+    from sb3_ccfpg.cli import algorithm_kwargs
+
+    params = search_space.suggest(trial, task.space)
+    kwargs = algorithm_kwargs(task.algo, {**task.fixed, **params})
+    cls = FACMAC if task.algo == "facmac" else CCFPG
+    models = [cls(task.env, seed=seed, verbose=0, **kwargs) for seed in range(task.seeds)]
+    eval_envs = [ccfpg_envs.make(task.env) for _ in models]
+    for seed, env in enumerate(eval_envs):
+        env.reset(seed=seed + 10_000)  # the seeding of ``ccfpg train``'s evaluation env
+    curve: list[list[float]] = []
+    for step in range(task.eval_every, task.timesteps + 1, task.eval_every):
+        for model in models:
+            model.learn(step - model.num_timesteps, reset_num_timesteps=False)
+        value = float(np.mean([greedy_returns(m, e, task.eval_episodes).mean() for m, e in zip(models, eval_envs)]))
+        curve.append([step, value])
+        trial.set_user_attr("curve", curve)
+        trial.report(value, step)
+        if trial.should_prune():
+            raise optuna.TrialPruned(f"pruned at step {step} (mean greedy return {value:.2f})")
+    return float(np.mean([v for _, v in curve[-task.last :]]))
+
+
+def count(study: optuna.Study, *states: TrialState) -> int:
+    return len(study.get_trials(deepcopy=False, states=states))
+
+
+def describe(trial: optuna.trial.FrozenTrial) -> str:
+    params = " ".join(f"{k}={_short(v)}" for k, v in trial.params.items())
+    seconds = trial.duration.total_seconds() if trial.duration else float("nan")
+    if trial.state == TrialState.COMPLETE:
+        outcome = f"value {trial.value:.3f}"
+    elif trial.state == TrialState.PRUNED:
+        step = trial.last_step
+        outcome = f"pruned at step {step} (return {trial.intermediate_values[step]:.3f})" if step else "pruned"
+    else:
+        outcome = f"{trial.state.name.lower()}: {trial.user_attrs.get('error', 'see the log above')}"
+    return f"trial {trial.number:>3}  {outcome}  | {params} | {seconds:.0f} s"
+
+
+def _short(value: Any) -> str:
+    return f"{value:.3g}" if isinstance(value, float) else str(value)
+
+
+def run_worker(study: optuna.Study, task: Task, n_trials: int) -> None:
+    """Run trials until the study has ``n_trials`` finished or running ones."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=n_trials, initial=min(count(study, *FINISHED), n_trials), desc="trials", unit="trial",
+               file=sys.stderr, dynamic_ncols=True, disable=not sys.stderr.isatty())  # fmt: skip
+    failures = 0
+
+    def on_trial_end(study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:
+        tqdm.write(describe(trial))
+
+    def objective(trial: optuna.Trial) -> float:
+        try:
+            return train_and_score(trial, task)
+        except (FloatingPointError, ValueError) as error:  # a diverged or impossible setting: the trial fails
+            trial.set_user_attr("error", str(error).splitlines()[0])
+            raise
+
+    try:
+        while True:
+            optuna.storages.fail_stale_trials(study)  # a killed worker's trial: failed, and queued again
+            if count(study, *FINISHED, TrialState.RUNNING) >= n_trials:
+                break
+            study.optimize(objective, n_trials=1, catch=(FloatingPointError, ValueError), callbacks=[on_trial_end])
+            last = study.get_trials(deepcopy=False)[-1]
+            failures = failures + 1 if last.state == TrialState.FAIL and "error" in last.user_attrs else 0
+            if failures >= MAX_FAILURES_IN_A_ROW:
+                raise SystemExit(f"{failures} trials in a row failed (last: {last.user_attrs['error']}); stopping")
+            bar.n = min(count(study, *FINISHED), n_trials)
+            bar.refresh()
+    finally:
+        bar.close()
+
+
+def make_task(args: argparse.Namespace) -> Task:
+    """Every argument checked, nothing written yet."""
+    import ccfpg_envs
+    from sb3_ccfpg import eval_interval, preset_for
+    from sb3_ccfpg.cli import UsageError as CliUsageError
+    from sb3_ccfpg.cli import algorithm_kwargs, parse_overrides, read_yaml
+
+    if args.env not in ccfpg_envs.ENV_IDS:
+        raise UsageError(f"unknown env {args.env!r}; registered ids are {list(ccfpg_envs.ENV_IDS)}")
+    if args.algo not in ALGOS:
+        raise UsageError(f"unknown algo {args.algo!r}; expected one of {list(ALGOS)}")
+    for name in ("n_trials", "timesteps", "eval_every", "eval_episodes", "seeds", "last", "heartbeat"):
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            raise UsageError(f"--{name.replace('_', '-')} must be >= 1, got {value}")
+    eval_every = args.eval_every or eval_interval(args.env)
+    if args.timesteps < eval_every:
+        raise UsageError(f"--timesteps {args.timesteps} is below one evaluation interval ({eval_every} steps)")
+    try:
+        fixed = parse_overrides(args.set)
+        if args.config:
+            fixed = {**read_yaml(Path(args.config), "--config"), **fixed}
+        algorithm_kwargs(args.algo, fixed)
+        overrides = read_yaml(Path(args.space), "--space") if args.space else {}
+    except CliUsageError as error:
+        raise UsageError(str(error)) from None
+    recurrent = fixed.get("policy", preset_for(args.env)["policy"]) == "RecurrentPolicy"
+    tune = [name for name in (args.tune or "").split(",") if name]
+    try:
+        space = search_space.build(args.algo, recurrent, tune, overrides, fixed)
+        algorithm_kwargs(args.algo, dict.fromkeys(space))
+    except (ValueError, CliUsageError) as error:
+        raise UsageError(str(error)) from None
+    if not space:
+        raise UsageError("nothing to search: every parameter is fixed or dropped; check --set and --space")
+    return Task(
+        args.env, args.algo, args.timesteps, eval_every, args.eval_episodes, args.seeds, args.last, fixed, space
+    )
+
+
+def make_pruner(args: argparse.Namespace, task: Task) -> optuna.pruners.BasePruner:
+    prune_after = args.prune_after if args.prune_after is not None else task.timesteps // 4
+    if args.pruner == "median":
+        return optuna.pruners.MedianPruner(n_startup_trials=args.startup_trials, n_warmup_steps=prune_after)
+    if args.pruner == "halving":
+        return optuna.pruners.SuccessiveHalvingPruner(min_resource=max(prune_after, task.eval_every))
+    return optuna.pruners.NopPruner()
+
+
+def make_sampler(args: argparse.Namespace, study_has_trials: bool) -> optuna.samplers.BaseSampler:
+    """TPE seeded by ``--sampler-seed``. A worker joining a study that has trials, or any worker of
+    a shared ``--storage``, adds its process id, so that concurrent workers do not draw the same
+    random start-up points; one worker alone on a fresh embedded study is reproducible."""
+    salt = os.getpid() if study_has_trials or args.storage else 0
+    return optuna.samplers.TPESampler(seed=(args.sampler_seed + salt) % 2**32, constant_liar=True)
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--env", required=True)
+    p.add_argument("--algo", default="ccfpg", help=f"one of {', '.join(ALGOS)}")
+    p.add_argument("--n-trials", type=int, default=40, help="the study's total number of trials")
+    p.add_argument("--timesteps", type=int, default=200_000, help="env steps per trial (and seed)")
+    p.add_argument("--eval-every", type=int, help="env steps between evaluations (default: the paper's)")
+    p.add_argument("--eval-episodes", type=int, default=10)
+    p.add_argument("--last", type=int, default=10, help="evaluations averaged into a trial's value")
+    p.add_argument("--seeds", type=int, default=1, help="training seeds per trial (0..N-1), averaged")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a fixed hyperparameter")
+    p.add_argument("--config", help="a YAML of fixed hyperparameters")
+    p.add_argument("--tune", help=f"also search these, comma-separated: {', '.join(search_space.OPTIONAL)}")
+    p.add_argument("--space", help="a YAML that edits the search space (see tuning/space.py)")
+    p.add_argument("--pruner", choices=("median", "halving", "none"), default="median")
+    p.add_argument("--startup-trials", type=int, default=5, help="trials the median pruner never prunes")
+    p.add_argument("--prune-after", type=int, help="env steps before any pruning (default: a quarter of the budget)")
+    p.add_argument("--sampler-seed", type=int, default=0)
+    p.add_argument("--storage", help="an Optuna RDB URL shared by workers (default: SQLite in --out-dir)")
+    p.add_argument("--study-name", help="default: <env>__<algo>")
+    p.add_argument("--out-dir", default="runs/tuning")
+    p.add_argument("--heartbeat", type=int, default=60, help="seconds; a silent trial is failed after twice this")
+    return p
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parser().parse_args(argv)
+    optuna.logging.set_verbosity(optuna.logging.WARNING)  # one line per trial is ours
+    try:
+        task = make_task(args)
+        name = args.study_name or f"{task.env}__{task.algo}"
+        if args.storage:
+            studies.check_url(args.storage)
+        url = studies.storage_url(args.storage, Path(args.out_dir) / "optuna.db")
+        storage = studies.open_storage(url, heartbeat=args.heartbeat)
+        has_trials = any(s.study_name == name and s.n_trials for s in optuna.get_all_study_summaries(storage))
+        study = studies.open_study(storage, name, task.attrs(), make_sampler(args, has_trials), make_pruner(args, task))
+    except (UsageError, studies.StorageError) as error:
+        print(f"search.py: {error}", file=sys.stderr)
+        raise SystemExit(2) from None
+    print(f"study {name} in {studies.shown(url)}: {task.algo} on {task.env}, {task.timesteps:,} steps x "
+          f"{task.seeds} seed(s) per trial, searching {', '.join(task.space)}")  # fmt: skip
+    start = time.perf_counter()
+    try:
+        run_worker(study, task, args.n_trials)
+    except KeyboardInterrupt:
+        print("\nstopped; the same command continues the study", file=sys.stderr)
+        raise SystemExit(130) from None
+    out = Path(args.out_dir) / name
+    written = write_outputs(study, task.fixed, out, env=task.env, algo=task.algo)
+    finished = count(study, *FINISHED)
+    print(f"{finished} finished trials ({(time.perf_counter() - start) / 60:.1f} min in this worker)")
+    best = best_trial(study)
+    if best is None:
+        print("no trial completed: nothing to recommend yet")
+    else:
+        params = " ".join(f"{k}={_short(v)}" for k, v in best.params.items())
+        print(f"best value {best.value:.3f} (trial {best.number}): {params}")
+    print(f"wrote {', '.join(str(p) for p in written)}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,128 @@
+"""The search space of ``tuning/search.py``: what Optuna varies, and over which ranges.
+
+Every name is an argument of ``CCFPG``/``FACMAC`` (so the best trial's parameters are a YAML that
+``CCFPG(..., **params)`` and ``ccfpg train --config`` accept). The default space is the paper's
+hand-tuned quantities (section 5.3): the message dimension D and the three learning rates.
+``OPTIONAL`` holds what ``--tune`` can add. A YAML file (``--space space.yaml``) edits either::
+
+    message_dim: {type: int, low: 1, high: 12}
+    actor_lr: {type: float, low: 1.0e-4, high: 1.0e-2, log: true}
+    batch_size: {type: categorical, choices: [16, 32, 64]}
+    comm_lr: null            # not searched: the preset's value is used
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import optuna
+
+
+@dataclass(frozen=True)
+class Param:
+    """One searched argument: ``int``/``float`` over [low, high] (``log`` for log-uniform) or
+    ``categorical`` over ``choices``."""
+
+    type: str
+    low: float | None = None
+    high: float | None = None
+    log: bool = False
+    choices: tuple[Any, ...] = field(default=())
+
+    def __post_init__(self) -> None:
+        if self.type not in ("int", "float", "categorical"):
+            raise ValueError(f"type must be int, float or categorical, got {self.type!r}")
+        if self.type == "categorical":
+            if not self.choices:
+                raise ValueError("a categorical parameter needs a non-empty list of choices")
+        elif self.low is None or self.high is None or not self.low <= self.high:
+            raise ValueError(f"an {self.type} parameter needs low <= high, got low={self.low} high={self.high}")
+        elif self.log and self.low <= 0:
+            raise ValueError(f"a log-uniform parameter needs low > 0, got {self.low}")
+
+    def suggest(self, trial: optuna.Trial, name: str) -> Any:
+        if self.type == "int":
+            return trial.suggest_int(name, int(self.low), int(self.high), log=self.log)
+        if self.type == "float":
+            return trial.suggest_float(name, float(self.low), float(self.high), log=self.log)
+        return trial.suggest_categorical(name, list(self.choices))
+
+    def to_dict(self) -> dict[str, Any]:
+        if self.type == "categorical":
+            return {"type": "categorical", "choices": list(self.choices)}
+        return {"type": self.type, "low": self.low, "high": self.high, "log": self.log}
+
+
+LEARNING_RATE = Param("float", 1e-4, 3e-2, log=True)  # brackets both presets: 1e-3 (MuJoCo), 1e-2 (predator-prey)
+
+#: searched by default: D (the paper's Figures 7/8 go from 1 to 8) and the learning rates
+DEFAULT = {
+    "message_dim": Param("int", 1, 8),
+    "actor_lr": LEARNING_RATE,
+    "critic_lr": LEARNING_RATE,
+    "comm_lr": LEARNING_RATE,
+}
+
+#: added by ``--tune NAME[,NAME]``; batch sizes count episodes under the recurrent setup
+OPTIONAL = {
+    "tau": Param("float", 1e-3, 5e-2, log=True),
+    "action_noise_std": Param("float", 0.05, 0.5),
+    "attention_dim": Param("categorical", choices=(8, 16, 32, 64)),
+    "batch_size": Param("categorical", choices=(64, 100, 256)),
+}
+EPISODE_BATCH_SIZES = Param("categorical", choices=(16, 32, 64))
+
+#: what an algorithm does not have: FACMAC sends no messages, CCFPG-concat has no attention
+NOT_IN = {
+    "facmac": {"message_dim", "comm_lr", "attention_dim"},
+    "ccfpg-concat": {"attention_dim"},
+    "ccfpg": set(),
+}
+
+
+def build(
+    algo: str,
+    recurrent: bool,
+    tune: list[str] | None = None,
+    overrides: dict[str, Any] | None = None,
+    fixed: dict[str, Any] | None = None,
+) -> dict[str, Param]:
+    """The space for one study.
+
+    :param algo: ``ccfpg``, ``ccfpg-concat`` or ``facmac``
+    :param recurrent: whether the task trains on episodes (batch sizes then count episodes)
+    :param tune: names from ``OPTIONAL`` to search as well
+    :param overrides: a ``--space`` YAML mapping: a name to a parameter spec, or to ``None`` to drop it
+    :param fixed: ``--set`` values, which are not searched
+    """
+    optional = {**OPTIONAL, **({"batch_size": EPISODE_BATCH_SIZES} if recurrent else {})}
+    unknown = sorted(set(tune or ()) - set(optional))
+    if unknown:
+        raise ValueError(f"--tune: unknown parameters {unknown}; choose from {sorted(optional)}")
+    space = {**DEFAULT, **{name: optional[name] for name in tune or ()}}
+    for name, spec in (overrides or {}).items():
+        if spec is None:
+            space.pop(name, None)
+        elif isinstance(spec, dict):
+            try:
+                space[name] = Param(**{k: _yaml_value(k, v) for k, v in spec.items()})
+            except TypeError as error:
+                raise ValueError(f"--space {name}: {error}; expected keys type, low, high, log, choices") from None
+        else:
+            raise ValueError(f"--space {name}: expected a mapping like {{type: int, low: 1, high: 8}} or null")
+    dropped = NOT_IN[algo] | set(fixed or ())
+    return {name: param for name, param in space.items() if name not in dropped}
+
+
+def _yaml_value(key: str, value: Any) -> Any:
+    if key == "choices":
+        return tuple(value)
+    if key in ("low", "high") and isinstance(value, str):
+        return float(value)  # YAML 1.1 reads 1e-4 as a string
+    return value
+
+
+def suggest(trial: optuna.Trial, space: dict[str, Param]) -> dict[str, Any]:
+    """One point of ``space``, as keyword arguments of the algorithm."""
+    return {name: param.suggest(trial, name) for name, param in space.items()}
