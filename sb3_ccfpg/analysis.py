@@ -38,7 +38,8 @@ class Run:
 
 
 def load_run(path: str | Path) -> Run:
-    """A run folder made by ``ccfpg train``.
+    """A run folder made by ``ccfpg train`` (or one holding only its ``config.yaml`` and
+    ``evaluations.csv``, as ``results/`` publishes them: the curve is then each evaluation's mean).
 
     :raises ValueError: when it is not a run folder or holds no evaluation yet
     """
@@ -46,18 +47,22 @@ def load_run(path: str | Path) -> Run:
     config_file = path / "config.yaml"
     if not config_file.exists():
         raise ValueError(f"{path} is not a run folder (no config.yaml); expected a folder made by ccfpg train")
-    evaluations = path / "evaluations.npz"
-    if not evaluations.exists():
-        raise ValueError(f"{path} has no evaluations yet; the first comes after the first evaluation interval")
     try:
         config = yaml.safe_load(config_file.read_text())
         env, algo, seed = config["env"], config["algo"], int(config["seed"])
     except (yaml.YAMLError, TypeError, KeyError, ValueError) as error:
         raise ValueError(f"{config_file} is not a run config with env, algo and seed ({error!r})") from None
-    data = np.load(evaluations)
-    if len(data["timesteps"]) == 0:
+    if (path / "evaluations.npz").exists():
+        data = np.load(path / "evaluations.npz")
+        timesteps, returns = data["timesteps"], data["results"]
+    elif (path / "evaluations.csv").exists():  # a published run: the curve without its episodes
+        table = pd.read_csv(path / "evaluations.csv")
+        timesteps, returns = table["timesteps"].to_numpy(), table[["mean"]].to_numpy()
+    else:
+        raise ValueError(f"{path} has no evaluations yet; the first comes after the first evaluation interval")
+    if len(timesteps) == 0:
         raise ValueError(f"{path} has no evaluations yet")
-    return Run(path, env, algo, seed, data["timesteps"], data["results"], config)
+    return Run(path, env, algo, seed, timesteps, returns, config)
 
 
 def find_runs(paths: list[str | Path]) -> list[Run]:

@@ -1,0 +1,334 @@
+"""The paper's comparison as one grid of ``ccfpg train`` runs, claimed from a shared queue.
+
+    python benchmarks/reproduce.py                       # this machine's budget: 300k / 100k steps, 3 seeds
+    python benchmarks/reproduce.py --budget paper        # the paper's 3M / 1.5M steps, 9 seeds
+    python benchmarks/reproduce.py --storage postgresql://user@host/db   # on every machine of a pool
+    python benchmarks/reproduce.py --publish             # results/: curves (CSV), figures and tables
+
+The grid: CCFPG, CCFPG-concat and FACMAC on PredatorPrey-6, MultiAgentHalfCheetah-2x3 and -6x1,
+and a message-dimension sweep of CCFPG on PredatorPrey-6 and -2x3 (the paper's Figures 7/8),
+each over the budget's seeds. Every cell is an Optuna trial queued in advance in one study
+(the tuner's storage code, ``tuning/storage.py``): a worker claims a queued trial atomically,
+trains its run, and takes the next, so any number of workers on any number of machines share the
+grid. A run that stops (Ctrl-C, a killed worker, the end of a session) keeps its checkpoints;
+the cell goes back to the queue (at once on Ctrl-C, after the heartbeat's grace period when a
+worker is killed) and the next worker that takes it continues the run with ``--resume``, where
+the runs folder is shared (locally, always).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import platform
+import shutil
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import optuna
+from optuna.trial import TrialState
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO_ROOT))
+
+from tuning import storage as studies  # noqa: E402
+
+ALGOS = ("ccfpg", "ccfpg-concat", "facmac")
+ENVS = ("PredatorPrey-6", "MultiAgentHalfCheetah-2x3", "MultiAgentHalfCheetah-6x1")
+#: message-dimension sweep (section 5.3): D values per env, for CCFPG
+SWEEP = {"PredatorPrey-6": (1, 2, 3, 6), "MultiAgentHalfCheetah-2x3": (1, 2, 3, 6)}
+BUDGETS = {  # env steps per family, and seeds
+    "smoke": ({"PredatorPrey": 2_000, "MultiAgentHalfCheetah": 8_000}, (0,)),
+    "machine": ({"PredatorPrey": 300_000, "MultiAgentHalfCheetah": 100_000}, (0, 1, 2)),
+    "paper": ({"PredatorPrey": 3_000_000, "MultiAgentHalfCheetah": 1_500_000}, tuple(range(9))),
+}
+LAST = 10  # evaluations that make a run's final return, as ``ccfpg compare``
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One run of the grid. ``message_dim`` is set for the sweep's runs only."""
+
+    env: str
+    algo: str
+    seed: int
+    timesteps: int
+    message_dim: int | None = None
+
+    @property
+    def key(self) -> str:
+        d = f"/D{self.message_dim}" if self.message_dim is not None else ""
+        return f"{self.env}/{self.algo}{d}/seed{self.seed}"
+
+    @property
+    def group(self) -> str:
+        """Runs folder of its part of the grid: the comparison, or one D of the sweep."""
+        return "main" if self.message_dim is None else f"message_dim_{self.message_dim}"
+
+    def run_dir(self, runs: Path) -> Path:
+        from sb3_ccfpg.cli import run_name
+
+        return runs / self.group / run_name(self.env, self.algo, self.seed)
+
+
+class NotQueued(Exception):
+    """A trial that did not come from the queue asked for a cell."""
+
+
+class QueueOnly(optuna.samplers.RandomSampler):
+    """Cells come only from the queue (a queued trial's parameters are fixed, so a sampler is
+    never asked): a trial started after the last cell was claimed gets no cell of its own."""
+
+    def sample_independent(self, study, trial, param_name, param_distribution):
+        raise NotQueued(param_name)
+
+
+def grid(budget: str, envs=ENVS, algos=ALGOS, seeds=None, sweep: bool = True) -> list[Cell]:
+    """Every cell, in the order workers take them: the comparison task by task, then the sweep."""
+    steps, default_seeds = BUDGETS[budget]
+    seeds = default_seeds if seeds is None else seeds
+    cells = [Cell(e, a, s, steps[e.split("-")[0]]) for e in envs for s in seeds for a in algos]
+    if sweep:
+        from sb3_ccfpg import preset_for
+
+        for env, dims in SWEEP.items():
+            if env in envs and "ccfpg" in algos:
+                default = preset_for(env)["message_dim"]  # that run is the comparison's own
+                cells += [
+                    Cell(env, "ccfpg", s, steps[env.split("-")[0]], d) for d in dims if d != default for s in seeds
+                ]
+    return cells
+
+
+def train_cell(cell: Cell, runs: Path) -> float:
+    """Train (or continue) the cell's run; its final return."""
+    from sb3_ccfpg import analysis
+    from sb3_ccfpg.cli import latest_checkpoint
+    from sb3_ccfpg.cli import main as ccfpg
+
+    run = cell.run_dir(runs)
+    if not _finished(run, cell.timesteps):
+        if (run / "config.yaml").exists() and latest_checkpoint(run) is not None:
+            argv = ["train", "--resume", str(run), "--timesteps", str(cell.timesteps)]
+        else:
+            shutil.rmtree(run, ignore_errors=True)  # stopped before its first checkpoint: start again
+            argv = ["train", "--env", cell.env, "--algo", cell.algo, "--seed", str(cell.seed)]
+            argv += ["--timesteps", str(cell.timesteps), "--log-dir", str(run.parent)]
+            argv += ["--set", f"message_dim={cell.message_dim}"] if cell.message_dim is not None else []
+        start_step, start = _steps_done(run), time.perf_counter()
+        try:
+            ccfpg(argv)
+        except SystemExit as stop:  # ccfpg's usage errors exit 2 with their message already printed
+            raise RuntimeError(f"ccfpg {' '.join(argv)} exited with {stop.code}") from None
+        _log_timing(run, start_step, time.perf_counter() - start)
+    return float(analysis.load_run(run).curve[-LAST:].mean())
+
+
+def _finished(run: Path, timesteps: int) -> bool:
+    return (run / "model.zip").exists() and _steps_done(run) >= timesteps
+
+
+def _steps_done(run: Path) -> int:
+    path = run / "evaluations.csv"
+    rows = list(csv.reader(path.open()))[1:] if path.exists() else []
+    return int(float(rows[-1][0])) if rows else 0
+
+
+def _log_timing(run: Path, start_step: int, seconds: float) -> None:
+    """``timing.csv``: wall-clock of each training call of the run (evaluations included)."""
+    path = run / "timing.csv"
+    new = not path.exists()
+    with path.open("a", newline="") as f:
+        writer = csv.writer(f)
+        if new:
+            writer.writerow(["from_step", "to_step", "seconds", "machine"])
+        writer.writerow([start_step, _steps_done(run), f"{seconds:.1f}", machine()])
+
+
+def machine() -> str:
+    import os
+
+    return f"{platform.node()} ({platform.processor() or platform.machine()}, {os.cpu_count()} cores)"
+
+
+def open_queue(url: str, name: str, cells: list[Cell], heartbeat: int) -> optuna.Study:
+    """The study whose queued trials are the grid's cells (queued once, by the worker that creates it)."""
+    import hashlib
+
+    storage = studies.open_storage(url, heartbeat=heartbeat)
+    keys = [c.key for c in cells]
+    attrs = {"grid_cells": len(keys), "grid_sha1": hashlib.sha1("\n".join(keys).encode()).hexdigest()[:12]}
+    try:
+        study = optuna.create_study(storage=storage, study_name=name, direction="maximize", sampler=QueueOnly())
+    except optuna.exceptions.DuplicatedStudyError:
+        return _join_queue(storage, name, attrs)
+    for key, value in attrs.items():
+        study.set_user_attr(key, value)
+    for cell in cells:
+        study.enqueue_trial({"cell": cell.key}, skip_if_exists=False)
+    study.set_user_attr("queued", True)
+    return study
+
+
+def _join_queue(storage, name: str, attrs: dict) -> optuna.Study:
+    study = studies.open_study(storage, name, attrs, sampler=QueueOnly())
+    for _ in range(60):  # the creating worker may still be queueing
+        if study.user_attrs.get("queued"):
+            return study
+        time.sleep(1)
+    raise studies.StorageError(f"study {name!r} exists but its grid was never queued; pick another --study-name")
+
+
+def requeue_failed(study: optuna.Study, errors: bool = True) -> int:
+    """Queue again the cells whose latest trial failed (not those already queued again).
+
+    :param errors: also those that failed with an error (else only interrupted ones)
+    """
+    latest: dict[str, optuna.trial.FrozenTrial] = {}
+    for trial in study.get_trials(deepcopy=False):
+        key = trial.system_attrs.get("fixed_params", {}).get("cell")
+        if key is not None:
+            latest[key] = trial
+    failed = [k for k, t in latest.items() if t.state == TrialState.FAIL and (errors or "error" not in t.user_attrs)]
+    for key in failed:
+        study.enqueue_trial({"cell": key}, skip_if_exists=False)
+    return len(failed)
+
+
+def work(study: optuna.Study, cells: list[Cell], runs: Path) -> None:
+    """Claim queued cells until none is left."""
+    by_key = {cell.key: cell for cell in cells}
+
+    def objective(trial: optuna.Trial) -> float:
+        try:
+            cell = by_key[trial.suggest_categorical("cell", list(by_key))]
+        except NotQueued:  # the queue emptied between our look and our claim
+            trial.set_user_attr("not_queued", True)
+            raise optuna.TrialPruned("nothing left in the queue") from None
+        print(f"[{time.strftime('%H:%M:%S')}] trial {trial.number}: {cell.key} ({cell.timesteps:,} steps)", flush=True)
+        try:
+            return train_cell(cell, runs)
+        except (RuntimeError, FloatingPointError, ValueError) as error:
+            trial.set_user_attr("error", str(error).splitlines()[0])
+            print(f"trial {trial.number}: {cell.key} failed: {error}", file=sys.stderr, flush=True)
+            raise
+
+    def on_end(study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:
+        if not trial.user_attrs.get("not_queued"):
+            outcome = f"final return {trial.value:.2f}" if trial.value is not None else trial.state.name.lower()
+            print(f"[{time.strftime('%H:%M:%S')}] trial {trial.number}: {outcome}", flush=True)
+
+    while True:
+        optuna.storages.fail_stale_trials(study)  # a killed worker's cell goes back to the queue
+        if not study.get_trials(deepcopy=False, states=(TrialState.WAITING,)):
+            return
+        study.optimize(objective, n_trials=1, catch=(RuntimeError, FloatingPointError, ValueError), callbacks=[on_end])
+
+
+def status(study: optuna.Study) -> str:
+    counts: dict[str, int] = {}
+    for trial in study.get_trials(deepcopy=False):
+        if not trial.user_attrs.get("not_queued"):
+            counts[trial.state.name.lower()] = counts.get(trial.state.name.lower(), 0) + 1
+    return ", ".join(f"{n} {state}" for state, n in sorted(counts.items()))
+
+
+def publish(runs: Path, results: Path) -> None:
+    """Copy each run's curve, config and timing to ``results/runs`` and regenerate the report there."""
+    from sb3_ccfpg.cli import main as ccfpg
+
+    published = 0
+    for config in sorted(runs.glob("*/*/config.yaml")):
+        run = config.parent
+        if not (run / "evaluations.csv").exists():
+            continue
+        target = results / "runs" / run.parent.name / run.name
+        target.mkdir(parents=True, exist_ok=True)
+        for name in ("config.yaml", "evaluations.csv", "timing.csv"):
+            if (run / name).exists():
+                shutil.copy2(run / name, target / name)
+        published += 1
+    print(f"published {published} runs to {results / 'runs'}")
+    ccfpg(["compare", str(results / "runs" / "main"), "--out", str(results / "main")])
+    sweep_runs = [str(p) for p in sorted((results / "runs").glob("message_dim_*"))]
+    for env in SWEEP:
+        folders = [str(p) for d in sweep_runs for p in Path(d).glob(f"{env}__ccfpg__seed*")]
+        folders += [str(p) for p in (results / "runs" / "main").glob(f"{env}__ccfpg__seed*")]
+        if len(folders) > len(list((results / "runs" / "main").glob(f"{env}__ccfpg__seed*"))):
+            ccfpg(["compare", *folders, "--out", str(results / "message_dim" / env)])
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--budget", choices=list(BUDGETS), default="machine")
+    p.add_argument("--envs", default=",".join(ENVS), help="comma-separated subset of the grid's envs")
+    p.add_argument("--algos", default=",".join(ALGOS), help="comma-separated subset of the algorithms")
+    p.add_argument("--seeds", help="override the budget's seeds: 0-2 or 0,3,5")
+    p.add_argument("--no-sweep", action="store_true", help="leave out the message-dimension sweep")
+    p.add_argument("--runs-dir", default="runs/reproduce", help="where runs train (share it between machines)")
+    p.add_argument("--storage", help="an Optuna RDB URL shared by workers (default: SQLite in --runs-dir)")
+    p.add_argument("--study-name", help="default: reproduce-<budget>")
+    p.add_argument("--heartbeat", type=int, default=60)
+    p.add_argument("--retry-failed", action="store_true", help="queue again the cells whose run failed")
+    p.add_argument("--list", action="store_true", help="print the grid and the queue's state, train nothing")
+    p.add_argument("--publish", action="store_true", help="copy the runs' curves to --results and make the report")
+    p.add_argument("--results", default=str(REPO_ROOT / "results"))
+    return p
+
+
+def main(argv: list[str] | None = None) -> None:
+    from sb3_ccfpg.cli import UsageError, parse_seeds
+
+    args = parser().parse_args(argv)
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    runs = Path(args.runs_dir)
+    if args.publish:
+        publish(runs, Path(args.results))
+        return
+    try:
+        envs, algos = _subset(args.envs, ENVS, "--envs"), _subset(args.algos, ALGOS, "--algos")
+        seeds = tuple(parse_seeds(args.seeds)) if args.seeds else None
+        cells = grid(args.budget, envs, algos, seeds, sweep=not args.no_sweep)
+        name = args.study_name or f"reproduce-{args.budget}"
+        if args.list:
+            for cell in cells:
+                print(cell.key, f"{cell.timesteps:,} steps", cell.run_dir(runs))
+        if args.storage:
+            studies.check_url(args.storage)
+        url = studies.storage_url(args.storage, runs / "optuna.db")
+        study = open_queue(url, name, cells, args.heartbeat)
+    except (UsageError, studies.StorageError) as error:
+        print(f"reproduce.py: {error}", file=sys.stderr)
+        raise SystemExit(2) from None
+    if args.list:
+        print(f"queue {name} in {studies.shown(url)}: {status(study)}")
+        return
+    if args.retry_failed:
+        print(f"queued {requeue_failed(study)} failed cells again")
+    runs.mkdir(parents=True, exist_ok=True)
+    command = " ".join(["python benchmarks/reproduce.py", *(argv if argv is not None else sys.argv[1:])])
+    with (runs / "commands.log").open("a") as log:
+        log.write(f"{time.strftime('%Y-%m-%d %H:%M:%S')} {machine()}: {command}\n")
+    try:
+        work(study, cells, runs)
+    except KeyboardInterrupt:  # Optuna marks the trial failed: queue it again, its checkpoints are kept
+        requeue_failed(study, errors=False)
+        print("\nstopped; the cell is queued again, and the same command continues the grid", file=sys.stderr)
+        raise SystemExit(130) from None
+    print(f"queue {name}: {status(study)}")
+
+
+def _subset(text: str, allowed: tuple[str, ...], flag: str) -> tuple[str, ...]:
+    from sb3_ccfpg.cli import UsageError
+
+    chosen = tuple(x for x in text.split(",") if x)
+    unknown = [x for x in chosen if x not in allowed]
+    if unknown or not chosen:
+        raise UsageError(f"{flag}: expected a comma-separated subset of {list(allowed)}, got {text!r}")
+    return chosen
+
+
+if __name__ == "__main__":
+    main()

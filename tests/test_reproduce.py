@@ -1,0 +1,123 @@
+"""``benchmarks/reproduce.py``: the grid, its shared queue, resuming a stopped cell, publishing."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import optuna
+import pytest
+import yaml
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO_ROOT / "benchmarks"))
+
+import reproduce  # noqa: E402
+
+from sb3_ccfpg import analysis  # noqa: E402
+from sb3_ccfpg.cli import main as ccfpg  # noqa: E402
+
+REPRODUCE = [sys.executable, str(REPO_ROOT / "benchmarks" / "reproduce.py")]
+
+
+def test_the_grid_is_the_papers_comparison_and_sweep_at_each_budget():
+    cells = reproduce.grid("machine")
+    keys = [c.key for c in cells]
+    assert len(keys) == len(set(keys))
+    main = [c for c in cells if c.message_dim is None]
+    assert {(c.env, c.algo) for c in main} == {(e, a) for e in reproduce.ENVS for a in reproduce.ALGOS}
+    assert {c.seed for c in main} == {0, 1, 2} and len(main) == 27
+    assert {c.timesteps for c in main if c.env == "PredatorPrey-6"} == {300_000}
+    assert {c.timesteps for c in main if c.env.startswith("MultiAgentHalfCheetah")} == {100_000}
+    sweep = {(c.env, c.message_dim) for c in cells if c.message_dim is not None}
+    # the preset's own D (2 on predator-prey, 3 on HalfCheetah) is the comparison's CCFPG run
+    assert sweep == {("PredatorPrey-6", d) for d in (1, 3, 6)} | {("MultiAgentHalfCheetah-2x3", d) for d in (1, 2, 6)}
+    assert all(c.algo == "ccfpg" for c in cells if c.message_dim is not None)
+    paper = reproduce.grid("paper", sweep=False)
+    assert {c.seed for c in paper} == set(range(9)) and len(paper) == 81
+    assert {c.timesteps for c in paper} == {3_000_000, 1_500_000}
+    assert [c.env for c in cells[:9]] == ["PredatorPrey-6"] * 9  # one task's comparison completes first
+
+
+def test_cells_are_queued_once_and_claimed_once(tmp_path):
+    cells = reproduce.grid("smoke", envs=("PredatorPrey-6",), algos=("ccfpg", "facmac"), sweep=False)
+    url = f"sqlite:///{tmp_path / 'q.db'}"
+    study = reproduce.open_queue(url, "q", cells, heartbeat=5)
+    again = reproduce.open_queue(url, "q", cells, heartbeat=5)  # a second worker joins, queues nothing
+    assert len(again.trials) == 2 and {t.state for t in study.trials} == {optuna.trial.TrialState.WAITING}
+    with pytest.raises(reproduce.studies.StorageError, match="other settings"):
+        reproduce.open_queue(url, "q", cells[:1], heartbeat=5)
+
+
+def test_two_workers_share_the_grid(tmp_path):
+    args = ["--budget", "smoke", "--envs", "PredatorPrey-6", "--algos", "ccfpg,facmac", "--no-sweep"]
+    workers = [subprocess.Popen([*REPRODUCE, *args], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True) for _ in range(2)]  # fmt: skip
+    outputs = [w.communicate(timeout=600) for w in workers]
+    assert [w.returncode for w in workers] == [0, 0], outputs
+    study = optuna.load_study(
+        study_name="reproduce-smoke", storage=f"sqlite:///{tmp_path / 'runs/reproduce/optuna.db'}"
+    )
+    claimed = [t.params["cell"] for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    assert sorted(claimed) == ["PredatorPrey-6/ccfpg/seed0", "PredatorPrey-6/facmac/seed0"]
+    started = [line for out, _ in outputs for line in out.splitlines() if "steps)" in line and "trial" in line]
+    assert len(started) == 2  # each cell trained by one worker only
+    for algo in ("ccfpg", "facmac"):
+        run = tmp_path / f"runs/reproduce/main/PredatorPrey-6__{algo}__seed0"
+        assert (run / "model.zip").exists() and (run / "timing.csv").exists()
+
+
+def test_a_stopped_cell_continues_from_its_checkpoint(tmp_path):
+    runs = tmp_path / "runs"
+    small = ["--set", "batch_size=4", "--set", "learning_starts=100", "--set", "buffer_size=100"]
+    ccfpg(["train", "--env", "PredatorPrey-3", "--timesteps", "200", "--eval-every", "100", "--eval-episodes", "2",
+           "--checkpoint-every", "200", "--log-dir", str(runs / "main"), *small])  # fmt: skip
+    cell = reproduce.Cell("PredatorPrey-3", "ccfpg", 0, timesteps=400)
+    value = reproduce.train_cell(cell, runs)
+    run = cell.run_dir(runs)
+    curve = analysis.load_run(run)
+    assert curve.timesteps.tolist() == [100, 200, 300, 400] and value == pytest.approx(curve.curve[-10:].mean())
+    assert yaml.safe_load((run / "config.yaml").read_text())["settings"]["batch_size"] == 4  # the same run
+    timing = (run / "timing.csv").read_text().splitlines()
+    assert timing[1].startswith("200,400,")
+    assert reproduce.train_cell(cell, runs) == value  # a finished cell trains no further
+    assert len((run / "timing.csv").read_text().splitlines()) == 2
+
+
+@pytest.mark.filterwarnings("ignore:Heartbeat of storage:UserWarning")
+def test_interrupted_cells_are_queued_again_and_failed_ones_on_request(tmp_path):
+    cells = reproduce.grid("smoke", envs=("PredatorPrey-6",), algos=("ccfpg", "facmac"), sweep=False)
+    study = reproduce.open_queue(f"sqlite:///{tmp_path / 'q.db'}", "q", cells, heartbeat=5)
+    interrupted, broken = study.ask(), study.ask()
+    broken.set_user_attr("error", "diverged")
+    for trial in (interrupted, broken):
+        trial.suggest_categorical("cell", [c.key for c in cells])
+        study.tell(trial, state=optuna.trial.TrialState.FAIL)
+    assert reproduce.requeue_failed(study, errors=False) == 1
+    assert reproduce.requeue_failed(study, errors=False) == 0  # already queued again
+    assert reproduce.requeue_failed(study) == 1  # --retry-failed
+    waiting = study.get_trials(states=(optuna.trial.TrialState.WAITING,))
+    assert sorted(t.system_attrs["fixed_params"]["cell"] for t in waiting) == sorted(c.key for c in cells)
+
+
+def test_published_runs_hold_only_csv_and_the_report_is_regenerated_from_them(tmp_path):
+    runs = tmp_path / "runs"
+    small = ["--set", "batch_size=4", "--set", "learning_starts=100", "--set", "buffer_size=100"]
+    for algo in ("ccfpg", "facmac"):
+        ccfpg(["train", "--env", "PredatorPrey-3", "--algo", algo, "--timesteps", "200", "--eval-every", "100",
+               "--eval-episodes", "2", "--log-dir", str(runs / "main"), *small])  # fmt: skip
+    results = tmp_path / "results"
+    reproduce.publish(runs, results)
+    published = sorted(p.name for p in (results / "runs/main/PredatorPrey-3__ccfpg__seed0").iterdir())
+    assert published == ["config.yaml", "evaluations.csv"]
+    finals = (results / "main/final_returns.csv").read_text()
+    original = analysis.final_returns(analysis.find_runs([runs / "main"]))
+    assert analysis.final_returns(analysis.find_runs([results / "runs/main"])).equals(original)
+    assert "PredatorPrey-3,ccfpg" in finals and (results / "main/curves_PredatorPrey-3.png").exists()
+
+
+def test_bad_grid_arguments_exit_2(tmp_path):
+    done = subprocess.run([*REPRODUCE, "--envs", "PredatorPrey-7"], cwd=tmp_path, capture_output=True, text=True)
+    assert done.returncode == 2 and "--envs: expected a comma-separated subset" in done.stderr
+    assert list(tmp_path.iterdir()) == []
