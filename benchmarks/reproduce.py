@@ -252,12 +252,37 @@ def publish(runs: Path, results: Path) -> None:
         published += 1
     print(f"published {published} runs to {results / 'runs'}")
     ccfpg(["compare", str(results / "runs" / "main"), "--out", str(results / "main")])
+    write_verdicts(results)
     sweep_runs = [str(p) for p in sorted((results / "runs").glob("message_dim_*"))]
     for env in SWEEP:
         folders = [str(p) for d in sweep_runs for p in Path(d).glob(f"{env}__ccfpg__seed*")]
         folders += [str(p) for p in (results / "runs" / "main").glob(f"{env}__ccfpg__seed*")]
         if len(folders) > len(list((results / "runs" / "main").glob(f"{env}__ccfpg__seed*"))):
             ccfpg(["compare", *folders, "--out", str(results / "message_dim" / env)])
+
+
+#: the paper's claims (section 5) that this grid can test; who learns faster is the mean over a run's curve
+CLAIMS = [
+    ("CCFPG > CCFPG w/o attention (Table 2)", "PredatorPrey-6", "ccfpg", "ccfpg-concat", "final"),
+    ("CCFPG w/o attention > FACMAC (Table 2)", "PredatorPrey-6", "ccfpg-concat", "facmac", "final"),
+    ("CCFPG > FACMAC (Table 2)", "PredatorPrey-6", "ccfpg", "facmac", "final"),
+    ("CCFPG learns faster than FACMAC (Figure 5)", "MultiAgentHalfCheetah-2x3", "ccfpg", "facmac", "auc"),
+    ("CCFPG learns faster than CCFPG w/o attention (Figure 5)", "MultiAgentHalfCheetah-2x3", "ccfpg", "ccfpg-concat",
+     "auc"),
+    ("CCFPG > FACMAC, 486 vs 72 (Table 3)", "MultiAgentHalfCheetah-6x1", "ccfpg", "facmac", "final"),
+    ("CCFPG > CCFPG w/o attention (Table 3)", "MultiAgentHalfCheetah-6x1", "ccfpg", "ccfpg-concat", "final"),
+]  # fmt: skip
+
+
+def write_verdicts(results: Path) -> None:
+    """``results/main/verdicts.md`` and ``.csv``: each claim judged on the published runs."""
+    from sb3_ccfpg import analysis
+
+    runs = analysis.find_runs([results / "runs" / "main"])
+    table = analysis.judge(runs, [analysis.Claim(*claim) for claim in CLAIMS], last=LAST)
+    table.to_csv(results / "main" / "verdicts.csv", index=False)
+    (results / "main" / "verdicts.md").write_text(analysis.verdicts_markdown(table))
+    print(analysis.verdicts_markdown(table))
 
 
 def parser() -> argparse.ArgumentParser:

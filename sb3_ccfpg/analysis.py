@@ -282,3 +282,68 @@ def frame_strip(frames: list[np.ndarray], count: int = 5) -> np.ndarray:
     """``count`` evenly spaced frames side by side."""
     picks = np.linspace(0, len(frames) - 1, num=min(count, len(frames))).round().astype(int)
     return np.concatenate([frames[i] for i in picks], axis=1)
+
+
+@dataclass(frozen=True)
+class Claim:
+    """ "On ``env``, ``better`` beats ``worse``" by a metric of each run: ``final`` (the mean of its
+    last evaluations) or ``auc`` (the mean of all its evaluations: who learns faster)."""
+
+    text: str
+    env: str
+    better: str
+    worse: str
+    metric: str = "final"
+
+
+def judge(runs: list[Run], claims: list[Claim], last: int = 10, confidence: float = 0.95, samples: int = 10_000,
+          seed: int = 0) -> pd.DataFrame:  # fmt: skip
+    """Per claim: the difference of the two algorithms' means over seeds, its bootstrap bounds
+    (seeds of each algorithm resampled independently) and a verdict: ``supports`` when the bounds
+    lie above 0, ``contradicts`` below 0, ``cannot tell`` when they include 0, ``too few seeds``
+    below two seeds a side, ``not run`` when either side has no runs. Runs of a message-dimension
+    sweep are left out (their labels carry D)."""
+    rng = np.random.default_rng(seed)
+    groups = _groups(runs)
+    rows = []
+    for claim in claims:
+        a, b = groups.get((claim.env, claim.better)), groups.get((claim.env, claim.worse))
+        if not a or not b:
+            rows.append((claim.text, claim.env, claim.metric, np.nan, np.nan, np.nan, 0, 0, "not run"))
+            continue
+        x, y = _metric(a, claim.metric, last), _metric(b, claim.metric, last)
+        if min(len(x), len(y)) < 2:  # one seed has no spread to resample: no bounds at all
+            rows.append((claim.text, claim.env, claim.metric, x.mean() - y.mean(), np.nan, np.nan, len(x), len(y),
+                         "too few seeds"))  # fmt: skip
+            continue
+        diffs = rng.choice(x, (samples, len(x))).mean(axis=1) - rng.choice(y, (samples, len(y))).mean(axis=1)
+        tail = (1 - confidence) / 2 * 100
+        low, high = np.percentile(diffs, tail), np.percentile(diffs, 100 - tail)
+        verdict = "supports" if low > 0 else "contradicts" if high < 0 else "cannot tell"
+        rows.append((claim.text, claim.env, claim.metric, x.mean() - y.mean(), low, high, len(x), len(y), verdict))
+    columns = ["claim", "env", "metric", "difference", "low", "high", "seeds_better", "seeds_worse", "verdict"]
+    return pd.DataFrame(rows, columns=columns)
+
+
+def _metric(group: list[Run], metric: str, last: int) -> np.ndarray:
+    if metric == "final":
+        return _finals(group, last)
+    if metric == "auc":
+        return np.array([r.curve.mean() for r in group])
+    raise ValueError(f"metric must be 'final' or 'auc', got {metric!r}")
+
+
+def verdicts_markdown(table: pd.DataFrame, confidence: float = 0.95) -> str:
+    lines = [
+        f"Difference of means over seeds (better - worse) with {confidence:.0%} bootstrap bounds; `final` is each",
+        "run's mean of its last 10 evaluations, `auc` the mean of all its evaluations.",
+        "",
+        "| claim | env | metric | difference (low, high) | seeds | verdict |",
+        "|---|---|---|---:|---:|---|",
+    ]
+    for row in table.itertuples():
+        numbers = "—" if np.isnan(row.difference) else f"{row.difference:.1f}"
+        numbers += "" if np.isnan(row.low) else f" ({row.low:.1f}, {row.high:.1f})"
+        lines.append(f"| {row.claim} | {row.env} | {row.metric} | {numbers} | "
+                     f"{row.seeds_better} vs {row.seeds_worse} | {row.verdict} |")  # fmt: skip
+    return "\n".join(lines) + "\n"

@@ -121,3 +121,33 @@ def test_bad_grid_arguments_exit_2(tmp_path):
     done = subprocess.run([*REPRODUCE, "--envs", "PredatorPrey-7"], cwd=tmp_path, capture_output=True, text=True)
     assert done.returncode == 2 and "--envs: expected a comma-separated subset" in done.stderr
     assert list(tmp_path.iterdir()) == []
+
+
+def synthetic(algo: str, finals: list[float], early: float = 0.0, env: str = "PredatorPrey-6") -> list:
+    """Runs whose last 10 evaluations equal ``finals[seed]`` and whose first 10 equal ``early``."""
+    import numpy as np
+
+    steps = np.arange(1, 21) * 2000
+    return [analysis.Run(Path(f"{algo}{seed}"), env, algo, seed, steps,
+                         np.r_[np.full(10, early), np.full(10, final)][:, None], {})
+            for seed, final in enumerate(finals)]  # fmt: skip
+
+
+def test_claims_are_judged_by_the_bounds_of_the_difference_over_seeds():
+    runs = synthetic("ccfpg", [10, 11, 12], early=9) + synthetic("facmac", [1, 2, 3], early=0)
+    runs += synthetic("ccfpg-concat", [0, 12, 30], early=0) + synthetic("ccfpg", [5], env="MultiAgentHalfCheetah-6x1")
+    runs += synthetic("facmac", [1], env="MultiAgentHalfCheetah-6x1")
+    claims = [
+        analysis.Claim("a", "PredatorPrey-6", "ccfpg", "facmac"),
+        analysis.Claim("b", "PredatorPrey-6", "facmac", "ccfpg"),
+        analysis.Claim("c", "PredatorPrey-6", "ccfpg", "ccfpg-concat"),
+        analysis.Claim("d", "PredatorPrey-6", "ccfpg", "facmac", "auc"),
+        analysis.Claim("e", "MultiAgentHalfCheetah-6x1", "ccfpg", "facmac"),
+        analysis.Claim("f", "MultiAgentHalfCheetah-2x3", "ccfpg", "facmac"),
+    ]
+    table = analysis.judge(runs, claims).set_index("claim")
+    assert table.verdict.to_dict() == {"a": "supports", "b": "contradicts", "c": "cannot tell", "d": "supports",
+                                       "e": "too few seeds", "f": "not run"}  # fmt: skip
+    assert table.loc["a", "difference"] == pytest.approx(9.0) and table.loc["d", "difference"] == pytest.approx(9.0)
+    assert table.loc["a", "low"] > 0 and table.loc["c", "low"] < 0 < table.loc["c", "high"]
+    assert "| a | PredatorPrey-6 | final | 9.0 (" in analysis.verdicts_markdown(table.reset_index())
