@@ -6,7 +6,8 @@
     python benchmarks/reproduce.py --publish             # results/: curves (CSV), figures and tables
 
 The grid: CCFPG, CCFPG-concat and FACMAC on PredatorPrey-6, MultiAgentHalfCheetah-2x3 and -6x1,
-and a message-dimension sweep of CCFPG on PredatorPrey-6 and -2x3 (the paper's Figures 7/8),
+and a message-dimension sweep on PredatorPrey-6 and -2x3 (the paper's Figures 7/8: CCFPG at this
+machine's budget, CCFPG and CCFPG w/o attention at the paper's),
 each over the budget's seeds. Every cell is an Optuna trial queued in advance in one study
 (the tuner's storage code, ``tuning/storage.py``): a worker claims a queued trial atomically,
 trains its run, and takes the next, so any number of workers on any number of machines share the
@@ -39,10 +40,14 @@ ALGOS = ("ccfpg", "ccfpg-concat", "facmac")
 ENVS = ("PredatorPrey-6", "MultiAgentHalfCheetah-2x3", "MultiAgentHalfCheetah-6x1")
 #: message-dimension sweep (section 5.3): D values per env, for CCFPG
 SWEEP = {"PredatorPrey-6": (1, 2, 3, 6), "MultiAgentHalfCheetah-2x3": (1, 2, 3, 6)}
-BUDGETS = {  # env steps per family, and seeds
-    "smoke": ({"PredatorPrey": 2_000, "MultiAgentHalfCheetah": 8_000}, (0,)),
-    "machine": ({"PredatorPrey": 300_000, "MultiAgentHalfCheetah": 100_000}, (0, 1, 2)),
-    "paper": ({"PredatorPrey": 3_000_000, "MultiAgentHalfCheetah": 1_500_000}, tuple(range(9))),
+BUDGETS = {  # env steps per family, seeds, and the sweep's algorithms (the paper sweeps both with messages)
+    "smoke": ({"PredatorPrey": 2_000, "MultiAgentHalfCheetah": 8_000}, (0,), ("ccfpg",)),
+    "machine": ({"PredatorPrey": 300_000, "MultiAgentHalfCheetah": 100_000}, (0, 1, 2), ("ccfpg",)),
+    "paper": (
+        {"PredatorPrey": 3_000_000, "MultiAgentHalfCheetah": 1_500_000},
+        tuple(range(9)),
+        ("ccfpg", "ccfpg-concat"),
+    ),
 }
 LAST = 10  # evaluations that make a run's final return, as ``ccfpg compare``
 
@@ -87,18 +92,16 @@ class QueueOnly(optuna.samplers.RandomSampler):
 
 def grid(budget: str, envs=ENVS, algos=ALGOS, seeds=None, sweep: bool = True) -> list[Cell]:
     """Every cell, in the order workers take them: the comparison task by task, then the sweep."""
-    steps, default_seeds = BUDGETS[budget]
+    steps, default_seeds, sweep_algos = BUDGETS[budget]
     seeds = default_seeds if seeds is None else seeds
     cells = [Cell(e, a, s, steps[e.split("-")[0]]) for e in envs for s in seeds for a in algos]
     if sweep:
         from sb3_ccfpg import preset_for
 
         for env, dims in SWEEP.items():
-            if env in envs and "ccfpg" in algos:
-                default = preset_for(env)["message_dim"]  # that run is the comparison's own
-                cells += [
-                    Cell(env, "ccfpg", s, steps[env.split("-")[0]], d) for d in dims if d != default for s in seeds
-                ]
+            default = preset_for(env)["message_dim"]  # that run is the comparison's own
+            for algo in (a for a in sweep_algos if a in algos and env in envs):
+                cells += [Cell(env, algo, s, steps[env.split("-")[0]], d) for d in dims if d != default for s in seeds]
     return cells
 
 
@@ -253,12 +256,13 @@ def publish(runs: Path, results: Path) -> None:
     print(f"published {published} runs to {results / 'runs'}")
     ccfpg(["compare", str(results / "runs" / "main"), "--out", str(results / "main")])
     write_verdicts(results)
-    sweep_runs = [str(p) for p in sorted((results / "runs").glob("message_dim_*"))]
+    sweeps = sorted((results / "runs").glob("message_dim_*"))
     for env in SWEEP:
-        folders = [str(p) for d in sweep_runs for p in Path(d).glob(f"{env}__ccfpg__seed*")]
-        folders += [str(p) for p in (results / "runs" / "main").glob(f"{env}__ccfpg__seed*")]
-        if len(folders) > len(list((results / "runs" / "main").glob(f"{env}__ccfpg__seed*"))):
-            ccfpg(["compare", *folders, "--out", str(results / "message_dim" / env)])
+        swept = [p for d in sweeps for p in d.glob(f"{env}__*__seed*")]
+        algos = {p.name.split("__")[1] for p in swept}
+        main_runs = [p for a in sorted(algos) for p in (results / "runs" / "main").glob(f"{env}__{a}__seed*")]
+        if swept:  # with the comparison's runs, which have the preset's D
+            ccfpg(["compare", *map(str, swept + main_runs), "--out", str(results / "message_dim" / env)])
 
 
 #: the paper's claims (section 5) that this grid can test; who learns faster is the mean over a run's curve

@@ -34,6 +34,8 @@ def test_the_grid_is_the_papers_comparison_and_sweep_at_each_budget():
     # the preset's own D (2 on predator-prey, 3 on HalfCheetah) is the comparison's CCFPG run
     assert sweep == {("PredatorPrey-6", d) for d in (1, 3, 6)} | {("MultiAgentHalfCheetah-2x3", d) for d in (1, 2, 6)}
     assert all(c.algo == "ccfpg" for c in cells if c.message_dim is not None)
+    paper_sweep = {c.algo for c in reproduce.grid("paper") if c.message_dim is not None}
+    assert paper_sweep == {"ccfpg", "ccfpg-concat"}  # Figures 7/8 sweep both methods with messages
     paper = reproduce.grid("paper", sweep=False)
     assert {c.seed for c in paper} == set(range(9)) and len(paper) == 81
     assert {c.timesteps for c in paper} == {3_000_000, 1_500_000}
