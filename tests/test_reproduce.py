@@ -117,6 +117,9 @@ def test_published_runs_hold_only_csv_and_the_report_is_regenerated_from_them(tm
     original = analysis.final_returns(analysis.find_runs([runs / "main"]))
     assert analysis.final_returns(analysis.find_runs([results / "runs/main"])).equals(original)
     assert "PredatorPrey-3,ccfpg" in finals and (results / "main/curves_PredatorPrey-3.png").exists()
+    summary = (results / "summary.md").read_text()
+    assert "| PredatorPrey-3 | ccfpg |" in summary and "— | —" in summary  # no paper number for this task
+    assert (results / "main/verdicts.md").exists()
 
 
 def test_bad_grid_arguments_exit_2(tmp_path):
