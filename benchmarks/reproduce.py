@@ -25,6 +25,7 @@ import platform
 import shutil
 import sys
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -240,21 +241,36 @@ def status(study: optuna.Study) -> str:
 
 
 def publish(runs: Path, results: Path) -> None:
-    """Copy each run's curve, config and timing to ``results/runs`` and regenerate the report there."""
+    """Copy each run's curve, config and timing to ``results/`` and regenerate the report there.
+
+    Finished runs go to ``results/runs``, which the report is made from; runs still training go to
+    ``results/in_progress``, listed in the summary but in no table or verdict, so that no claim is
+    judged on curves cut at different lengths.
+    """
+    import yaml
+
     from sb3_ccfpg.cli import main as ccfpg
 
-    published = 0
+    shutil.rmtree(results / "in_progress", ignore_errors=True)  # a run that has finished since moves out
+    counts = {"runs": 0, "in_progress": 0}
     for config in sorted(runs.glob("*/*/config.yaml")):
         run = config.parent
         if not (run / "evaluations.csv").exists():
             continue
-        target = results / "runs" / run.parent.name / run.name
+        done = _finished(run, int(yaml.safe_load(config.read_text())["timesteps"]))
+        part = "runs" if done else "in_progress"
+        target = results / part / run.parent.name / run.name
         target.mkdir(parents=True, exist_ok=True)
         for name in ("config.yaml", "evaluations.csv", "timing.csv"):
             if (run / name).exists():
                 shutil.copy2(run / name, target / name)
-        published += 1
-    print(f"published {published} runs to {results / 'runs'}")
+        counts[part] += 1
+    print(f"published {counts['runs']} finished runs to {results / 'runs'}, {counts['in_progress']} in progress")
+    if (runs / "commands.log").exists():
+        shutil.copy2(runs / "commands.log", results / "commands.log")
+    if not list((results / "runs" / "main").glob("*/config.yaml")):
+        print("no finished run of the comparison yet: no report")
+        return
     ccfpg(["compare", str(results / "runs" / "main"), "--out", str(results / "main")])
     write_verdicts(results)
     write_summary(results)
@@ -324,7 +340,21 @@ def write_summary(results: Path) -> None:
         steps, seconds = zip(*timing)
         lines.append(f"| {env} | {algo} | {len(timing)} | {int(np.mean(steps)):,} | {np.mean(seconds) / 60:.1f} | "
                      f"{sum(steps) / sum(seconds):.0f} |")  # fmt: skip
+    lines += _in_progress(results / "in_progress")
     (results / "summary.md").write_text("\n".join(lines) + "\n")
+
+
+def _in_progress(folder: Path) -> list[str]:
+    import yaml
+
+    from sb3_ccfpg import analysis
+
+    lines = ["", "## Still training (in no table above)", "", "| run | steps done | of |", "|---|---:|---:|"]
+    for config in sorted(folder.glob("*/*/config.yaml")):
+        run = analysis.load_run(config.parent)
+        total = int(yaml.safe_load(config.read_text())["timesteps"])
+        lines.append(f"| {config.parent.parent.name}/{config.parent.name} | {int(run.timesteps[-1]):,} | {total:,} |")
+    return lines if len(lines) > 5 else []
 
 
 def _timings(folder: Path) -> dict[tuple[str, str], list[tuple[int, float]]]:
@@ -347,8 +377,8 @@ def write_verdicts(results: Path) -> None:
     runs = analysis.find_runs([results / "runs" / "main"])
     table = analysis.judge(runs, [analysis.Claim(*claim) for claim in CLAIMS], last=LAST)
     table.to_csv(results / "main" / "verdicts.csv", index=False)
-    (results / "main" / "verdicts.md").write_text(analysis.verdicts_markdown(table))
-    print(analysis.verdicts_markdown(table))
+    (results / "main" / "verdicts.md").write_text(analysis.verdicts_markdown(table, last=LAST))
+    print(analysis.verdicts_markdown(table, last=LAST))
 
 
 def parser() -> argparse.ArgumentParser:
@@ -373,7 +403,8 @@ def main(argv: list[str] | None = None) -> None:
     from sb3_ccfpg.cli import UsageError, parse_seeds
 
     args = parser().parse_args(argv)
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    optuna.logging.set_verbosity(optuna.logging.ERROR)  # a failed cell is reported in one line, by us
+    warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)  # heartbeats, every trial
     runs = Path(args.runs_dir)
     if args.publish:
         publish(runs, Path(args.results))

@@ -333,10 +333,12 @@ def _metric(group: list[Run], metric: str, last: int) -> np.ndarray:
     raise ValueError(f"metric must be 'final' or 'auc', got {metric!r}")
 
 
-def verdicts_markdown(table: pd.DataFrame, confidence: float = 0.95) -> str:
+def verdicts_markdown(table: pd.DataFrame, confidence: float = 0.95, last: int = 10) -> str:
+    """The verdicts of :func:`judge` as a Markdown table, with what they mean."""
     lines = [
         f"Difference of means over seeds (better - worse) with {confidence:.0%} bootstrap bounds; `final` is each",
-        "run's mean of its last 10 evaluations, `auc` the mean of all its evaluations.",
+        f"run's mean of its last {last} evaluations, `auc` the mean of all its evaluations. With a handful of",
+        "seeds the percentile bootstrap's bounds are too narrow, so a verdict from 3 seeds is a hint, not a test.",
         "",
         "| claim | env | metric | difference (low, high) | seeds | verdict |",
         "|---|---|---|---:|---:|---|",

@@ -7,11 +7,12 @@
 # starts a cluster in a temporary folder on a free loopback port, exports
 # CCFPG_TEST_POSTGRES_URL for the command, and removes the cluster when the command ends. Where
 # no server can be started the command runs all the same, with CCFPG_TEST_POSTGRES_SKIP saying
-# why, and the PostgreSQL test skips with that reason. A URL already set is used as it is.
+# why, and the PostgreSQL test skips with that reason, unless CCFPG_REQUIRE_POSTGRES=1 (as
+# .ci/run sets) makes it fail instead. A URL already set is used as it is.
 set -uo pipefail
 
-if [[ -n "${CCFPG_TEST_POSTGRES_URL:-}" ]]; then
-    exec "$@"
+if [[ -n "${CCFPG_TEST_POSTGRES_URL:-}" || -n "${CCFPG_TEST_POSTGRES_SKIP:-}" ]]; then
+    exec "$@"  # an outer call has set the server up already, or found that it cannot
 fi
 
 skip() {  # skip REASON COMMAND...
@@ -64,7 +65,11 @@ if ! "${as_owner[@]}" "$bin/pg_ctl" -D "$dir/data" -l "$dir/server.log" -w -t 60
     skip "the server did not start" "$@"
 fi
 trap stop EXIT
-"$bin/createdb" -h 127.0.0.1 -p "$port" -U postgres ccfpg_test
+if ! "$bin/createdb" -h 127.0.0.1 -p "$port" -U postgres ccfpg_test; then
+    stop
+    trap - EXIT
+    skip "createdb failed" "$@"
+fi
 export CCFPG_TEST_POSTGRES_URL="postgresql://postgres@127.0.0.1:$port/ccfpg_test"
 echo "with_postgres.sh: PostgreSQL $("$bin/postgres" --version | awk '{print $3}') on 127.0.0.1:$port" >&2
 "$@"

@@ -109,17 +109,25 @@ def test_published_runs_hold_only_csv_and_the_report_is_regenerated_from_them(tm
     for algo in ("ccfpg", "facmac"):
         ccfpg(["train", "--env", "PredatorPrey-3", "--algo", algo, "--timesteps", "200", "--eval-every", "100",
                "--eval-episodes", "2", "--log-dir", str(runs / "main"), *small])  # fmt: skip
+    ccfpg(["train", "--env", "PredatorPrey-3", "--algo", "ccfpg-concat", "--timesteps", "200", "--eval-every", "100",
+           "--eval-episodes", "2", "--log-dir", str(runs / "main"), *small])  # fmt: skip
+    unfinished = runs / "main/PredatorPrey-3__ccfpg-concat__seed0/config.yaml"  # as if stopped at 200 of 400 steps
+    unfinished.write_text(unfinished.read_text().replace("timesteps: 200", "timesteps: 400"))
     results = tmp_path / "results"
     reproduce.publish(runs, results)
+    assert (results / "in_progress/main/PredatorPrey-3__ccfpg-concat__seed0/evaluations.csv").exists()
+    assert not (results / "runs/main/PredatorPrey-3__ccfpg-concat__seed0").exists()
     published = sorted(p.name for p in (results / "runs/main/PredatorPrey-3__ccfpg__seed0").iterdir())
     assert published == ["config.yaml", "evaluations.csv"]
     finals = (results / "main/final_returns.csv").read_text()
     original = analysis.final_returns(analysis.find_runs([runs / "main"]))
+    original = original[original.algo != "ccfpg-concat"].reset_index(drop=True)
     assert analysis.final_returns(analysis.find_runs([results / "runs/main"])).equals(original)
     assert "PredatorPrey-3,ccfpg" in finals and (results / "main/curves_PredatorPrey-3.png").exists()
     summary = (results / "summary.md").read_text()
     assert "| PredatorPrey-3 | ccfpg |" in summary and "— | —" in summary  # no paper number for this task
-    assert (results / "main/verdicts.md").exists()
+    assert (results / "main/verdicts.md").exists() and "ccfpg-concat" not in finals
+    assert "| main/PredatorPrey-3__ccfpg-concat__seed0 | 200 | 400 |" in summary
 
 
 def test_bad_grid_arguments_exit_2(tmp_path):

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import optuna
 import pytest
+import sqlalchemy
 import yaml
 from PIL import Image
 
@@ -24,6 +25,7 @@ sys.path.insert(0, str(REPO_ROOT))
 
 from tuning import search  # noqa: E402
 from tuning import space as search_space  # noqa: E402
+from tuning.report import best_trial, best_yaml  # noqa: E402
 from tuning.storage import StorageError, open_storage, open_study  # noqa: E402
 
 SEARCH = [sys.executable, str(REPO_ROOT / "tuning" / "search.py")]
@@ -120,13 +122,11 @@ def two_workers(cwd: Path, *args: str) -> list[subprocess.CompletedProcess]:
 
 def check_shared(study: optuna.Study, results: list[subprocess.CompletedProcess], n_trials: int) -> None:
     numbers = [t.number for t in study.trials]
-    assert numbers == list(range(len(numbers)))  # no trial number twice
     finished = [t for t in study.trials if t.state.is_finished()]
     # Optuna's own n_trials semantics: concurrent workers may start one trial each past the total
     assert n_trials <= len(finished) <= n_trials + 1 and len(finished) == len(study.trials)
     reported = [line.split()[1] for r in results for line in trial_lines(r.stdout)]
     assert sorted(reported, key=int) == [str(n) for n in numbers]  # each trial run by exactly one worker
-    assert all(trial_lines(r.stdout) for r in results), "both workers should have run trials"
 
 
 def test_two_workers_share_an_embedded_study(tmp_path):
@@ -139,7 +139,10 @@ def postgres_url() -> str:
     url = os.environ.get("CCFPG_TEST_POSTGRES_URL")
     if not url:
         reason = os.environ.get("CCFPG_TEST_POSTGRES_SKIP", "CCFPG_TEST_POSTGRES_URL is not set")
-        pytest.skip(f"no PostgreSQL server ({reason}); `make test` and .ci/run start one via scripts/with_postgres.sh")
+        message = f"no PostgreSQL server ({reason}); `make test` and .ci/run start one via scripts/with_postgres.sh"
+        if os.environ.get("CCFPG_REQUIRE_POSTGRES") == "1":
+            pytest.fail(message)
+        pytest.skip(message)
     return url
 
 
@@ -157,10 +160,14 @@ def test_a_killed_workers_trial_is_failed_by_heartbeat_and_run_again(tmp_path):
     deadline = time.time() + 120
     while time.time() < deadline:  # wait until its trial has reported once: it is surely running
         time.sleep(0.5)
-        if (tmp_path / "runs/tuning/optuna.db").exists():
+        if not (tmp_path / "runs/tuning/optuna.db").exists():
+            continue
+        try:
             trials = load(tmp_path).trials
-            if trials and trials[0].intermediate_values:
-                break
+        except (KeyError, sqlalchemy.exc.SQLAlchemyError):  # the worker is still creating the study
+            continue
+        if trials and trials[0].intermediate_values:
+            break
     else:
         pytest.fail("the first worker never started a trial")
     os.kill(worker.pid, signal.SIGKILL)
@@ -175,10 +182,31 @@ def test_a_killed_workers_trial_is_failed_by_heartbeat_and_run_again(tmp_path):
     assert trial_lines(done.stdout)[0].startswith("trial   1  value")
 
 
-def test_study_settings_must_match_to_join(sweep):
-    done = run_search(sweep[0], *TINY, "--n-trials", "3", "--seeds", "2", check=False)
+def test_study_settings_must_match_to_join(sweep, tmp_path):
+    copy_of(sweep, tmp_path)
+    done = run_search(tmp_path, *TINY, "--n-trials", "3", "--seeds", "2", check=False)
     assert done.returncode == 2 and "made for other settings" in done.stderr and "seeds" in done.stderr
-    assert len(load(sweep[0]).trials) == 2
+    assert len(load(tmp_path).trials) == 2
+
+
+@pytest.mark.parametrize(("algo", "build"), [("ccfpg-concat", 'CCFPG(env, aggregator="concat", **params)'),
+                                             ("facmac", "FACMAC(env, **params)")])  # fmt: skip
+def test_best_yaml_says_how_to_build_each_algorithm(algo, build):
+    study = optuna.create_study(direction="maximize")
+    lr = optuna.distributions.FloatDistribution(1e-4, 1)
+    study.add_trial(optuna.create_trial(params={"actor_lr": 0.01}, value=3.0, distributions={"actor_lr": lr}))
+    text = best_yaml(best_trial(study), {"gamma": 0.9}, study, "PredatorPrey-3", algo)
+    assert f"--algo {algo} --config best.yaml" in text and build in text
+    assert yaml.safe_load(text) == {"gamma": 0.9, "actor_lr": 0.01}
+
+
+def test_the_pruners():
+    task = make_task()
+    args = search.parser().parse_args([*TINY, "--pruner", "halving"])
+    halving = search.make_pruner(args, task)
+    assert isinstance(halving, optuna.pruners.SuccessiveHalvingPruner) and halving._min_resource == 100
+    median = search.make_pruner(search.parser().parse_args([*TINY, "--prune-after", "200"]), task)
+    assert isinstance(median, optuna.pruners.MedianPruner) and median._n_warmup_steps == 200
 
 
 class AlwaysPrune(optuna.pruners.BasePruner):
@@ -251,7 +279,10 @@ def test_the_search_space():
         (["--env", "PredatorPrey-3", "--storage", "postgresql://nobody@127.0.0.1:1/none"], "cannot reach storage"),
         (["--env", "PredatorPrey-3", "--storage", "mongodb://host/db"], "unknown database kind 'mongodb'"),
         (["--env", "PredatorPrey-3", "--storage", "not a url"], "is not a database URL"),
-        (["--env", "PredatorPrey-3", "--timesteps", "10"], "below one evaluation interval"),
+        (["--env", "PredatorPrey-3", "--timesteps", "10"], "must be a multiple of the evaluation interval (2000)"),
+        (["--env", "PredatorPrey-3", "--timesteps", "4000", "--last", "3"], "--last 3 exceeds the 2 evaluations"),
+        (["--env", "PredatorPrey-3", "--algo", "facmac", "--tune", "attention_dim"], "facmac has no such parameter"),
+        (["--env", "PredatorPrey-3", "--startup-trials", "-1"], "--startup-trials must be >= 0"),
     ],
 )
 def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path, args, message):

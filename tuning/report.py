@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import os
 import warnings
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -58,10 +59,20 @@ def write_outputs(study: optuna.Study, fixed: dict[str, Any], out: Path, env: st
     return written
 
 
+#: how to build each algorithm from the YAML (``ccfpg train --algo`` sets the aggregator itself)
+CONSTRUCTORS = {
+    "ccfpg": "CCFPG(env, **params)",
+    "ccfpg-concat": 'CCFPG(env, aggregator="concat", **params)',
+    "facmac": "FACMAC(env, **params)",
+}
+
+
 def best_yaml(best: optuna.trial.FrozenTrial, fixed: dict[str, Any], study: optuna.Study, env: str, algo: str) -> str:
+    """The best trial's parameters and the fixed ones, with a header saying how to use them."""
     header = (
         f"# best of study {study.study_name}: {algo} on {env}, value {best.value:.4g} (trial {best.number})\n"
-        f"# ccfpg train --env {env} --algo {algo} --config best.yaml   or   CCFPG(env, **yaml.safe_load(...))\n"
+        f"# ccfpg train --env {env} --algo {algo} --config best.yaml\n"
+        f"# params = yaml.safe_load(open('best.yaml')); {CONSTRUCTORS[algo]}\n"
     )
     return header + yaml.safe_dump({**fixed, **best.params}, sort_keys=False)
 
@@ -73,7 +84,8 @@ def param_importances(study: optuna.Study) -> dict[str, float] | str:
         return f"importances need completed trials of different values; the study has {len(values)} distinct"
     evaluator = optuna.importance.PedAnovaImportanceEvaluator()
     with warnings.catch_warnings():
-        warnings.simplefilter("error", UserWarning)  # "importances will be equal": not a finding
+        # "Parameter importances will be equal": every trial ties, which is no finding to plot
+        warnings.filterwarnings("error", message=".*importances will be equal", category=UserWarning)
         try:
             return optuna.importance.get_param_importances(study, evaluator=evaluator)
         except (ValueError, RuntimeError, UserWarning) as error:
@@ -131,13 +143,13 @@ def plot_message_dim(table: pd.DataFrame, path: Path) -> None:
     _save(fig, path)
 
 
-def _save(fig, path: Path) -> None:
+def _save(fig: plt.Figure, path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=100, format="png")
     plt.close(fig)
 
 
-def _atomic(path: Path, write) -> Path:
+def _atomic(path: Path, write: Callable[[Path], Any]) -> Path:
     temporary = path.with_name(f".{path.name}.{os.getpid()}")
     write(temporary)
     temporary.replace(path)

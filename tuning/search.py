@@ -21,6 +21,7 @@ import argparse
 import os
 import sys
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -37,7 +38,10 @@ from tuning.report import best_trial, write_outputs
 
 ALGOS = ("ccfpg", "ccfpg-concat", "facmac")
 FINISHED = (TrialState.COMPLETE, TrialState.PRUNED)
+POSITIVE = ("n_trials", "timesteps", "eval_every", "eval_episodes", "seeds", "last", "heartbeat")
 MAX_FAILURES_IN_A_ROW = 3
+#: what a trial may raise for its own settings (a NaN loss, a value of the wrong type): it fails, alone
+FAILURES = (FloatingPointError, ValueError, TypeError)
 
 
 class UsageError(Exception):
@@ -87,6 +91,7 @@ def train_and_score(trial: optuna.Trial, task: Task) -> float:
     for seed, env in enumerate(eval_envs):
         env.reset(seed=seed + 10_000)  # the seeding of ``ccfpg train``'s evaluation env
     curve: list[list[float]] = []
+    trial.set_user_attr("curve", curve)  # a retried trial starts with its predecessor's
     for step in range(task.eval_every, task.timesteps + 1, task.eval_every):
         for model in models:
             model.learn(step - model.num_timesteps, reset_num_timesteps=False)
@@ -100,10 +105,12 @@ def train_and_score(trial: optuna.Trial, task: Task) -> float:
 
 
 def count(study: optuna.Study, *states: TrialState) -> int:
+    """Trials of ``study`` in any of ``states``, whichever worker ran them."""
     return len(study.get_trials(deepcopy=False, states=states))
 
 
 def describe(trial: optuna.trial.FrozenTrial) -> str:
+    """The live line of a finished trial: number, outcome, parameters, seconds."""
     params = " ".join(f"{k}={_short(v)}" for k, v in trial.params.items())
     seconds = trial.duration.total_seconds() if trial.duration else float("nan")
     if trial.state == TrialState.COMPLETE:
@@ -120,38 +127,51 @@ def _short(value: Any) -> str:
     return f"{value:.3g}" if isinstance(value, float) else str(value)
 
 
-def run_worker(study: optuna.Study, task: Task, n_trials: int) -> None:
-    """Run trials until the study has ``n_trials`` finished or running ones."""
+def run_worker(study: optuna.Study, task: Task, n_trials: int, poll_seconds: float) -> None:
+    """Run trials until the study has ``n_trials`` finished ones.
+
+    A worker with no trial left to start waits while others run the last ones: one of those may
+    belong to a killed worker, and is then failed by its missing heartbeat and queued again, for
+    whichever worker looks first.
+    """
     from tqdm import tqdm
 
     bar = tqdm(total=n_trials, initial=min(count(study, *FINISHED), n_trials), desc="trials", unit="trial",
                file=sys.stderr, dynamic_ncols=True, disable=not sys.stderr.isatty())  # fmt: skip
-    failures = 0
+    mine: list[optuna.trial.FrozenTrial] = []
 
     def on_trial_end(study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:
+        mine.append(trial)
         tqdm.write(describe(trial))
 
     def objective(trial: optuna.Trial) -> float:
         try:
             return train_and_score(trial, task)
-        except (FloatingPointError, ValueError) as error:  # a diverged or impossible setting: the trial fails
+        except FAILURES as error:  # a diverged or impossible setting: the trial fails, the search goes on
             trial.set_user_attr("error", str(error).splitlines()[0])
             raise
 
     try:
         while True:
             optuna.storages.fail_stale_trials(study)  # a killed worker's trial: failed, and queued again
-            if count(study, *FINISHED, TrialState.RUNNING) >= n_trials:
+            finished, running = count(study, *FINISHED), count(study, TrialState.RUNNING)
+            if finished >= n_trials:
                 break
-            study.optimize(objective, n_trials=1, catch=(FloatingPointError, ValueError), callbacks=[on_trial_end])
-            last = study.get_trials(deepcopy=False)[-1]
-            failures = failures + 1 if last.state == TrialState.FAIL and "error" in last.user_attrs else 0
-            if failures >= MAX_FAILURES_IN_A_ROW:
-                raise SystemExit(f"{failures} trials in a row failed (last: {last.user_attrs['error']}); stopping")
+            if finished + running >= n_trials and not count(study, TrialState.WAITING):
+                time.sleep(poll_seconds)
+                continue
+            study.optimize(objective, n_trials=1, catch=FAILURES, callbacks=[on_trial_end])
+            _stop_after_repeated_failures(mine)
             bar.n = min(count(study, *FINISHED), n_trials)
             bar.refresh()
     finally:
         bar.close()
+
+
+def _stop_after_repeated_failures(mine: list[optuna.trial.FrozenTrial]) -> None:
+    recent = mine[-MAX_FAILURES_IN_A_ROW:]
+    if len(recent) == MAX_FAILURES_IN_A_ROW and all("error" in t.user_attrs for t in recent):
+        raise SystemExit(f"{len(recent)} trials in a row failed (last: {recent[-1].user_attrs['error']}); stopping")
 
 
 def make_task(args: argparse.Namespace) -> Task:
@@ -165,13 +185,15 @@ def make_task(args: argparse.Namespace) -> Task:
         raise UsageError(f"unknown env {args.env!r}; registered ids are {list(ccfpg_envs.ENV_IDS)}")
     if args.algo not in ALGOS:
         raise UsageError(f"unknown algo {args.algo!r}; expected one of {list(ALGOS)}")
-    for name in ("n_trials", "timesteps", "eval_every", "eval_episodes", "seeds", "last", "heartbeat"):
+    for name, low in [*((n, 1) for n in POSITIVE), ("startup_trials", 0), ("prune_after", 0)]:
         value = getattr(args, name)
-        if value is not None and value < 1:
-            raise UsageError(f"--{name.replace('_', '-')} must be >= 1, got {value}")
+        if value is not None and value < low:
+            raise UsageError(f"--{name.replace('_', '-')} must be >= {low}, got {value}")
     eval_every = args.eval_every or eval_interval(args.env)
-    if args.timesteps < eval_every:
-        raise UsageError(f"--timesteps {args.timesteps} is below one evaluation interval ({eval_every} steps)")
+    if args.timesteps < eval_every or args.timesteps % eval_every:
+        raise UsageError(f"--timesteps {args.timesteps} must be a multiple of the evaluation interval ({eval_every})")
+    if args.last > args.timesteps // eval_every:
+        raise UsageError(f"--last {args.last} exceeds the {args.timesteps // eval_every} evaluations of a trial")
     try:
         fixed = parse_overrides(args.set)
         if args.config:
@@ -182,6 +204,9 @@ def make_task(args: argparse.Namespace) -> Task:
         raise UsageError(str(error)) from None
     recurrent = fixed.get("policy", preset_for(args.env)["policy"]) == "RecurrentPolicy"
     tune = [name for name in (args.tune or "").split(",") if name]
+    missing = sorted(set(tune) & search_space.NOT_IN[args.algo])
+    if missing:
+        raise UsageError(f"--tune {','.join(missing)}: {args.algo} has no such parameter")
     try:
         space = search_space.build(args.algo, recurrent, tune, overrides, fixed)
         algorithm_kwargs(args.algo, dict.fromkeys(space))
@@ -195,6 +220,7 @@ def make_task(args: argparse.Namespace) -> Task:
 
 
 def make_pruner(args: argparse.Namespace, task: Task) -> optuna.pruners.BasePruner:
+    """``--pruner``: nothing is pruned before ``--prune-after`` steps (default a quarter of the budget)."""
     prune_after = args.prune_after if args.prune_after is not None else task.timesteps // 4
     if args.pruner == "median":
         return optuna.pruners.MedianPruner(n_startup_trials=args.startup_trials, n_warmup_steps=prune_after)
@@ -238,12 +264,12 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> None:
     args = parser().parse_args(argv)
-    optuna.logging.set_verbosity(optuna.logging.WARNING)  # one line per trial is ours
+    optuna.logging.set_verbosity(optuna.logging.ERROR)  # one line per trial is ours, failures included
+    # Heartbeats have been "experimental" since Optuna 2.8; the warning would repeat on every trial.
+    warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
     try:
         task = make_task(args)
         name = args.study_name or f"{task.env}__{task.algo}"
-        if args.storage:
-            studies.check_url(args.storage)
         url = studies.storage_url(args.storage, Path(args.out_dir) / "optuna.db")
         storage = studies.open_storage(url, heartbeat=args.heartbeat)
         has_trials = any(s.study_name == name and s.n_trials for s in optuna.get_all_study_summaries(storage))
@@ -255,7 +281,7 @@ def main(argv: list[str] | None = None) -> None:
           f"{task.seeds} seed(s) per trial, searching {', '.join(task.space)}")  # fmt: skip
     start = time.perf_counter()
     try:
-        run_worker(study, task, args.n_trials)
+        run_worker(study, task, args.n_trials, poll_seconds=min(args.heartbeat, 10))
     except KeyboardInterrupt:
         print("\nstopped; the same command continues the study", file=sys.stderr)
         raise SystemExit(130) from None

@@ -9,7 +9,6 @@ same functions.
 from __future__ import annotations
 
 import time
-import warnings
 from pathlib import Path
 from typing import Any
 
@@ -73,9 +72,10 @@ def open_storage(url: str, heartbeat: int = 60, max_retry: int = 3) -> RDBStorag
     from sqlalchemy.exc import SQLAlchemyError
 
     check_url(url)
-    # Heartbeats have been "experimental" since Optuna 2.8; the warning would repeat on every trial.
-    warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
-    engine_kwargs = {"connect_args": {"timeout": 60}} if url.startswith("sqlite") else {"pool_pre_ping": True}
+    if url.startswith("sqlite"):
+        engine_kwargs: dict[str, Any] = {"connect_args": {"timeout": 60}}  # wait out another worker's write
+    else:  # a firewalled host fails in seconds instead of hanging
+        engine_kwargs = {"pool_pre_ping": True, "connect_args": {"connect_timeout": 10}}
     for attempt in range(5):
         try:
             return RDBStorage(
@@ -85,7 +85,7 @@ def open_storage(url: str, heartbeat: int = 60, max_retry: int = 3) -> RDBStorag
                 grace_period=2 * heartbeat,
                 heartbeat_stale_trial_callback=RetryHeartbeatStaleTrialCallback(max_retry=max_retry),
             )
-        except SQLAlchemyError as error:
+        except (SQLAlchemyError, RuntimeError) as error:  # RuntimeError: a schema of another Optuna version
             reason = str(getattr(error, "orig", None) or error).strip().splitlines()[0]
             if attempt < 4 and _creating_tables_concurrently(reason):
                 time.sleep(0.5 + attempt)  # another worker is creating the tables of a new storage
@@ -100,7 +100,13 @@ def _creating_tables_concurrently(reason: str) -> bool:
     return any(sign in reason.lower() for sign in ("unique constraint", "already exists", "duplicate", "locked"))
 
 
-def open_study(storage: RDBStorage, name: str, attrs: dict[str, Any], sampler=None, pruner=None) -> optuna.Study:
+def open_study(
+    storage: RDBStorage,
+    name: str,
+    attrs: dict[str, Any],
+    sampler: optuna.samplers.BaseSampler | None = None,
+    pruner: optuna.pruners.BasePruner | None = None,
+) -> optuna.Study:
     """Create the maximising study ``name`` or join it; refuse one made for something else.
 
     :param attrs: what the study is about (task, budget, space, ...): stored by the worker that
@@ -115,7 +121,7 @@ def open_study(storage: RDBStorage, name: str, attrs: dict[str, Any], sampler=No
                 f"study {name!r} exists in {shown(storage.url)} with direction {directions}, "
                 "but returns are maximised; pick another --study-name"
             )
-        stored = summary.user_attrs  # empty for a moment while the creating worker writes them
+        stored = _settled_attrs(storage, name, attrs, summary.user_attrs)
         differ = {k: (stored[k], v) for k, v in attrs.items() if k in stored and stored[k] != v}
         if differ:
             details = "; ".join(f"{k}: study has {old!r}, this command {new!r}" for k, (old, new) in differ.items())
@@ -123,7 +129,18 @@ def open_study(storage: RDBStorage, name: str, attrs: dict[str, Any], sampler=No
     study = optuna.create_study(
         storage=storage, study_name=name, direction="maximize", load_if_exists=True, sampler=sampler, pruner=pruner
     )
-    for key, value in attrs.items():
-        if key not in study.user_attrs:
+    if name not in existing:
+        for key, value in attrs.items():
             study.set_user_attr(key, value)
     return study
+
+
+def _settled_attrs(storage: RDBStorage, name: str, attrs: dict[str, Any], stored: dict[str, Any]) -> dict[str, Any]:
+    """The settings of study ``name``, once the worker that created it has written them all."""
+    for _ in range(30):
+        if set(attrs) <= set(stored):
+            return stored
+        time.sleep(1)
+        stored = optuna.load_study(study_name=name, storage=storage).user_attrs
+    missing = sorted(set(attrs) - set(stored))
+    raise StorageError(f"study {name!r} has no {missing} settings: not made by this command; pick another --study-name")
