@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -128,6 +129,11 @@ def test_published_runs_hold_only_csv_and_the_report_is_regenerated_from_them(tm
     assert "| PredatorPrey-3 | ccfpg |" in summary and "— | —" in summary  # no paper number for this task
     assert (results / "main/verdicts.md").exists() and "ccfpg-concat" not in finals
     assert "| main/PredatorPrey-3__ccfpg-concat__seed0 | 200 | 400 |" in summary
+    assert "- torch: " in (results / "environment.md").read_text()
+    shutil.rmtree(runs)  # the committed CSVs alone remake every table and figure
+    shutil.rmtree(results / "main")
+    reproduce.report(results)
+    assert (results / "main/final_returns.csv").read_text() == finals
 
 
 def test_bad_grid_arguments_exit_2(tmp_path):
