@@ -249,7 +249,6 @@ def publish(runs: Path, results: Path) -> None:
     """
     import yaml
 
-
     shutil.rmtree(results / "in_progress", ignore_errors=True)  # a run that has finished since moves out
     counts = {"runs": 0, "in_progress": 0}
     for config in sorted(runs.glob("*/*/config.yaml")):
