@@ -92,18 +92,24 @@ def param_importances(study: optuna.Study) -> dict[str, float] | str:
             return f"importances not computable yet: {str(error).splitlines()[0]}"
 
 
-def plot_history(table: pd.DataFrame, path: Path) -> None:
+def _trials_scatter(table: pd.DataFrame, x: str, title: str) -> tuple[plt.Figure, plt.Axes, pd.DataFrame]:
+    """Completed trials by value, pruned ones (hollow) by the last return they reported."""
     fig, ax = plt.subplots(figsize=(6, 3.5))
-    done = table[table.state == "COMPLETE"]
-    pruned = table[table.state == "PRUNED"]
-    ax.scatter(done.number, done.value, label="completed (value)", color="C0")
+    done, pruned = table[table.state == "COMPLETE"], table[table.state == "PRUNED"]
+    ax.scatter(done[x], done.value, color="C0", label="completed (value)")
     if len(pruned):
-        ax.scatter(pruned.number, pruned.last_return, label="pruned (last return)", facecolors="none", edgecolors="C1")
+        ax.scatter(pruned[x], pruned.last_return, facecolors="none", edgecolors="C1", label="pruned (last return)")
+    ax.set_ylabel("mean greedy return")
+    ax.set_title(title)
+    return fig, ax, done
+
+
+def plot_history(table: pd.DataFrame, path: Path) -> None:
+    """Value per trial, with the best so far."""
+    fig, ax, done = _trials_scatter(table, "number", "optimization history")
     if len(done):
         ax.step(done.number, done.value.cummax(), where="post", color="C0", alpha=0.5, label="best so far")
     ax.set_xlabel("trial")
-    ax.set_ylabel("mean greedy return")
-    ax.set_title("optimization history")
     ax.legend(fontsize="small")
     _save(fig, path)
 
@@ -125,20 +131,12 @@ def plot_importances(importances: dict[str, float] | str, path: Path) -> None:
 
 
 def plot_message_dim(table: pd.DataFrame, path: Path) -> None:
-    """D against return: completed trials by value, pruned ones by their last return."""
-    fig, ax = plt.subplots(figsize=(6, 3.5))
-    done = table[table.state == "COMPLETE"]
-    pruned = table[table.state == "PRUNED"]
-    ax.scatter(done.params_message_dim, done.value, color="C0", label="completed (value)")
-    if len(pruned):
-        ax.scatter(pruned.params_message_dim, pruned.last_return, facecolors="none", edgecolors="C1",
-                   label="pruned (last return)")  # fmt: skip
+    """D against return, with the mean of the completed trials per D."""
+    fig, ax, done = _trials_scatter(table, "params_message_dim", "message dimension vs return")
     if len(done):
         means = done.groupby("params_message_dim").value.mean()
         ax.plot(means.index, means.values, color="C0", alpha=0.5, label="mean of completed")
     ax.set_xlabel("message dimension D")
-    ax.set_ylabel("mean greedy return")
-    ax.set_title("message dimension vs return")
     ax.legend(fontsize="small")
     _save(fig, path)
 
