@@ -107,13 +107,22 @@ def grid(budget: str, envs=ENVS, algos=ALGOS, seeds=None, sweep: bool = True) ->
     return cells
 
 
-def train_cell(cell: Cell, runs: Path) -> float:
-    """Train (or continue) the cell's run; its final return."""
+def train_cell(cell: Cell, runs: Path, published: Path | None = None) -> float:
+    """Train (or continue) the cell's run; its final return.
+
+    :param published: a ``results/`` folder: a run finished and published there, with no copy of
+        it in ``runs``, is taken as it is, so that a fresh clone does not train it again
+    """
     from sb3_ccfpg import analysis
     from sb3_ccfpg.cli import latest_checkpoint
     from sb3_ccfpg.cli import main as ccfpg
 
     run = cell.run_dir(runs)
+    if published is not None and not run.exists():
+        earlier = cell.run_dir(published / "runs")
+        if _steps_done(earlier) >= cell.timesteps:
+            print(f"{cell.key}: finished and published in {earlier}", flush=True)
+            return float(analysis.load_run(earlier).curve[-LAST:].mean())
     if not _finished(run, cell.timesteps):
         if (run / "config.yaml").exists() and latest_checkpoint(run) is not None:
             argv = ["train", "--resume", str(run), "--timesteps", str(cell.timesteps)]
@@ -202,7 +211,7 @@ def requeue_failed(study: optuna.Study, errors: bool = True) -> int:
     return len(failed)
 
 
-def work(study: optuna.Study, cells: list[Cell], runs: Path) -> None:
+def work(study: optuna.Study, cells: list[Cell], runs: Path, published: Path | None = None) -> None:
     """Claim queued cells until none is left."""
     by_key = {cell.key: cell for cell in cells}
 
@@ -214,7 +223,7 @@ def work(study: optuna.Study, cells: list[Cell], runs: Path) -> None:
             raise optuna.TrialPruned("nothing left in the queue") from None
         print(f"[{time.strftime('%H:%M:%S')}] trial {trial.number}: {cell.key} ({cell.timesteps:,} steps)", flush=True)
         try:
-            return train_cell(cell, runs)
+            return train_cell(cell, runs, published)
         except (RuntimeError, FloatingPointError, ValueError) as error:
             trial.set_user_attr("error", str(error).splitlines()[0])
             print(f"trial {trial.number}: {cell.key} failed: {error}", file=sys.stderr, flush=True)
@@ -463,7 +472,7 @@ def main(argv: list[str] | None = None) -> None:
     with (runs / "commands.log").open("a") as log:
         log.write(f"{time.strftime('%Y-%m-%d %H:%M:%S')} {machine()}: {command}\n")
     try:
-        work(study, cells, runs)
+        work(study, cells, runs, Path(args.results))
     except KeyboardInterrupt:  # Optuna marks the trial failed: queue it again, its checkpoints are kept
         requeue_failed(study, errors=False)
         print("\nstopped; the cell is queued again, and the same command continues the grid", file=sys.stderr)

@@ -170,3 +170,18 @@ def test_claims_are_judged_by_the_bounds_of_the_difference_over_seeds():
     assert table.loc["a", "difference"] == pytest.approx(9.0) and table.loc["d", "difference"] == pytest.approx(9.0)
     assert table.loc["a", "low"] > 0 and table.loc["c", "low"] < 0 < table.loc["c", "high"]
     assert "| a | PredatorPrey-6 | final | 9.0 (" in analysis.verdicts_markdown(table.reset_index())
+
+
+def test_a_published_finished_run_is_not_trained_again(tmp_path):
+    small = ["--set", "batch_size=4", "--set", "learning_starts=100", "--set", "buffer_size=100"]
+    ccfpg(["train", "--env", "PredatorPrey-3", "--timesteps", "200", "--eval-every", "100", "--eval-episodes", "2",
+           "--log-dir", str(tmp_path / "old/main"), *small])  # fmt: skip
+    reproduce.publish(tmp_path / "old", tmp_path / "results")
+    fresh = tmp_path / "fresh_clone_runs"  # the runs folder of another machine or session: empty
+    cell = reproduce.Cell("PredatorPrey-3", "ccfpg", 0, timesteps=200)
+    value = reproduce.train_cell(cell, fresh, published=tmp_path / "results")
+    assert not fresh.exists()
+    assert value == pytest.approx(analysis.load_run(tmp_path / "old/main/PredatorPrey-3__ccfpg__seed0").curve.mean())
+    longer = reproduce.Cell("PredatorPrey-3", "ccfpg", 0, timesteps=2000)  # a larger budget is another run
+    reproduce.train_cell(longer, fresh, published=tmp_path / "results")
+    assert analysis.load_run(longer.run_dir(fresh)).timesteps[-1] == 2000
