@@ -1,6 +1,6 @@
 """The paper's comparison as one grid of ``ccfpg train`` runs, claimed from a shared queue.
 
-    python benchmarks/reproduce.py                       # this machine's budget: 300k / 100k steps, 3 seeds
+    python benchmarks/reproduce.py --workers 2           # this machine's budget: 300k / 100k steps, 3 seeds
     python benchmarks/reproduce.py --budget paper        # the paper's 3M / 1.5M steps, 9 seeds
     python benchmarks/reproduce.py --storage postgresql://user@host/db   # on every machine of a pool
     python benchmarks/reproduce.py --publish             # results/: curves (CSV), figures and tables
@@ -120,7 +120,7 @@ def train_cell(cell: Cell, runs: Path, published: Path | None = None) -> float:
     run = cell.run_dir(runs)
     if published is not None and not run.exists():
         earlier = cell.run_dir(published / "runs")
-        if _steps_done(earlier) >= cell.timesteps:
+        if _budget(earlier) == cell.timesteps and _steps_done(earlier) >= cell.timesteps:
             print(f"{cell.key}: finished and published in {earlier}", flush=True)
             return float(analysis.load_run(earlier).curve[-LAST:].mean())
     if not _finished(run, cell.timesteps):
@@ -138,6 +138,14 @@ def train_cell(cell: Cell, runs: Path, published: Path | None = None) -> float:
             raise RuntimeError(f"ccfpg {' '.join(argv)} exited with {stop.code}") from None
         _log_timing(run, start_step, time.perf_counter() - start)
     return float(analysis.load_run(run).curve[-LAST:].mean())
+
+
+def _budget(run: Path) -> int | None:
+    """The total steps a run was configured for (``None`` for no run)."""
+    import yaml
+
+    config = run / "config.yaml"
+    return int(yaml.safe_load(config.read_text())["timesteps"]) if config.exists() else None
 
 
 def _finished(run: Path, timesteps: int) -> bool:
@@ -429,6 +437,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--storage", help="an Optuna RDB URL shared by workers (default: SQLite in --runs-dir)")
     p.add_argument("--study-name", help="default: reproduce-<budget>")
     p.add_argument("--heartbeat", type=int, default=60)
+    p.add_argument("--workers", type=int, default=1, help="worker processes to start on this machine")
     p.add_argument("--retry-failed", action="store_true", help="queue again the cells whose run failed")
     p.add_argument("--list", action="store_true", help="print the grid and the queue's state, train nothing")
     p.add_argument("--publish", action="store_true", help="copy the runs' curves to --results and make the report")
@@ -448,6 +457,8 @@ def main(argv: list[str] | None = None) -> None:
         publish(runs, Path(args.results)) if args.publish else report(Path(args.results))
         return
     try:
+        if args.workers < 1:
+            raise UsageError(f"--workers must be >= 1, got {args.workers}")
         envs, algos = _subset(args.envs, ENVS, "--envs"), _subset(args.algos, ALGOS, "--algos")
         seeds = tuple(parse_seeds(args.seeds)) if args.seeds else None
         cells = grid(args.budget, envs, algos, seeds, sweep=not args.no_sweep)
@@ -467,6 +478,8 @@ def main(argv: list[str] | None = None) -> None:
         return
     if args.retry_failed:
         print(f"queued {requeue_failed(study)} failed cells again")
+    if args.workers > 1:
+        raise SystemExit(spawn_workers(args.workers, argv if argv is not None else sys.argv[1:]))
     runs.mkdir(parents=True, exist_ok=True)
     command = " ".join(["python benchmarks/reproduce.py", *(argv if argv is not None else sys.argv[1:])])
     with (runs / "commands.log").open("a") as log:
@@ -478,6 +491,20 @@ def main(argv: list[str] | None = None) -> None:
         print("\nstopped; the cell is queued again, and the same command continues the grid", file=sys.stderr)
         raise SystemExit(130) from None
     print(f"queue {name}: {status(study)}")
+
+
+def spawn_workers(n: int, argv: list[str]) -> int:
+    """``n`` worker processes on this machine's queue, one per core (torch uses one thread each);
+    the exit code is the worst of theirs."""
+    import subprocess
+
+    alone = [a for i, a in enumerate(argv) if a != "--workers" and (i == 0 or argv[i - 1] != "--workers")]
+    alone = [a for a in alone if not a.startswith("--workers=")]
+    workers = [subprocess.Popen([sys.executable, __file__, *alone]) for _ in range(n)]
+    try:
+        return max(worker.wait() for worker in workers)
+    except KeyboardInterrupt:  # each worker got the Ctrl-C too, and queues its cell again
+        return max(worker.wait() for worker in workers)
 
 
 def _subset(text: str, allowed: tuple[str, ...], flag: str) -> tuple[str, ...]:

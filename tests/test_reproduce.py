@@ -53,10 +53,12 @@ def test_cells_are_queued_once_and_claimed_once(tmp_path):
         reproduce.open_queue(url, "q", cells[:1], heartbeat=5)
 
 
-def test_two_workers_share_the_grid(tmp_path):
+def test_workers_share_the_grid(tmp_path):
     args = ["--budget", "smoke", "--envs", "PredatorPrey-6", "--algos", "ccfpg,facmac", "--no-sweep"]
-    workers = [subprocess.Popen([*REPRODUCE, *args], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                text=True) for _ in range(2)]  # fmt: skip
+    args += ["--results", str(tmp_path / "results")]  # not the repository's published runs
+    # one worker started alone and, at the same moment, a command that starts two more
+    workers = [subprocess.Popen([*REPRODUCE, *args, *extra], cwd=tmp_path, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True) for extra in ([], ["--workers", "2"])]  # fmt: skip
     outputs = [w.communicate(timeout=600) for w in workers]
     assert [w.returncode for w in workers] == [0, 0], outputs
     study = optuna.load_study(
@@ -66,6 +68,7 @@ def test_two_workers_share_the_grid(tmp_path):
     assert sorted(claimed) == ["PredatorPrey-6/ccfpg/seed0", "PredatorPrey-6/facmac/seed0"]
     started = [line for out, _ in outputs for line in out.splitlines() if "steps)" in line and "trial" in line]
     assert len(started) == 2  # each cell trained by one worker only
+    assert (tmp_path / "runs/reproduce/commands.log").read_text().count("reproduce.py") == 3  # three workers ran
     for algo in ("ccfpg", "facmac"):
         run = tmp_path / f"runs/reproduce/main/PredatorPrey-6__{algo}__seed0"
         assert (run / "model.zip").exists() and (run / "timing.csv").exists()
@@ -139,6 +142,8 @@ def test_published_runs_hold_only_csv_and_the_report_is_regenerated_from_them(tm
 def test_bad_grid_arguments_exit_2(tmp_path):
     done = subprocess.run([*REPRODUCE, "--envs", "PredatorPrey-7"], cwd=tmp_path, capture_output=True, text=True)
     assert done.returncode == 2 and "--envs: expected a comma-separated subset" in done.stderr
+    done = subprocess.run([*REPRODUCE, "--workers", "0"], cwd=tmp_path, capture_output=True, text=True)
+    assert done.returncode == 2 and "--workers must be >= 1" in done.stderr
     assert list(tmp_path.iterdir()) == []
 
 
@@ -182,6 +187,6 @@ def test_a_published_finished_run_is_not_trained_again(tmp_path):
     value = reproduce.train_cell(cell, fresh, published=tmp_path / "results")
     assert not fresh.exists()
     assert value == pytest.approx(analysis.load_run(tmp_path / "old/main/PredatorPrey-3__ccfpg__seed0").curve.mean())
-    longer = reproduce.Cell("PredatorPrey-3", "ccfpg", 0, timesteps=2000)  # a larger budget is another run
+    longer = reproduce.Cell("PredatorPrey-3", "ccfpg", 0, timesteps=2000)  # another budget: another run
     reproduce.train_cell(longer, fresh, published=tmp_path / "results")
     assert analysis.load_run(longer.run_dir(fresh)).timesteps[-1] == 2000
