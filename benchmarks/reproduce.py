@@ -20,8 +20,10 @@ the runs folder is shared (locally, always).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import platform
+import re
 import shutil
 import sys
 import time
@@ -118,6 +120,9 @@ def train_cell(cell: Cell, runs: Path, published: Path | None = None) -> float:
     from sb3_ccfpg.cli import main as ccfpg
 
     run = cell.run_dir(runs)
+    budget = _budget(run)
+    if budget is not None and budget != cell.timesteps:
+        raise RuntimeError(f"{run} was made for {budget:,} steps, not {cell.timesteps:,}; use another --runs-dir")
     if published is not None and not run.exists():
         earlier = cell.run_dir(published / "runs")
         if _budget(earlier) == cell.timesteps and _steps_done(earlier) >= cell.timesteps:
@@ -131,13 +136,31 @@ def train_cell(cell: Cell, runs: Path, published: Path | None = None) -> float:
             argv = ["train", "--env", cell.env, "--algo", cell.algo, "--seed", str(cell.seed)]
             argv += ["--timesteps", str(cell.timesteps), "--log-dir", str(run.parent)]
             argv += ["--set", f"message_dim={cell.message_dim}"] if cell.message_dim is not None else []
-        start_step, start = _steps_done(run), time.perf_counter()
-        try:
-            ccfpg(argv)
-        except SystemExit as stop:  # ccfpg's usage errors exit 2 with their message already printed
-            raise RuntimeError(f"ccfpg {' '.join(argv)} exited with {stop.code}") from None
-        _log_timing(run, start_step, time.perf_counter() - start)
+        with _exclusive(run):
+            checkpoint = latest_checkpoint(run) if "--resume" in argv else None
+            start_step = int(re.findall(r"(\d+)_steps", checkpoint.name)[0]) if checkpoint else 0
+            start = time.perf_counter()
+            try:
+                ccfpg(argv)
+            except SystemExit as stop:  # ccfpg's usage errors exit 2 with their message already printed
+                raise RuntimeError(f"ccfpg {' '.join(argv)} exited with {stop.code}") from None
+            finally:  # an interrupted call's time counts too
+                _log_timing(run, start_step, time.perf_counter() - start)
     return float(analysis.load_run(run).curve[-LAST:].mean())
+
+
+@contextlib.contextmanager
+def _exclusive(run: Path):
+    """Hold the run folder's lock while training it: two workers never write one run."""
+    import fcntl
+
+    run.parent.mkdir(parents=True, exist_ok=True)
+    with open(run.parent / f".{run.name}.lock", "w") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise CellBusy(str(run)) from None
+        yield
 
 
 def _budget(run: Path) -> int | None:
@@ -203,6 +226,16 @@ def _join_queue(storage, name: str, attrs: dict) -> optuna.Study:
     raise studies.StorageError(f"study {name!r} exists but its grid was never queued; pick another --study-name")
 
 
+def requeue_trial(study: optuna.Study, number: int | None) -> None:
+    """Queue again the cell of trial ``number`` (this worker's, interrupted)."""
+    if number is None:
+        return
+    trial = study.get_trials(deepcopy=False)[number]
+    key = trial.system_attrs.get("fixed_params", {}).get("cell")
+    if key is not None:
+        study.enqueue_trial({"cell": key}, skip_if_exists=False)
+
+
 def requeue_failed(study: optuna.Study, errors: bool = True) -> int:
     """Queue again the cells whose latest trial failed (not those already queued again).
 
@@ -219,8 +252,25 @@ def requeue_failed(study: optuna.Study, errors: bool = True) -> int:
     return len(failed)
 
 
-def work(study: optuna.Study, cells: list[Cell], runs: Path, published: Path | None = None) -> None:
-    """Claim queued cells until none is left."""
+class CellBusy(Exception):
+    """Another worker holds the cell's run folder (a cell queued twice): this trial stands down."""
+
+
+def work(
+    study: optuna.Study,
+    cells: list[Cell],
+    runs: Path,
+    published: Path | None = None,
+    poll_seconds: float = 30,
+    current: list[int | None] | None = None,
+) -> None:
+    """Claim queued cells until none is left, waiting while others run (one may be a killed
+    worker's, queued again once its heartbeat is stale).
+
+    :param current: holds the number of the trial this worker is on, for :func:`main` to queue
+        again when interrupted
+    """
+    current = [None] if current is None else current
     by_key = {cell.key: cell for cell in cells}
 
     def objective(trial: optuna.Trial) -> float:
@@ -229,15 +279,20 @@ def work(study: optuna.Study, cells: list[Cell], runs: Path, published: Path | N
         except NotQueued:  # the queue emptied between our look and our claim
             trial.set_user_attr("not_queued", True)
             raise optuna.TrialPruned("nothing left in the queue") from None
+        current[0] = trial.number
         print(f"[{time.strftime('%H:%M:%S')}] trial {trial.number}: {cell.key} ({cell.timesteps:,} steps)", flush=True)
         try:
             return train_cell(cell, runs, published)
+        except CellBusy:
+            trial.set_user_attr("not_queued", True)
+            raise optuna.TrialPruned(f"{cell.key} is being trained by another worker") from None
         except (RuntimeError, FloatingPointError, ValueError) as error:
             trial.set_user_attr("error", str(error).splitlines()[0])
             print(f"trial {trial.number}: {cell.key} failed: {error}", file=sys.stderr, flush=True)
             raise
 
     def on_end(study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:
+        current[0] = None
         if not trial.user_attrs.get("not_queued"):
             outcome = f"final return {trial.value:.2f}" if trial.value is not None else trial.state.name.lower()
             print(f"[{time.strftime('%H:%M:%S')}] trial {trial.number}: {outcome}", flush=True)
@@ -245,7 +300,10 @@ def work(study: optuna.Study, cells: list[Cell], runs: Path, published: Path | N
     while True:
         optuna.storages.fail_stale_trials(study)  # a killed worker's cell goes back to the queue
         if not study.get_trials(deepcopy=False, states=(TrialState.WAITING,)):
-            return
+            if not study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+                return
+            time.sleep(poll_seconds)
+            continue
         study.optimize(objective, n_trials=1, catch=(RuntimeError, FloatingPointError, ValueError), callbacks=[on_end])
 
 
@@ -274,6 +332,8 @@ def publish(runs: Path, results: Path) -> None:
             continue
         done = _finished(run, int(yaml.safe_load(config.read_text())["timesteps"]))
         part = "runs" if done else "in_progress"
+        if not done:  # an earlier publish's copy of this run is stale (a resumed run's new budget)
+            shutil.rmtree(results / "runs" / run.parent.name / run.name, ignore_errors=True)
         target = results / part / run.parent.name / run.name
         target.mkdir(parents=True, exist_ok=True)
         for name in ("config.yaml", "evaluations.csv", "timing.csv"):
@@ -433,7 +493,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--algos", default=",".join(ALGOS), help="comma-separated subset of the algorithms")
     p.add_argument("--seeds", help="override the budget's seeds: 0-2 or 0,3,5")
     p.add_argument("--no-sweep", action="store_true", help="leave out the message-dimension sweep")
-    p.add_argument("--runs-dir", default="runs/reproduce", help="where runs train (share it between machines)")
+    p.add_argument("--runs-dir", help="where runs train (default runs/reproduce[-<budget>]; share it between machines)")
     p.add_argument("--storage", help="an Optuna RDB URL shared by workers (default: SQLite in --runs-dir)")
     p.add_argument("--study-name", help="default: reproduce-<budget>")
     p.add_argument("--heartbeat", type=int, default=60)
@@ -442,7 +502,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--list", action="store_true", help="print the grid and the queue's state, train nothing")
     p.add_argument("--publish", action="store_true", help="copy the runs' curves to --results and make the report")
     p.add_argument("--report", action="store_true", help="only remake the report from the CSVs in --results")
-    p.add_argument("--results", default=str(REPO_ROOT / "results"))
+    p.add_argument("--results", help="where --publish writes (default the repository's results[-<budget>]/)")
     return p
 
 
@@ -452,9 +512,12 @@ def main(argv: list[str] | None = None) -> None:
     args = parser().parse_args(argv)
     optuna.logging.set_verbosity(optuna.logging.ERROR)  # a failed cell is reported in one line, by us
     warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)  # heartbeats, every trial
-    runs = Path(args.runs_dir)
+    # each budget has folders of its own, so that no run or table mixes two budgets
+    suffix = "" if args.budget == "machine" else f"-{args.budget}"
+    runs = Path(args.runs_dir or f"runs/reproduce{suffix}")
+    results = Path(args.results or REPO_ROOT / f"results{suffix}")
     if args.publish or args.report:
-        publish(runs, Path(args.results)) if args.publish else report(Path(args.results))
+        publish(runs, results) if args.publish else report(results)
         return
     try:
         if args.workers < 1:
@@ -484,10 +547,11 @@ def main(argv: list[str] | None = None) -> None:
     command = " ".join(["python benchmarks/reproduce.py", *(argv if argv is not None else sys.argv[1:])])
     with (runs / "commands.log").open("a") as log:
         log.write(f"{time.strftime('%Y-%m-%d %H:%M:%S')} {machine()}: {command}\n")
+    current: list[int | None] = [None]
     try:
-        work(study, cells, runs, Path(args.results))
-    except KeyboardInterrupt:  # Optuna marks the trial failed: queue it again, its checkpoints are kept
-        requeue_failed(study, errors=False)
+        work(study, cells, runs, results, poll_seconds=min(args.heartbeat, 30), current=current)
+    except KeyboardInterrupt:  # Optuna marks this worker's trial failed: queue its cell again, checkpoints kept
+        requeue_trial(study, current[0])
         print("\nstopped; the cell is queued again, and the same command continues the grid", file=sys.stderr)
         raise SystemExit(130) from None
     print(f"queue {name}: {status(study)}")

@@ -61,16 +61,15 @@ def test_workers_share_the_grid(tmp_path):
                                 stderr=subprocess.PIPE, text=True) for extra in ([], ["--workers", "2"])]  # fmt: skip
     outputs = [w.communicate(timeout=600) for w in workers]
     assert [w.returncode for w in workers] == [0, 0], outputs
-    study = optuna.load_study(
-        study_name="reproduce-smoke", storage=f"sqlite:///{tmp_path / 'runs/reproduce/optuna.db'}"
-    )
+    db = tmp_path / "runs/reproduce-smoke/optuna.db"  # each budget has folders of its own
+    study = optuna.load_study(study_name="reproduce-smoke", storage=f"sqlite:///{db}")
     claimed = [t.params["cell"] for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
     assert sorted(claimed) == ["PredatorPrey-6/ccfpg/seed0", "PredatorPrey-6/facmac/seed0"]
     started = [line for out, _ in outputs for line in out.splitlines() if "steps)" in line and "trial" in line]
     assert len(started) == 2  # each cell trained by one worker only
-    assert (tmp_path / "runs/reproduce/commands.log").read_text().count("reproduce.py") == 3  # three workers ran
+    assert (tmp_path / "runs/reproduce-smoke/commands.log").read_text().count("reproduce.py") == 3  # 3 workers
     for algo in ("ccfpg", "facmac"):
-        run = tmp_path / f"runs/reproduce/main/PredatorPrey-6__{algo}__seed0"
+        run = tmp_path / f"runs/reproduce-smoke/main/PredatorPrey-6__{algo}__seed0"
         assert (run / "model.zip").exists() and (run / "timing.csv").exists()
 
 
@@ -80,8 +79,14 @@ def test_a_stopped_cell_continues_from_its_checkpoint(tmp_path):
     ccfpg(["train", "--env", "PredatorPrey-3", "--timesteps", "200", "--eval-every", "100", "--eval-episodes", "2",
            "--checkpoint-every", "200", "--log-dir", str(runs / "main"), *small])  # fmt: skip
     cell = reproduce.Cell("PredatorPrey-3", "ccfpg", 0, timesteps=400)
-    value = reproduce.train_cell(cell, runs)
     run = cell.run_dir(runs)
+    config = run / "config.yaml"  # as if stopped at 200 of its 400 steps
+    config.write_text(config.read_text().replace("timesteps: 200", "timesteps: 400"))
+    with pytest.raises(RuntimeError, match="was made for 400 steps, not 600"):  # never mix two budgets in one run
+        reproduce.train_cell(reproduce.Cell("PredatorPrey-3", "ccfpg", 0, timesteps=600), runs)
+    with reproduce._exclusive(run), pytest.raises(reproduce.CellBusy):  # another worker trains it
+        reproduce.train_cell(cell, runs)
+    value = reproduce.train_cell(cell, runs)
     curve = analysis.load_run(run)
     assert curve.timesteps.tolist() == [100, 200, 300, 400] and value == pytest.approx(curve.curve[-10:].mean())
     assert yaml.safe_load((run / "config.yaml").read_text())["settings"]["batch_size"] == 4  # the same run
@@ -105,6 +110,9 @@ def test_interrupted_cells_are_queued_again_and_failed_ones_on_request(tmp_path)
     assert reproduce.requeue_failed(study) == 1  # --retry-failed
     waiting = study.get_trials(states=(optuna.trial.TrialState.WAITING,))
     assert sorted(t.system_attrs["fixed_params"]["cell"] for t in waiting) == sorted(c.key for c in cells)
+    reproduce.requeue_trial(study, interrupted.number)  # what a worker does on its own Ctrl-C: its cell only
+    waiting = study.get_trials(states=(optuna.trial.TrialState.WAITING,))
+    assert len(waiting) == 3 and waiting[-1].system_attrs["fixed_params"]["cell"] == interrupted.params["cell"]
 
 
 def test_published_runs_hold_only_csv_and_the_report_is_regenerated_from_them(tmp_path):
