@@ -371,9 +371,11 @@ CLAIMS = [
     ("CCFPG > CCFPG w/o attention (Table 2)", "PredatorPrey-6", "ccfpg", "ccfpg-concat", "final"),
     ("CCFPG w/o attention > FACMAC (Table 2)", "PredatorPrey-6", "ccfpg-concat", "facmac", "final"),
     ("CCFPG > FACMAC (Table 2)", "PredatorPrey-6", "ccfpg", "facmac", "final"),
-    ("CCFPG learns faster than FACMAC (Figure 5)", "MultiAgentHalfCheetah-2x3", "ccfpg", "facmac", "auc"),
-    ("CCFPG learns faster than CCFPG w/o attention (Figure 5)", "MultiAgentHalfCheetah-2x3", "ccfpg", "ccfpg-concat",
-     "auc"),
+    ("CCFPG learns faster than FACMAC before 1M steps (Figure 5)", "MultiAgentHalfCheetah-2x3", "ccfpg", "facmac",
+     "auc", 1_000_000),
+    ("CCFPG learns faster than CCFPG w/o attention before 1M steps (Figure 5)", "MultiAgentHalfCheetah-2x3", "ccfpg",
+     "ccfpg-concat", "auc", 1_000_000),
+    ("CCFPG > FACMAC (Table 3)", "MultiAgentHalfCheetah-2x3", "ccfpg", "facmac", "final"),
     ("CCFPG > FACMAC, 486 vs 72 (Table 3)", "MultiAgentHalfCheetah-6x1", "ccfpg", "facmac", "final"),
     ("CCFPG > CCFPG w/o attention (Table 3)", "MultiAgentHalfCheetah-6x1", "ccfpg", "ccfpg-concat", "final"),
 ]  # fmt: skip
@@ -412,9 +414,20 @@ def write_summary(results: Path) -> None:
         b = boot.loc[(row.env, row.algo)]
         paper = PAPER.get((row.env, row.algo))
         theirs = f"{paper[0]:.1f} ± {paper[1]:.1f} | {paper[2]}" if paper else "— | —"
-        lines.append(f"| {row.env} | {row.algo} | {row.mean:.1f} ± {row.standard_error:.1f} | {row.seeds} | "
-                     f"{row.timesteps} | {b['mean']:.1f} ({b['low']:.1f}, {b['high']:.1f}) | {theirs} |")  # fmt: skip
-    lines += ["", "## Wall-clock (training with its evaluations and checkpoints)", ""]
+        ours = f"{row.mean:.1f} ± {row.standard_error:.1f}" if row.seeds > 1 else f"{row.mean:.1f} ± —"
+        bounds = f"{b['mean']:.1f} ({b['low']:.1f}, {b['high']:.1f})" if row.seeds > 1 else "—"
+        lines.append(f"| {row.env} | {row.algo} | {ours} | {row.seeds} | {row.timesteps} | {bounds} | {theirs} |")
+    lines += [
+        "",
+        f"Ours: each run's mean over its last {LAST} evaluations ({LAST * 10} greedy episodes); the paper's Tables 2/3",
+        "average its last 1000 episodes (100 evaluations), which at our budget would be most of a run. Ours has",
+        "95% bootstrap bounds everywhere; the paper's Table 4 gives 95% on predator-prey and 90% on HalfCheetah,",
+        "and its bootstrap means (e.g. 140 for FACMAC on PredatorPrey-6, against 211.6 in Table 2) are computed",
+        "over something the paper does not define further: they are shown for reference, not for comparison.",
+        "",
+        "## Wall-clock (training with its evaluations and checkpoints)",
+        "",
+    ]
     lines += [
         "| env | algorithm | runs | steps per run | minutes per run | env steps/s |",
         "|---|---|---:|---:|---:|---:|",

@@ -294,58 +294,75 @@ class Claim:
     better: str
     worse: str
     metric: str = "final"
+    until: int | None = None  #: ``auc`` over the evaluations up to this step only
 
 
 def judge(runs: list[Run], claims: list[Claim], last: int = 10, confidence: float = 0.95, samples: int = 10_000,
           seed: int = 0) -> pd.DataFrame:  # fmt: skip
-    """Per claim: the difference of the two algorithms' means over seeds, its bootstrap bounds
-    (seeds of each algorithm resampled independently) and a verdict: ``supports`` when the bounds
-    lie above 0, ``contradicts`` below 0, ``cannot tell`` when they include 0, ``too few seeds``
-    below two seeds a side, ``not run`` when either side has no runs. Runs of a message-dimension
-    sweep are left out (their labels carry D)."""
+    """Per claim: each algorithm's bootstrap mean over seeds with its bounds (as Table 4), the
+    difference of the means, and a verdict. ``supports``: the better one's bounds lie wholly above
+    the worse one's; ``contradicts``: wholly below; ``cannot tell``: the bounds overlap;
+    ``too few seeds``: below two seeds a side (nothing to resample); ``not run``: a side has no
+    runs; ``mixed lengths``: the two sides' runs end at different steps. Runs of a
+    message-dimension sweep are left out (their labels carry D)."""
     rng = np.random.default_rng(seed)
     groups = _groups(runs)
     rows = []
     for claim in claims:
         a, b = groups.get((claim.env, claim.better)), groups.get((claim.env, claim.worse))
-        if not a or not b:
-            rows.append((claim.text, claim.env, claim.metric, np.nan, np.nan, np.nan, 0, 0, "not run"))
-            continue
-        x, y = _metric(a, claim.metric, last), _metric(b, claim.metric, last)
-        if min(len(x), len(y)) < 2:  # one seed has no spread to resample: no bounds at all
-            rows.append((claim.text, claim.env, claim.metric, x.mean() - y.mean(), np.nan, np.nan, len(x), len(y),
-                         "too few seeds"))  # fmt: skip
-            continue
-        diffs = rng.choice(x, (samples, len(x))).mean(axis=1) - rng.choice(y, (samples, len(y))).mean(axis=1)
-        tail = (1 - confidence) / 2 * 100
-        low, high = np.percentile(diffs, tail), np.percentile(diffs, 100 - tail)
-        verdict = "supports" if low > 0 else "contradicts" if high < 0 else "cannot tell"
-        rows.append((claim.text, claim.env, claim.metric, x.mean() - y.mean(), low, high, len(x), len(y), verdict))
-    columns = ["claim", "env", "metric", "difference", "low", "high", "seeds_better", "seeds_worse", "verdict"]
-    return pd.DataFrame(rows, columns=columns)
+        row = {"claim": claim.text, "env": claim.env, "metric": claim.metric, "seeds_better": len(a or []),
+               "seeds_worse": len(b or []), "verdict": "not run"}  # fmt: skip
+        if a and b:
+            x, y = _metric(a, claim.metric, last, claim.until), _metric(b, claim.metric, last, claim.until)
+            row["better_mean"], row["worse_mean"] = x.mean(), y.mean()
+            row["difference"] = x.mean() - y.mean()
+            row["verdict"] = _verdict(a, b, x, y, rng, confidence, samples, row)
+        rows.append(row)
+    columns = ["claim", "env", "metric", "difference", "better_mean", "better_low", "better_high", "worse_mean",
+               "worse_low", "worse_high", "seeds_better", "seeds_worse", "verdict"]  # fmt: skip
+    return pd.DataFrame(rows).reindex(columns=columns)
 
 
-def _metric(group: list[Run], metric: str, last: int) -> np.ndarray:
+def _verdict(a: list[Run], b: list[Run], x: np.ndarray, y: np.ndarray, rng: np.random.Generator,
+             confidence: float, samples: int, row: dict) -> str:  # fmt: skip
+    if {int(r.timesteps[-1]) for r in a} != {int(r.timesteps[-1]) for r in b}:
+        return "mixed lengths"
+    if min(len(x), len(y)) < 2:
+        return "too few seeds"
+    tail = (1 - confidence) / 2 * 100
+    for name, values in (("better", x), ("worse", y)):
+        means = rng.choice(values, (samples, len(values))).mean(axis=1)
+        row[f"{name}_low"], row[f"{name}_high"] = np.percentile(means, tail), np.percentile(means, 100 - tail)
+    if row["better_low"] > row["worse_high"]:
+        return "supports"
+    return "contradicts" if row["better_high"] < row["worse_low"] else "cannot tell"
+
+
+def _metric(group: list[Run], metric: str, last: int, until: int | None = None) -> np.ndarray:
     if metric == "final":
         return _finals(group, last)
     if metric == "auc":
-        return np.array([r.curve.mean() for r in group])
+        return np.array([r.curve[r.timesteps <= (until or r.timesteps[-1])].mean() for r in group])
     raise ValueError(f"metric must be 'final' or 'auc', got {metric!r}")
 
 
 def verdicts_markdown(table: pd.DataFrame, confidence: float = 0.95, last: int = 10) -> str:
     """The verdicts of :func:`judge` as a Markdown table, with what they mean."""
     lines = [
-        f"Difference of means over seeds (better - worse) with {confidence:.0%} bootstrap bounds; `final` is each",
-        f"run's mean of its last {last} evaluations, `auc` the mean of all its evaluations. With a handful of",
-        "seeds the percentile bootstrap's bounds are too narrow, so a verdict from 3 seeds is a hint, not a test.",
+        f"Each side's bootstrap mean over seeds with {confidence:.0%} bounds; a claim is supported when the bounds",
+        "do not overlap in its favour, contradicted when they do not overlap against it. `final` is each run's mean",
+        f"of its last {last} evaluations, `auc` the mean of all its evaluations (who learns faster). With a handful",
+        "of seeds the percentile bootstrap's bounds are too narrow: a verdict from 3 seeds is a hint, not a test.",
         "",
-        "| claim | env | metric | difference (low, high) | seeds | verdict |",
-        "|---|---|---|---:|---:|---|",
+        "| claim | env | metric | better (bounds) | worse (bounds) | seeds | verdict |",
+        "|---|---|---|---:|---:|---:|---|",
     ]
     for row in table.itertuples():
-        numbers = "—" if np.isnan(row.difference) else f"{row.difference:.1f}"
-        numbers += "" if np.isnan(row.low) else f" ({row.low:.1f}, {row.high:.1f})"
-        lines.append(f"| {row.claim} | {row.env} | {row.metric} | {numbers} | "
+        better = "—" if np.isnan(row.better_mean) else f"{row.better_mean:.1f}"
+        worse = "—" if np.isnan(row.worse_mean) else f"{row.worse_mean:.1f}"
+        if not np.isnan(row.better_low):
+            better += f" ({row.better_low:.1f}, {row.better_high:.1f})"
+            worse += f" ({row.worse_low:.1f}, {row.worse_high:.1f})"
+        lines.append(f"| {row.claim} | {row.env} | {row.metric} | {better} | {worse} | "
                      f"{row.seeds_better} vs {row.seeds_worse} | {row.verdict} |")  # fmt: skip
     return "\n".join(lines) + "\n"

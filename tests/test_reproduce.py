@@ -181,8 +181,14 @@ def test_claims_are_judged_by_the_bounds_of_the_difference_over_seeds():
     assert table.verdict.to_dict() == {"a": "supports", "b": "contradicts", "c": "cannot tell", "d": "supports",
                                        "e": "too few seeds", "f": "not run"}  # fmt: skip
     assert table.loc["a", "difference"] == pytest.approx(9.0) and table.loc["d", "difference"] == pytest.approx(9.0)
-    assert table.loc["a", "low"] > 0 and table.loc["c", "low"] < 0 < table.loc["c", "high"]
-    assert "| a | PredatorPrey-6 | final | 9.0 (" in analysis.verdicts_markdown(table.reset_index())
+    assert table.loc["a", "better_low"] > table.loc["a", "worse_high"]
+    assert table.loc["c", "worse_low"] < table.loc["c", "better_high"]  # overlap: no verdict
+    assert "| a | PredatorPrey-6 | final | 11.0 (" in analysis.verdicts_markdown(table.reset_index())
+    shorter = synthetic("facmac", [1, 2, 3])
+    for run in shorter:
+        run.timesteps = run.timesteps[:-1]
+    mixed = analysis.judge(synthetic("ccfpg", [10, 11, 12]) + shorter, claims[:1])
+    assert mixed.verdict.tolist() == ["mixed lengths"]
 
 
 def test_a_published_finished_run_is_not_trained_again(tmp_path):
