@@ -1,6 +1,6 @@
 env: PredatorPrey-6
 algo: ccfpg-concat
-seed: 0
+seed: 1
 timesteps: 300000
 eval_every: null
 eval_episodes: 10
