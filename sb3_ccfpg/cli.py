@@ -206,7 +206,6 @@ def resume(run_dir: Path, timesteps: int | None = None) -> Path:
 
     :param timesteps: a new total for the run (default: the one it was started with)
     """
-    from sb3_ccfpg import CCFPG, FACMAC
 
     if not (run_dir / CONFIG).exists():
         raise UsageError(f"{run_dir} is not a run folder (no {CONFIG}); expected a folder made by ccfpg train")
@@ -214,32 +213,55 @@ def resume(run_dir: Path, timesteps: int | None = None) -> Path:
     if timesteps is not None:
         config["timesteps"] = timesteps
         (run_dir / CONFIG).write_text(yaml.safe_dump(config, sort_keys=False))
-    checkpoint = latest_checkpoint(run_dir)
-    if checkpoint is None:
+    if latest_checkpoint(run_dir) is None:
         raise UsageError(f"{run_dir} has no checkpoint yet; start it again without --resume")
-    cls = FACMAC if config["algo"] == "facmac" else CCFPG
-    import ccfpg_envs
-
-    try:
-        model = cls.load(checkpoint, env=ccfpg_envs.make(config["env"]))
-    except ValueError as error:
-        raise UsageError(str(error)) from None
-    steps = checkpoint.name.removeprefix("rl_model_").removesuffix("_steps.zip")
-    buffer = checkpoint.with_name(f"rl_model_replay_buffer_{steps}_steps.pkl")
-    if not buffer.exists():
-        raise UsageError(f"{checkpoint} has no replay buffer beside it ({buffer.name}); cannot resume faithfully")
-    model.load_replay_buffer(buffer)
+    model = _load_checkpoint(run_dir, config)
     trim_evaluations(run_dir, model.num_timesteps)
     return learn(model, config, run_dir)
 
 
-def latest_checkpoint(run_dir: Path) -> Path | None:
+def checkpoints_newest_first(run_dir: Path) -> list[Path]:
     found = []
     for path in (run_dir / CHECKPOINTS).glob("rl_model_*_steps.zip"):
         match = re.fullmatch(r"rl_model_(\d+)_steps\.zip", path.name)
         if match:
             found.append((int(match.group(1)), path))
-    return max(found)[1] if found else None
+    return [path for _, path in sorted(found, reverse=True)]
+
+
+def latest_checkpoint(run_dir: Path) -> Path | None:
+    found = checkpoints_newest_first(run_dir)
+    return found[0] if found else None
+
+
+def _load_checkpoint(run_dir: Path, config: dict[str, Any]):
+    """The newest checkpoint whose model and replay buffer both load: a run stopped while SB3 was
+    writing one (model first, buffer second) resumes from the one before."""
+    import pickle
+    import zipfile
+
+    import ccfpg_envs
+    from sb3_ccfpg import CCFPG, FACMAC
+
+    cls = FACMAC if config["algo"] == "facmac" else CCFPG
+    skipped = []
+    for checkpoint in checkpoints_newest_first(run_dir):
+        steps = checkpoint.name.removeprefix("rl_model_").removesuffix("_steps.zip")
+        buffer = checkpoint.with_name(f"rl_model_replay_buffer_{steps}_steps.pkl")
+        try:
+            model = cls.load(checkpoint, env=ccfpg_envs.make(config["env"]))
+            if not buffer.exists():
+                raise FileNotFoundError(f"no {buffer.name}")
+            model.load_replay_buffer(buffer)
+        except (FileNotFoundError, EOFError, pickle.UnpicklingError, zipfile.BadZipFile) as error:
+            skipped.append(f"{checkpoint.name} ({str(error).splitlines()[0] or type(error).__name__})")
+            continue
+        except ValueError as error:  # a save of another algorithm
+            raise UsageError(str(error)) from None
+        if skipped:
+            print(f"{run_dir}: skipped incomplete checkpoints {skipped}", file=sys.stderr)
+        return model
+    raise UsageError(f"{run_dir}: no checkpoint with its replay buffer loads ({skipped}); cannot resume faithfully")
 
 
 def trim_evaluations(run_dir: Path, timesteps: int) -> None:

@@ -57,6 +57,23 @@ def test_resume_continues_model_buffer_and_curve(tmp_path):
     assert (run / "progress_until_400.csv").exists() and (run / "progress.csv").exists()
 
 
+def test_resume_falls_back_past_a_checkpoint_cut_short(tmp_path, capsys):
+    run = train(tmp_path)  # checkpoints at 200 and 400 steps
+    config = yaml.safe_load((run / "config.yaml").read_text())
+    config["timesteps"] = 600
+    (run / "config.yaml").write_text(yaml.safe_dump(config))
+    buffer = run / "checkpoints" / "rl_model_replay_buffer_400_steps.pkl"
+    buffer.write_bytes(buffer.read_bytes()[:100])  # the stop came while SB3 wrote the buffer
+    main(["train", "--resume", str(run)])
+    assert "skipped incomplete checkpoints ['rl_model_400_steps.zip" in capsys.readouterr().err
+    assert np.load(run / "evaluations.npz")["timesteps"].tolist() == [200, 400, 600]  # 400 made again from 200
+    for path in (run / "checkpoints").glob("rl_model_replay_buffer_*"):
+        path.unlink()
+    with pytest.raises(SystemExit):
+        main(["train", "--resume", str(run), "--timesteps", "800"])
+    assert "no checkpoint with its replay buffer loads" in capsys.readouterr().err
+
+
 def test_seeds_run_in_parallel_processes(tmp_path):
     out = subprocess.run(
         [sys.executable, "-m", "sb3_ccfpg", "train", "--env", "PredatorPrey-3", "--algo", "facmac", "--seeds", "0-1",
