@@ -1,5 +1,5 @@
 env: PredatorPrey-6
-algo: ccfpg-concat
+algo: facmac
 seed: 1
 timesteps: 300000
 eval_every: null
