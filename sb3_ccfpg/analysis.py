@@ -298,12 +298,12 @@ class Claim:
 
 
 def judge(runs: list[Run], claims: list[Claim], last: int = 10, confidence: float = 0.95, samples: int = 10_000,
-          seed: int = 0) -> pd.DataFrame:  # fmt: skip
+          seed: int = 0, min_seeds: int = 3) -> pd.DataFrame:  # fmt: skip
     """Per claim: each algorithm's bootstrap mean over seeds with its bounds (as Table 4), the
     difference of the means, and a verdict. ``supports``: the better one's bounds lie wholly above
     the worse one's; ``contradicts``: wholly below; ``cannot tell``: the bounds overlap;
-    ``too few seeds``: below two seeds a side (nothing to resample); ``not run``: a side has no
-    runs; ``mixed lengths``: the two sides' runs end at different steps. Runs of a
+    ``too few seeds``: below ``min_seeds`` a side (the bootstrap of two seeds is their range);
+    ``not run``: a side has no runs; ``mixed lengths``: the two sides' runs end at different steps. Runs of a
     message-dimension sweep are left out (their labels carry D)."""
     rng = np.random.default_rng(seed)
     groups = _groups(runs)
@@ -316,7 +316,7 @@ def judge(runs: list[Run], claims: list[Claim], last: int = 10, confidence: floa
             x, y = _metric(a, claim.metric, last, claim.until), _metric(b, claim.metric, last, claim.until)
             row["better_mean"], row["worse_mean"] = x.mean(), y.mean()
             row["difference"] = x.mean() - y.mean()
-            row["verdict"] = _verdict(a, b, x, y, rng, confidence, samples, row)
+            row["verdict"] = _verdict(a, b, x, y, rng, confidence, samples, row, min_seeds)
         rows.append(row)
     columns = ["claim", "env", "metric", "difference", "better_mean", "better_low", "better_high", "worse_mean",
                "worse_low", "worse_high", "seeds_better", "seeds_worse", "verdict"]  # fmt: skip
@@ -324,10 +324,10 @@ def judge(runs: list[Run], claims: list[Claim], last: int = 10, confidence: floa
 
 
 def _verdict(a: list[Run], b: list[Run], x: np.ndarray, y: np.ndarray, rng: np.random.Generator,
-             confidence: float, samples: int, row: dict) -> str:  # fmt: skip
+             confidence: float, samples: int, row: dict, min_seeds: int) -> str:  # fmt: skip
     if {int(r.timesteps[-1]) for r in a} != {int(r.timesteps[-1]) for r in b}:
         return "mixed lengths"
-    if min(len(x), len(y)) < 2:
+    if min(len(x), len(y)) < min_seeds:
         return "too few seeds"
     tail = (1 - confidence) / 2 * 100
     for name, values in (("better", x), ("worse", y)):
@@ -352,7 +352,8 @@ def verdicts_markdown(table: pd.DataFrame, confidence: float = 0.95, last: int =
         f"Each side's bootstrap mean over seeds with {confidence:.0%} bounds; a claim is supported when the bounds",
         "do not overlap in its favour, contradicted when they do not overlap against it. `final` is each run's mean",
         f"of its last {last} evaluations, `auc` the mean of all its evaluations (who learns faster). With a handful",
-        "of seeds the percentile bootstrap's bounds are too narrow: a verdict from 3 seeds is a hint, not a test.",
+        "of seeds the percentile bootstrap's bounds are too narrow: a verdict from 3 seeds is a hint, not a test;",
+        "below 3 seeds a side there is none.",
         "",
         "| claim | env | metric | better (bounds) | worse (bounds) | seeds | verdict |",
         "|---|---|---|---:|---:|---:|---|",
