@@ -1,6 +1,6 @@
 env: PredatorPrey-6
-algo: facmac
-seed: 1
+algo: ccfpg-concat
+seed: 2
 timesteps: 300000
 eval_every: null
 eval_episodes: 10
