@@ -8,7 +8,8 @@ steps, ``--eval-episodes`` greedy episodes in a separate env; the mean over seed
 Optuna (and may prune the trial), and the trial's value is the mean of its last ``--last``
 evaluations. ``--n-trials`` is the study's total: a worker joining a study (another machine, or
 the same command run again after a stop) runs trials until the study has that many finished,
-waiting out the others' last trials when none is left to start. Without ``--storage`` the study lives in ``<out-dir>/optuna.db`` (SQLite).
+waiting out the others' last trials when none is left to start. Without ``--storage`` the study
+lives in ``<out-dir>/optuna.db`` (SQLite).
 
 At the end: ``<out-dir>/<study>/best.yaml`` (for ``ccfpg train --config`` and
 ``CCFPG(..., **params)``), ``trials.csv``, and ``history.png``, ``importances.png``,
