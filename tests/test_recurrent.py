@@ -203,12 +203,19 @@ def test_an_episode_longer_than_the_buffer_allows_fails_clearly():
 
 
 @pytest.mark.slow
+def seeded_env():
+    """The same 30 evaluation episodes every run: an unseeded env draws new ones each time."""
+    env = ccfpg_envs.make("PredatorPrey-6")
+    env.reset(seed=100)
+    return env
+
+
 def test_a_short_predator_prey_run_beats_random_play():
     """Recurrent CCFPG with the paper's PredatorPrey-6 preset, 7,500 steps (about 30 s)."""
     model = CCFPG("PredatorPrey-6", seed=0)
-    untrained, _ = evaluate_policy(model, ccfpg_envs.make("PredatorPrey-6"), n_eval_episodes=30, warn=False)
+    untrained, _ = evaluate_policy(model, seeded_env(), n_eval_episodes=30, warn=False)
     model.learn(7500)
-    trained, _ = evaluate_policy(model, ccfpg_envs.make("PredatorPrey-6"), n_eval_episodes=30, warn=False)
+    trained, _ = evaluate_policy(model, seeded_env(), n_eval_episodes=30, warn=False)
     assert trained > untrained + 3.0, (trained, untrained)
     env = ccfpg_envs.make("PredatorPrey-6")
     env.action_space.seed(0)

@@ -1,5 +1,5 @@
 env: PredatorPrey-6
-algo: ccfpg
+algo: facmac
 seed: 2
 timesteps: 300000
 eval_every: null
