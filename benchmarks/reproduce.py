@@ -23,7 +23,6 @@ import argparse
 import contextlib
 import csv
 import platform
-import re
 import shutil
 import sys
 import time
@@ -116,7 +115,7 @@ def train_cell(cell: Cell, runs: Path, published: Path | None = None) -> float:
         it in ``runs``, is taken as it is, so that a fresh clone does not train it again
     """
     from sb3_ccfpg import analysis
-    from sb3_ccfpg.cli import latest_checkpoint
+    from sb3_ccfpg.cli import checkpoint_step, latest_checkpoint
     from sb3_ccfpg.cli import main as ccfpg
 
     run = cell.run_dir(runs)
@@ -138,7 +137,7 @@ def train_cell(cell: Cell, runs: Path, published: Path | None = None) -> float:
             argv += ["--set", f"message_dim={cell.message_dim}"] if cell.message_dim is not None else []
         with _exclusive(run):
             checkpoint = latest_checkpoint(run) if "--resume" in argv else None
-            start_step = int(re.findall(r"(\d+)_steps", checkpoint.name)[0]) if checkpoint else 0
+            start_step = checkpoint_step(checkpoint) if checkpoint else 0
             start = time.perf_counter()
             try:
                 ccfpg(argv)

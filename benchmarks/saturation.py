@@ -13,7 +13,6 @@ record of what was checked, regenerated from a machine that holds the runs.
 from __future__ import annotations
 
 import argparse
-import re
 import sys
 from pathlib import Path
 
@@ -22,12 +21,10 @@ import pandas as pd
 
 
 def checkpoints(run: Path, every: int) -> list[tuple[int, Path]]:
-    found = []
-    for path in (run / "checkpoints").glob("rl_model_*_steps.zip"):
-        match = re.fullmatch(r"rl_model_(\d+)_steps\.zip", path.name)
-        if match:
-            found.append((int(match.group(1)), path))
-    found.sort()
+    """Every ``every``-th checkpoint of ``run`` from the first, and the last, oldest first."""
+    from sb3_ccfpg.cli import checkpoint_step, checkpoints_newest_first
+
+    found = [(checkpoint_step(path), path) for path in reversed(checkpoints_newest_first(run))]
     return found[::every] + ([found[-1]] if found and (len(found) - 1) % every else [])
 
 

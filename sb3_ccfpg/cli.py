@@ -220,13 +220,15 @@ def resume(run_dir: Path, timesteps: int | None = None) -> Path:
     return learn(model, config, run_dir)
 
 
+def checkpoint_step(path: Path) -> int | None:
+    """The env step of an SB3 checkpoint ``rl_model_<steps>_steps.zip`` (``None`` for another file)."""
+    match = re.fullmatch(r"rl_model_(\d+)_steps\.zip", path.name)
+    return int(match.group(1)) if match else None
+
+
 def checkpoints_newest_first(run_dir: Path) -> list[Path]:
-    found = []
-    for path in (run_dir / CHECKPOINTS).glob("rl_model_*_steps.zip"):
-        match = re.fullmatch(r"rl_model_(\d+)_steps\.zip", path.name)
-        if match:
-            found.append((int(match.group(1)), path))
-    return [path for _, path in sorted(found, reverse=True)]
+    found = [path for path in (run_dir / CHECKPOINTS).glob("rl_model_*_steps.zip") if checkpoint_step(path) is not None]
+    return sorted(found, key=checkpoint_step, reverse=True)
 
 
 def latest_checkpoint(run_dir: Path) -> Path | None:
@@ -246,8 +248,7 @@ def _load_checkpoint(run_dir: Path, config: dict[str, Any]):
     cls = FACMAC if config["algo"] == "facmac" else CCFPG
     skipped = []
     for checkpoint in checkpoints_newest_first(run_dir):
-        steps = checkpoint.name.removeprefix("rl_model_").removesuffix("_steps.zip")
-        buffer = checkpoint.with_name(f"rl_model_replay_buffer_{steps}_steps.pkl")
+        buffer = checkpoint.with_name(f"rl_model_replay_buffer_{checkpoint_step(checkpoint)}_steps.pkl")
         try:
             model = cls.load(checkpoint, env=ccfpg_envs.make(config["env"]))
             if not buffer.exists():
@@ -314,10 +315,10 @@ def train_seeds(args: argparse.Namespace) -> None:
 def evaluate(args: argparse.Namespace) -> None:
     """Greedy returns of a trained model (mean ± standard error), optionally a GIF of an episode."""
     import numpy as np
-    from stable_baselines3.common.evaluation import evaluate_policy
     from stable_baselines3.common.monitor import Monitor
 
     import ccfpg_envs
+    from sb3_ccfpg import greedy_returns
 
     if args.episodes < 1:
         raise UsageError(f"--episodes must be >= 1, got {args.episodes}")
@@ -331,8 +332,7 @@ def evaluate(args: argparse.Namespace) -> None:
         raise UsageError(f"{model_path} was not trained on {env_id}: its spaces differ") from None
     env = Monitor(ccfpg_envs.make(env_id))
     env.reset(seed=args.seed)
-    returns, _ = evaluate_policy(model, env, n_eval_episodes=args.episodes, return_episode_rewards=True, warn=False)
-    returns = np.asarray(returns, dtype=float)
+    returns = greedy_returns(model, env, args.episodes)
     se = returns.std(ddof=1) / np.sqrt(len(returns)) if len(returns) > 1 else float("nan")
     summary = f"{returns.mean():.2f} ± {se:.2f} (mean ± standard error, {len(returns)} greedy episodes)"
     print(f"{model_path} on {env_id}: {summary}")

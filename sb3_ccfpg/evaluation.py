@@ -28,17 +28,23 @@ def eval_interval(env_id: str | None) -> int:
     return EVAL_INTERVALS.get(family, 4000)
 
 
+def _monitored(eval_env: Any) -> Any:
+    """``eval_env`` under a Monitor: episode returns as the env gives them, whatever wraps it."""
+    if isinstance(eval_env, gymnasium.Env) and not is_wrapped(eval_env, Monitor):
+        return Monitor(eval_env)
+    return eval_env
+
+
 def greedy_returns(model: Any, eval_env: Any, n_episodes: int = 10) -> np.ndarray:
     """The returns of ``n_episodes`` greedy episodes of ``model`` in ``eval_env``: one evaluation
     of the paper's protocol, as :class:`PaperEvaluation` makes it, for callers that drive training
     themselves (the tuner)."""
     from stable_baselines3.common.evaluation import evaluate_policy
 
-    if isinstance(eval_env, gymnasium.Env) and not is_wrapped(eval_env, Monitor):
-        eval_env = Monitor(eval_env)
     returns, _ = evaluate_policy(
-        model, eval_env, n_eval_episodes=n_episodes, deterministic=True, return_episode_rewards=True, warn=False
-    )
+        model, _monitored(eval_env), n_eval_episodes=n_episodes, deterministic=True, return_episode_rewards=True,
+        warn=False,
+    )  # fmt: skip
     return np.asarray(returns, dtype=float)
 
 
@@ -66,9 +72,9 @@ class PaperEvaluation(EvalCallback):
         env_id: str | None = None,
         verbose: int = 0,
     ):
-        if isinstance(eval_env, gymnasium.Env) and not is_wrapped(eval_env, Monitor):
-            eval_env = Monitor(eval_env)  # episode returns as the env gives them, whatever wraps it
-        super().__init__(eval_env, n_eval_episodes=n_episodes, eval_freq=0, log_path=str(run_dir), verbose=verbose)
+        super().__init__(
+            _monitored(eval_env), n_eval_episodes=n_episodes, eval_freq=0, log_path=str(run_dir), verbose=verbose
+        )
         self.every_steps = every_steps or eval_interval(env_id)
         if self.every_steps < 1:
             raise ValueError(f"every_steps must be >= 1, got {self.every_steps}")
