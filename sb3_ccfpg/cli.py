@@ -250,6 +250,8 @@ def _load_checkpoint(run_dir: Path, config: dict[str, Any]):
     for checkpoint in checkpoints_newest_first(run_dir):
         buffer = checkpoint.with_name(f"rl_model_replay_buffer_{checkpoint_step(checkpoint)}_steps.pkl")
         try:
+            if not _whole_save(checkpoint):
+                raise EOFError("the model zip was cut short")
             model = cls.load(checkpoint, env=ccfpg_envs.make(config["env"]))
             if not buffer.exists():
                 raise FileNotFoundError(f"no {buffer.name}")
@@ -263,6 +265,17 @@ def _load_checkpoint(run_dir: Path, config: dict[str, Any]):
             print(f"{run_dir}: skipped incomplete checkpoints {skipped}", file=sys.stderr)
         return model
     raise UsageError(f"{run_dir}: no checkpoint with its replay buffer loads ({skipped}); cannot resume faithfully")
+
+
+def _whole_save(path: Path) -> bool:
+    """Whether an SB3 zip was written to the end: a readable archive holding its ``data``."""
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(path) as archive:
+            return "data" in archive.namelist() and archive.testzip() is None
+    except (zipfile.BadZipFile, OSError):
+        return False
 
 
 def trim_evaluations(run_dir: Path, timesteps: int) -> None:

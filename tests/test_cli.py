@@ -67,10 +67,14 @@ def test_resume_falls_back_past_a_checkpoint_cut_short(tmp_path, capsys):
     main(["train", "--resume", str(run)])
     assert "skipped incomplete checkpoints ['rl_model_400_steps.zip" in capsys.readouterr().err
     assert np.load(run / "evaluations.npz")["timesteps"].tolist() == [200, 400, 600]  # 400 made again from 200
+    model = run / "checkpoints" / "rl_model_600_steps.zip"
+    model.write_bytes(model.read_bytes()[:500])  # a stop while SB3 wrote the model (a full disk, say)
+    main(["train", "--resume", str(run), "--timesteps", "800"])
+    assert "rl_model_600_steps.zip (the model zip was cut short)" in capsys.readouterr().err
     for path in (run / "checkpoints").glob("rl_model_replay_buffer_*"):
         path.unlink()
     with pytest.raises(SystemExit):
-        main(["train", "--resume", str(run), "--timesteps", "800"])
+        main(["train", "--resume", str(run), "--timesteps", "1000"])
     assert "no checkpoint with its replay buffer loads" in capsys.readouterr().err
 
 
