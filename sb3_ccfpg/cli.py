@@ -5,9 +5,10 @@
     ccfpg train --resume runs/PredatorPrey-6__ccfpg__seed0
 
 A run folder holds ``config.yaml`` (the command's settings and the resolved hyperparameters),
-SB3's logs (``progress.csv`` and tensorboard events), ``checkpoints/`` (model and replay buffer),
-the evaluation curve under the paper's protocol (``evaluations.npz`` and ``.csv``) and, when the
-run finishes, ``model.zip``. Bad input ends with a one-line message and exit code 2.
+SB3's logs (``progress.csv`` and tensorboard events), ``checkpoints/`` (a model every
+``--checkpoint-every`` steps and the newest one's replay buffer), the evaluation curve under the
+paper's protocol (``evaluations.npz`` and ``.csv``) and, when the run finishes, ``model.zip``.
+Bad input ends with a one-line message and exit code 2.
 """
 
 from __future__ import annotations
@@ -167,10 +168,11 @@ def make_model(config: dict[str, Any], run_dir: Path):
 
 
 def callbacks(model, config: dict[str, Any], run_dir: Path):
-    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback, ProgressBarCallback
+    from stable_baselines3.common.callbacks import CallbackList, ProgressBarCallback
     from stable_baselines3.common.monitor import Monitor
 
     import ccfpg_envs
+    from sb3_ccfpg.checkpoints import LatestBufferCheckpoint
     from sb3_ccfpg.evaluation import PaperEvaluation
 
     eval_env = Monitor(ccfpg_envs.make(config["env"]))
@@ -179,7 +181,7 @@ def callbacks(model, config: dict[str, Any], run_dir: Path):
         eval_env, run_dir, every_steps=config["eval_every"], n_episodes=config["eval_episodes"], env_id=config["env"]
     )
     every = max(config["checkpoint_every"] // model.n_envs, 1)
-    checkpoint = CheckpointCallback(every, str(run_dir / CHECKPOINTS), save_replay_buffer=True)
+    checkpoint = LatestBufferCheckpoint(every, str(run_dir / CHECKPOINTS), save_replay_buffer=True)
     extra = [ProgressBarCallback()] if sys.stderr.isatty() else []
     return CallbackList([evaluation, checkpoint, *extra])
 

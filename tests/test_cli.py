@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -26,8 +27,11 @@ def test_a_run_folder_holds_config_logs_checkpoints_curve_and_model(tmp_path):
     assert config["env"] == "PredatorPrey-3" and config["settings"]["batch_size"] == 4
     assert config["hyperparameters"]["gamma"] == 0.85 and config["hyperparameters"]["policy"] == "RecurrentPolicy"
     assert (run / "progress.csv").exists() and list(run.glob("events.out.tfevents*"))
-    assert (run / "checkpoints" / "rl_model_200_steps.zip").exists()
-    assert (run / "checkpoints" / "rl_model_replay_buffer_200_steps.pkl").exists()
+    assert [path.name for path in sorted((run / "checkpoints").iterdir())] == [
+        "rl_model_200_steps.zip",
+        "rl_model_400_steps.zip",
+        "rl_model_replay_buffer_400_steps.pkl",  # the older buffer went once this one was written
+    ]
     assert (run / "model.zip").exists()
     evaluations = np.load(run / "evaluations.npz")
     assert evaluations["timesteps"].tolist() == [200, 400] and evaluations["results"].shape == (2, 2)
@@ -57,25 +61,51 @@ def test_resume_continues_model_buffer_and_curve(tmp_path):
     assert (run / "progress_until_400.csv").exists() and (run / "progress.csv").exists()
 
 
-def test_resume_falls_back_past_a_checkpoint_cut_short(tmp_path, capsys):
-    run = train(tmp_path)  # checkpoints at 200 and 400 steps
-    config = yaml.safe_load((run / "config.yaml").read_text())
-    config["timesteps"] = 600
-    (run / "config.yaml").write_text(yaml.safe_dump(config))
-    buffer = run / "checkpoints" / "rl_model_replay_buffer_400_steps.pkl"
-    buffer.write_bytes(buffer.read_bytes()[:100])  # the stop came while SB3 wrote the buffer
-    main(["train", "--resume", str(run)])
+def fail_mid_save(monkeypatch, method: str, step: int) -> None:
+    """Make CCFPG's ``method`` write half its file at ``step`` and fail, like a disk running full."""
+    from sb3_ccfpg import CCFPG
+
+    real = getattr(CCFPG, method)
+
+    def save(model, path, *args, **kwargs):
+        real(model, path, *args, **kwargs)
+        if f"_{step}_steps" in str(path):
+            written = Path(path)
+            written.write_bytes(written.read_bytes()[: written.stat().st_size // 2])
+            raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(CCFPG, method, save)
+
+
+def test_resume_falls_back_past_a_checkpoint_cut_short(tmp_path, monkeypatch, capsys):
+    fail_mid_save(monkeypatch, "save_replay_buffer", 400)
+    with pytest.raises(OSError):
+        train(tmp_path)
+    monkeypatch.undo()
+    run = tmp_path / "PredatorPrey-3__ccfpg__seed0"
+    checkpoints = run / "checkpoints"
+    assert (checkpoints / "rl_model_replay_buffer_200_steps.pkl").exists()  # kept until 400's is whole
+    main(["train", "--resume", str(run), "--timesteps", "600"])
     assert "skipped incomplete checkpoints ['rl_model_400_steps.zip" in capsys.readouterr().err
     assert np.load(run / "evaluations.npz")["timesteps"].tolist() == [200, 400, 600]  # 400 made again from 200
-    model = run / "checkpoints" / "rl_model_600_steps.zip"
-    model.write_bytes(model.read_bytes()[:500])  # a stop while SB3 wrote the model (a full disk, say)
+    fail_mid_save(monkeypatch, "save", 800)
+    with pytest.raises(OSError):
+        main(["train", "--resume", str(run), "--timesteps", "800"])
+    monkeypatch.undo()
     main(["train", "--resume", str(run), "--timesteps", "800"])
-    assert "rl_model_600_steps.zip (the model zip was cut short)" in capsys.readouterr().err
-    for path in (run / "checkpoints").glob("rl_model_replay_buffer_*"):
+    assert "rl_model_800_steps.zip (the model zip was cut short)" in capsys.readouterr().err
+    assert trained_steps(run / "model.zip") == 800
+    for path in checkpoints.glob("rl_model_replay_buffer_*"):
         path.unlink()
     with pytest.raises(SystemExit):
         main(["train", "--resume", str(run), "--timesteps", "1000"])
     assert "no checkpoint with its replay buffer loads" in capsys.readouterr().err
+
+
+def trained_steps(path: Path) -> int:
+    from sb3_ccfpg import CCFPG
+
+    return CCFPG.load(path).num_timesteps
 
 
 def test_seeds_run_in_parallel_processes(tmp_path):
