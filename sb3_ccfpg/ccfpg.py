@@ -8,9 +8,11 @@ aggregator, every sender's encoder (Eq. 5).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import pathlib
 import zipfile
+from collections.abc import Iterator
 from typing import Any, ClassVar, TypeVar
 
 import gymnasium
@@ -370,12 +372,12 @@ class CCFPG(OffPolicyAlgorithm):
         # actions from the current policy; -Q_tot's gradient reaches pi_i through Q_i and f_s
         # (Eq. 3) and every sender j's encoder through the aggregator and pi_i (Eq. 5). The
         # critic sees the messages detached: encoders learn only through what the actors do.
-        comm = p.communicate(batch.observations)
-        a_pi = p.act(o, comm.aggregated)
-        q_pi = p.q_values(o, a_pi, comm.aggregated.detach())
-        actor_loss = -p.mix(q_pi, s).mean() + self.action_l2 * self._action_sq(a_pi).mean()  # Eq. 2-3, 5
-        optimizers = [p.actor_optimizer] + ([p.comm_optimizer] if p.comm_optimizer is not None else [])
-        self._step(actor_loss, "actor_loss", *optimizers)
+        with self._critics_frozen():
+            comm = p.communicate(batch.observations)
+            a_pi = p.act(o, comm.aggregated)
+            q_pi = p.q_values(o, a_pi, comm.aggregated.detach())
+            actor_loss = -p.mix(q_pi, s).mean() + self.action_l2 * self._action_sq(a_pi).mean()  # Eq. 2-3, 5
+            self._step(actor_loss, "actor_loss", *self._actor_optimizers())
 
         with th.no_grad():  # line 27, every component: target <- (1 - tau) target + tau online
             th._foreach_lerp_(self._targets, self._online, self.tau)
@@ -386,15 +388,12 @@ class CCFPG(OffPolicyAlgorithm):
         p = self.policy
         critic_loss, stats = self._episode_critic_loss(batch)
         self._step(critic_loss, "critic_loss", p.critic_optimizer)
-        actor_loss, comm = self._episode_actor_loss(batch)
-        optimizers = [p.actor_optimizer] + ([p.comm_optimizer] if p.comm_optimizer is not None else [])
-        self._step(actor_loss, "actor_loss", *optimizers)
+        with self._critics_frozen():
+            actor_loss, comm = self._episode_actor_loss(batch)
+            self._step(actor_loss, "actor_loss", *self._actor_optimizers())
         with th.no_grad():
             th._foreach_lerp_(self._targets, self._online, self.tau)
-        real = batch.mask.bool()
-        alpha = None if comm.alpha is None else comm.alpha[real]
-        comm_real = Communication(comm.messages[real], comm.aggregated[real], alpha)
-        return self._diagnostics(critic_loss, actor_loss, stats["q"][real], stats["q_tot"][real], comm_real)
+        return self._diagnostics(critic_loss, actor_loss, stats["q"], stats["q_tot"], comm, batch.mask)
 
     def _episode_tensors(self, batch: EpisodeBatch) -> dict[str, th.Tensor]:
         p = self.policy
@@ -458,20 +457,46 @@ class CCFPG(OffPolicyAlgorithm):
             th.nn.utils.clip_grad_norm_(params, self.max_grad_norm, foreach=True)
             optimizer.step()
 
+    def _actor_optimizers(self) -> list[th.optim.Optimizer]:
+        p = self.policy
+        return [p.actor_optimizer] + ([p.comm_optimizer] if p.comm_optimizer is not None else [])
+
+    @contextlib.contextmanager
+    def _critics_frozen(self) -> Iterator[None]:
+        """The actor loss trains actors and encoders only (Eq. 3, 5): with the critics and the mixer
+        out of its graph, its backward pass skips their weight gradients, which no one would use."""
+        frozen = (self.policy.critic, self.policy.mixer)
+        for module in frozen:
+            module.requires_grad_(False)
+        try:
+            yield
+        finally:
+            for module in frozen:
+                module.requires_grad_(True)
+
     @staticmethod
-    def _diagnostics(critic_loss, actor_loss, q, q_tot, comm) -> dict[str, th.Tensor]:
+    def _diagnostics(critic_loss, actor_loss, q, q_tot, comm, mask=None) -> dict[str, th.Tensor]:
+        """Means of Q, Q_tot, message norms and attention entropies; with whole episodes, over the
+        real steps only (``mask`` ``(E, T)``: weighted means, cheaper than gathering those steps)."""
+
+        def mean(x: th.Tensor) -> th.Tensor:  # x: (E, T, ...) with a mask, else any shape
+            x = x.detach()
+            if mask is None:
+                return x.mean()
+            per_step = x.reshape(*mask.shape, -1).mean(dim=-1)
+            return (per_step * mask).sum() / mask.sum()
+
         stats = {
             "critic_loss": critic_loss.detach(),
             "actor_loss": actor_loss.detach(),
-            "q_abs_mean": q.detach().abs().mean(),
-            "q_tot_mean": q_tot.detach().mean(),
+            "q_abs_mean": mean(q.abs()),
+            "q_tot_mean": mean(q_tot),
         }
         if comm.messages.shape[-1] > 0:
-            stats["message_norm"] = comm.messages.detach().norm(dim=-1).mean()
+            stats["message_norm"] = mean(comm.messages.norm(dim=-1))
         if comm.alpha is not None:
             alpha = comm.alpha.detach()
-            entropy = -(alpha * th.log(alpha.clamp_min(1e-12))).sum(dim=-2)  # over senders
-            stats["attention_entropy"] = entropy.mean()
+            stats["attention_entropy"] = mean(-(alpha * th.log(alpha.clamp_min(1e-12))).sum(dim=-2))  # over senders
         return stats
 
     # ------------------------------------------------------------------ SB3 plumbing

@@ -398,6 +398,30 @@ def test_the_real_update_moves_every_senders_encoder_through_the_actor_loss():
     assert all(th.equal(a, b) for a, b in zip(actor_before, model.policy.actor.parameters()))
 
 
+@pytest.mark.parametrize("policy", ["CCFPGPolicy", "RecurrentPolicy"])
+def test_the_critics_gradients_are_eq1s_alone_and_they_stay_trainable(policy):
+    """The actor loss's backward pass leaves the critics and the mixer out (they are frozen for
+    it, then trainable again): their gradients after an update are exactly the TD loss's."""
+    rates = dict(actor_lr=0.0, critic_lr=0.0, comm_lr=0.0, max_grad_norm=1e9)  # nothing moves
+    model = small(env="PredatorPrey-3", policy=policy, learning_starts=60, batch_size=4, **rates)
+    model.learn(75)
+    batch = model.replay_buffer.sample(4)
+    model.replay_buffer.sample = lambda *args, **kwargs: batch
+    p = model.policy
+    critics = [*p.critic.parameters(), *p.mixer.parameters()]
+    if model.recurrent:
+        td_loss = model._episode_critic_loss(batch)[0]
+    else:
+        o, s = p.split(batch.observations)
+        q = p.q_values(o, batch.actions.view(-1, p.n_agents, p.action_width), batch.aggregated_messages.view(4, 3, -1))
+        td_loss = th.nn.functional.mse_loss(p.mix(q, s), model._td_target(batch))
+    expected = th.autograd.grad(td_loss, critics)
+    model.train(gradient_steps=1, batch_size=4)
+    for grad, param in zip(expected, critics):
+        assert param.requires_grad
+        th.testing.assert_close(param.grad, grad)
+
+
 def test_td_target_bootstraps_truncations_but_not_terminations():
     terminating = small(env=PrivateBitGame(), learning_starts=1000)
     terminating.learn(20)
