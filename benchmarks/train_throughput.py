@@ -14,8 +14,9 @@ round of each counts, as timeit does. SB3's TD3 on single-agent HalfCheetah-v5 w
 
 ``--predator-prey``: the paper's recurrent protocol on PredatorPrey-6: GRU(64) actors, one update
 per 25-step episode on a batch of 32 whole episodes, once the buffer holds 32 episodes;
-evaluation excluded. Reported as env steps per second of ``learn()``, with the split between
-collecting an episode and updating on a batch.
+evaluation excluded. Reported as env steps per second of ``learn()``, the time of one update and
+of collecting one episode with updates off (best rounds), and the update's matrix-product work
+(counted by ``torch.utils.flop_counter``) with the rate it achieves.
 """
 
 from __future__ import annotations
@@ -104,19 +105,54 @@ def bare_update_rate(model, updates: int) -> float:
     return updates / (time.perf_counter() - start)
 
 
-def predator_prey_rows(episodes: int, threads: int, rounds: int) -> list[tuple[str, float, float, float]]:
+def predator_prey_rows(episodes: int, threads: int, rounds: int) -> list[tuple]:
+    """Per algorithm: env steps/s of ``learn()``, ms per update, ms to collect an episode with
+    updates off, matmul GFLOP per update (counted, not timed) and the rate the update achieves."""
+    from torch.utils.flop_counter import FlopCounterMode
+
     rows = []
     for name in ("CCFPG", "FACMAC"):
         model = ALGOS[name]("PredatorPrey-6", seed=0, n_threads=threads)
         model.learn(model.learning_starts + 25)  # 33 episodes: updates are running
-        rates = [learn_rate(model, episodes * 25) for _ in range(rounds)]
         batch = model.replay_buffer.sample(model.batch_size)
-        start = time.perf_counter()
-        for _ in range(10):
+        rates, updates, collects = [], [], []
+        for _ in range(rounds):  # alternate, so all three see the same machine load
+            rates.append(learn_rate(model, episodes * 25))
+            updates.append(update_seconds(model, batch, 10))
+            collects.append(collect_seconds(model, episodes))
+        with FlopCounterMode(display=False) as flops:
             model._update_episodes(batch)
-        update_ms = (time.perf_counter() - start) / 10 * 1000
-        rows.append((name, max(rates), update_ms, 25 / max(rates) * 1000 - update_ms))
+        gflop = flops.get_total_flops() / 1e9
+        rows.append((name, max(rates), min(updates) * 1000, min(collects) * 1000, gflop, gflop / min(updates)))
     return rows
+
+
+def update_seconds(model, batch, updates: int) -> float:
+    start = time.perf_counter()
+    for _ in range(updates):
+        model._update_episodes(batch)
+    return (time.perf_counter() - start) / updates
+
+
+def collect_seconds(model, episodes: int) -> float:
+    """Seconds to collect one 25-step episode with updates switched off."""
+    learning_starts, model.learning_starts = model.learning_starts, 10**12
+    try:
+        start = time.perf_counter()
+        model.learn(episodes * 25, reset_num_timesteps=False)
+        return (time.perf_counter() - start) / episodes
+    finally:
+        model.learning_starts = learning_starts
+
+
+def matmul_gflops() -> float:
+    """What one core does on the GRU's largest product, (4800 x 192)(192 x 64), for orientation."""
+    a, b = th.randn(4800, 192), th.randn(192, 64)
+    a @ b
+    start = time.perf_counter()
+    for _ in range(50):
+        a @ b
+    return 50 * 2 * 4800 * 192 * 64 / (time.perf_counter() - start) / 1e9
 
 
 def main() -> None:
@@ -137,11 +173,15 @@ def main() -> None:
         )
         print(f"`{command}`")
         print()
-        print("| PredatorPrey-6, recurrent | env steps/s | update (32 episodes) | collect one episode | vs reference |")
-        print("|---|---:|---:|---:|---:|")
-        for name, rate, update_ms, collect_ms in rows:
-            print(f"| {name} | {rate:.0f} | {update_ms:.0f} ms | {collect_ms:.0f} ms | {rate / 110:.1f}x |")
-        print("| FACMAC reference code (issue #4) | 69-110 | 130-250 ms | 85-100 ms | 1.0x |")
+        print("| PredatorPrey-6, recurrent | env steps/s | update (32 episodes) | collect one episode "
+              "| matmul GFLOP / update | GFLOP/s in updates | vs reference |")  # fmt: skip
+        print("|---|---:|---:|---:|---:|---:|---:|")
+        for name, rate, update_ms, collect_ms, gflop, gflops in rows:
+            print(f"| {name} | {rate:.0f} | {update_ms:.0f} ms | {collect_ms:.0f} ms | {gflop:.2f} | {gflops:.0f} "
+                  f"| {rate / 110:.1f}x |")  # fmt: skip
+        print("| FACMAC reference code (issue #4) | 69-110 | 130-250 ms | 85-100 ms | — | — | 1.0x |")
+        print()
+        print(f"One (4800 x 192)(192 x 64) matmul alone: {matmul_gflops():.0f} GFLOP/s on this core.")
         return
 
     kwargs = dict(seed=0, learning_starts=100, warmup_steps=100, n_threads=args.threads, buffer_size=20_000)
