@@ -3,6 +3,7 @@
     python benchmarks/reproduce.py --workers 2           # this machine's budget: 300k / 100k steps, 3 seeds
     python benchmarks/reproduce.py --budget paper        # the paper's 3M / 1.5M steps, 9 seeds
     python benchmarks/reproduce.py --storage postgresql://user@host/db   # on every machine of a pool
+    python benchmarks/reproduce.py --only 'PredatorPrey-6/*'   # this worker takes only those cells
     python benchmarks/reproduce.py --publish             # results/: curves (CSV), figures and tables
 
 The grid: CCFPG, CCFPG-concat and FACMAC on PredatorPrey-6, MultiAgentHalfCheetah-2x3 and -6x1,
@@ -22,6 +23,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import csv
+import fnmatch
 import platform
 import shutil
 import sys
@@ -93,6 +95,39 @@ class QueueOnly(optuna.samplers.RandomSampler):
         raise NotQueued(param_name)
 
 
+class ClaimMatching(optuna.Study):
+    """The queue as seen by a worker given ``--only``: it claims the first queued cell whose key
+    matches the pattern and leaves the others queued, in their order, for other workers.
+
+    Optuna's queue pops the oldest waiting trial, with no filter; this overrides that one step
+    (``Study._pop_waiting_trial_id``) with the same atomic claim on the matching trials only.
+    """
+
+    def __init__(self, study: optuna.Study, patterns: str):
+        super().__init__(study.study_name, study._storage, sampler=study.sampler, pruner=study.pruner)
+        self.patterns = patterns.split(",")
+
+    def matches(self, trial: optuna.trial.FrozenTrial) -> bool:
+        return matches_any(_cell_key(trial) or "", self.patterns)
+
+    def _pop_waiting_trial_id(self) -> int | None:
+        for trial in self._storage.get_all_trials(self._study_id, deepcopy=False, states=(TrialState.WAITING,)):
+            try:
+                if self.matches(trial) and self._storage.set_trial_state_values(trial._trial_id, TrialState.RUNNING):
+                    return trial._trial_id
+            except optuna.exceptions.UpdateFinishedTrialError:  # another worker finished it meanwhile
+                continue
+        return None
+
+
+def matches_any(key: str, patterns: list[str]) -> bool:
+    return any(fnmatch.fnmatchcase(key, pattern) for pattern in patterns)
+
+
+def _cell_key(trial: optuna.trial.FrozenTrial) -> str | None:
+    return trial.system_attrs.get("fixed_params", {}).get("cell")
+
+
 def grid(budget: str, envs=ENVS, algos=ALGOS, seeds=None, sweep: bool = True) -> list[Cell]:
     """Every cell, in the order workers take them: the comparison task by task, then the sweep."""
     steps, default_seeds, sweep_algos = BUDGETS[budget]
@@ -115,7 +150,6 @@ def train_cell(cell: Cell, runs: Path, published: Path | None = None) -> float:
         it in ``runs``, is taken as it is, so that a fresh clone does not train it again
     """
     from sb3_ccfpg import analysis
-    from sb3_ccfpg.cli import checkpoint_step, latest_checkpoint
     from sb3_ccfpg.cli import main as ccfpg
 
     run = cell.run_dir(runs)
@@ -128,16 +162,8 @@ def train_cell(cell: Cell, runs: Path, published: Path | None = None) -> float:
             print(f"{cell.key}: finished and published in {earlier}", flush=True)
             return float(analysis.load_run(earlier).curve[-LAST:].mean())
     if not _finished(run, cell.timesteps):
-        if (run / "config.yaml").exists() and latest_checkpoint(run) is not None:
-            argv = ["train", "--resume", str(run), "--timesteps", str(cell.timesteps)]
-        else:
-            shutil.rmtree(run, ignore_errors=True)  # stopped before its first checkpoint: start again
-            argv = ["train", "--env", cell.env, "--algo", cell.algo, "--seed", str(cell.seed)]
-            argv += ["--timesteps", str(cell.timesteps), "--log-dir", str(run.parent)]
-            argv += ["--set", f"message_dim={cell.message_dim}"] if cell.message_dim is not None else []
-        with _exclusive(run):
-            checkpoint = latest_checkpoint(run) if "--resume" in argv else None
-            start_step = checkpoint_step(checkpoint) if checkpoint else 0
+        with _exclusive(run):  # decided under the lock: another worker may be training this run
+            argv, start_step = _train_command(cell, run)
             start = time.perf_counter()
             try:
                 ccfpg(argv)
@@ -146,6 +172,24 @@ def train_cell(cell: Cell, runs: Path, published: Path | None = None) -> float:
             finally:  # an interrupted call's time counts too
                 _log_timing(run, start_step, time.perf_counter() - start)
     return float(analysis.load_run(run).curve[-LAST:].mean())
+
+
+def _train_command(cell: Cell, run: Path) -> tuple[list[str], int]:
+    """``ccfpg`` arguments that continue the run from its newest whole checkpoint, or start it
+    afresh when it has none (stopped before the first, or every one cut short), and the step
+    it starts from."""
+    from sb3_ccfpg.cli import checkpoint_step, resumable_checkpoint
+
+    resume_from = resumable_checkpoint(run) if (run / "config.yaml").exists() else None
+    if resume_from is not None:
+        return ["train", "--resume", str(run), "--timesteps", str(cell.timesteps)], checkpoint_step(resume_from)
+    if run.exists():
+        print(f"{cell.key}: no checkpoint to continue from in {run}; starting it again", flush=True)
+        shutil.rmtree(run)
+    argv = ["train", "--env", cell.env, "--algo", cell.algo, "--seed", str(cell.seed)]
+    argv += ["--timesteps", str(cell.timesteps), "--log-dir", str(run.parent)]
+    argv += ["--set", f"message_dim={cell.message_dim}"] if cell.message_dim is not None else []
+    return argv, 0
 
 
 @contextlib.contextmanager
@@ -229,8 +273,7 @@ def requeue_trial(study: optuna.Study, number: int | None) -> None:
     """Queue again the cell of trial ``number`` (this worker's, interrupted)."""
     if number is None:
         return
-    trial = study.get_trials(deepcopy=False)[number]
-    key = trial.system_attrs.get("fixed_params", {}).get("cell")
+    key = _cell_key(study.get_trials(deepcopy=False)[number])
     if key is not None:
         study.enqueue_trial({"cell": key}, skip_if_exists=False)
 
@@ -242,7 +285,7 @@ def requeue_failed(study: optuna.Study, errors: bool = True) -> int:
     """
     latest: dict[str, optuna.trial.FrozenTrial] = {}
     for trial in study.get_trials(deepcopy=False):
-        key = trial.system_attrs.get("fixed_params", {}).get("cell")
+        key = _cell_key(trial)
         if key is not None:
             latest[key] = trial
     failed = [k for k, t in latest.items() if t.state == TrialState.FAIL and (errors or "error" not in t.user_attrs)]
@@ -296,10 +339,11 @@ def work(
             outcome = f"final return {trial.value:.2f}" if trial.value is not None else trial.state.name.lower()
             print(f"[{time.strftime('%H:%M:%S')}] trial {trial.number}: {outcome}", flush=True)
 
+    mine = study.matches if isinstance(study, ClaimMatching) else (lambda trial: True)
     while True:
         optuna.storages.fail_stale_trials(study)  # a killed worker's cell goes back to the queue
-        if not study.get_trials(deepcopy=False, states=(TrialState.WAITING,)):
-            if not study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+        if not [t for t in study.get_trials(deepcopy=False, states=(TrialState.WAITING,)) if mine(t)]:
+            if not [t for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)) if mine(t)]:
                 return
             time.sleep(poll_seconds)
             continue
@@ -511,6 +555,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--heartbeat", type=int, default=60)
     p.add_argument("--workers", type=int, default=1, help="worker processes to start on this machine")
     p.add_argument("--retry-failed", action="store_true", help="queue again the cells whose run failed")
+    p.add_argument("--only", metavar="PATTERNS", help="claim only the queued cells matching one of these "
+                   "comma-separated shell patterns ('*' matches '/' too; --list shows the keys), e.g. "
+                   "'PredatorPrey-6/facmac/*,PredatorPrey-6/ccfpg-concat/*'; the others stay queued")  # fmt: skip
     p.add_argument("--list", action="store_true", help="print the grid and the queue's state, train nothing")
     p.add_argument("--publish", action="store_true", help="copy the runs' curves to --results and make the report")
     p.add_argument("--report", action="store_true", help="only remake the report from the CSVs in --results")
@@ -545,6 +592,10 @@ def main(argv: list[str] | None = None) -> None:
             studies.check_url(args.storage)
         url = studies.storage_url(args.storage, runs / "optuna.db")
         study = open_queue(url, name, cells, args.heartbeat)
+        if args.only is not None:
+            if not [c for c in cells if matches_any(c.key, args.only.split(","))]:
+                raise UsageError(f"--only {args.only!r} matches no cell of this grid; --list shows their keys")
+            study = ClaimMatching(study, args.only)
     except (UsageError, studies.StorageError) as error:
         print(f"reproduce.py: {error}", file=sys.stderr)
         raise SystemExit(2) from None

@@ -269,6 +269,25 @@ def _load_checkpoint(run_dir: Path, config: dict[str, Any]):
     raise UsageError(f"{run_dir}: no checkpoint with its replay buffer loads ({skipped}); cannot resume faithfully")
 
 
+def resumable_checkpoint(run_dir: Path) -> Path | None:
+    """The newest checkpoint that ``--resume`` can continue from: its model zip and its replay
+    buffer both whole (``None``: there is none, e.g. a run stopped by a full disk mid-save)."""
+    import pickle
+
+    from stable_baselines3.common.save_util import load_from_pkl
+
+    for checkpoint in checkpoints_newest_first(run_dir):
+        buffer = checkpoint.with_name(f"rl_model_replay_buffer_{checkpoint_step(checkpoint)}_steps.pkl")
+        if not (_whole_save(checkpoint) and buffer.exists()):
+            continue
+        try:
+            load_from_pkl(buffer)
+        except (EOFError, pickle.UnpicklingError):
+            continue
+        return checkpoint
+    return None
+
+
 def _whole_save(path: Path) -> bool:
     """Whether an SB3 zip was written to the end: a readable archive holding its ``data``."""
     import zipfile

@@ -53,6 +53,26 @@ def test_cells_are_queued_once_and_claimed_once(tmp_path):
         reproduce.open_queue(url, "q", cells[:1], heartbeat=5)
 
 
+@pytest.mark.filterwarnings("ignore:Heartbeat of storage:UserWarning")
+def test_only_claims_the_matching_cells_and_leaves_the_rest_queued_in_order(tmp_path):
+    cells = reproduce.grid("smoke", envs=("PredatorPrey-6",), algos=("ccfpg", "ccfpg-concat", "facmac"), sweep=False)
+    study = reproduce.open_queue(f"sqlite:///{tmp_path / 'q.db'}", "q", cells, heartbeat=5)
+    picky = reproduce.ClaimMatching(study, "*/facmac/*,nothing/*")
+    trial = picky.ask()
+    assert trial.suggest_categorical("cell", [c.key for c in cells]) == "PredatorPrey-6/facmac/seed0"
+    waiting = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.WAITING,))
+    assert [t.system_attrs["fixed_params"]["cell"] for t in waiting] == [
+        "PredatorPrey-6/ccfpg/seed0",
+        "PredatorPrey-6/ccfpg-concat/seed0",
+    ]
+    assert study.ask().params == {} and study.trials[0].state == optuna.trial.TrialState.RUNNING  # others: oldest
+    with pytest.raises(reproduce.NotQueued):  # nothing of its own left: no cell for a new trial
+        picky.ask().suggest_categorical("cell", [c.key for c in cells])
+    done = subprocess.run([*REPRODUCE, "--budget", "smoke", "--only", "HalfCheetah*", "--list"], cwd=tmp_path,
+                          capture_output=True, text=True)  # fmt: skip
+    assert done.returncode == 2 and "--only 'HalfCheetah*' matches no cell of this grid" in done.stderr
+
+
 def test_workers_share_the_grid(tmp_path):
     args = ["--budget", "smoke", "--envs", "PredatorPrey-6", "--algos", "ccfpg,facmac", "--no-sweep"]
     args += ["--results", str(tmp_path / "results")]  # not the repository's published runs
@@ -94,6 +114,25 @@ def test_a_stopped_cell_continues_from_its_checkpoint(tmp_path):
     assert timing[1].startswith("200,400,")
     assert reproduce.train_cell(cell, runs) == value  # a finished cell trains no further
     assert len((run / "timing.csv").read_text().splitlines()) == 2
+
+
+def test_a_cell_whose_only_checkpoint_was_cut_short_starts_again(tmp_path, capsys):
+    runs = tmp_path / "runs"
+    small = ["--set", "batch_size=4", "--set", "learning_starts=100", "--set", "buffer_size=100"]
+    ccfpg(["train", "--env", "PredatorPrey-3", "--timesteps", "200", "--eval-every", "100", "--eval-episodes", "2",
+           "--checkpoint-every", "200", "--log-dir", str(runs / "main"), *small])  # fmt: skip
+    cell = reproduce.Cell("PredatorPrey-3", "ccfpg", 0, timesteps=2000)  # one evaluation
+    run = cell.run_dir(runs)
+    config = run / "config.yaml"
+    config.write_text(config.read_text().replace("timesteps: 200", "timesteps: 2000"))
+    (run / "model.zip").unlink()  # as if stopped at 200 of 2000 steps...
+    buffer = run / "checkpoints" / "rl_model_replay_buffer_200_steps.pkl"
+    buffer.write_bytes(buffer.read_bytes()[:1000])  # ...by a disk that filled while the buffer was written
+    reproduce.train_cell(cell, runs)
+    assert "no checkpoint to continue from" in capsys.readouterr().out
+    assert analysis.load_run(run).timesteps.tolist() == [2000]
+    assert "batch_size" not in yaml.safe_load(config.read_text())["settings"]  # started anew, as the grid starts it
+    assert (run / "timing.csv").read_text().splitlines()[1].startswith("0,2000,")
 
 
 @pytest.mark.filterwarnings("ignore:Heartbeat of storage:UserWarning")
