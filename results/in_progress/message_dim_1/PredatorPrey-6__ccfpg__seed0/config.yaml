@@ -1,11 +1,12 @@
 env: PredatorPrey-6
-algo: facmac
-seed: 2
+algo: ccfpg
+seed: 0
 timesteps: 300000
 eval_every: null
 eval_episodes: 10
 checkpoint_every: 10000
-settings: {}
+settings:
+  message_dim: 1
 hyperparameters:
   policy: RecurrentPolicy
   gamma: 0.85
@@ -21,7 +22,7 @@ hyperparameters:
   - 1
   - episode
   gradient_steps: 1
-  message_dim: 2
+  message_dim: 1
   attention_dim: 32
   action_noise_std: 0.1
   message_noise_std: 0.1
