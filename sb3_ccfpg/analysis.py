@@ -196,7 +196,8 @@ def _markdown_final(finals: pd.DataFrame, last: int) -> str:
     ]
     for row in finals.itertuples():
         lines.append(
-            f"| {row.env} | {row.algo} | {row.mean:.2f} ± {row.standard_error:.2f} | {row.seeds} | {row.timesteps} |"
+            f"| {row.env} | {row.algo} | {row.mean:.2f} ± {_error(row.standard_error)} "
+            f"| {row.seeds} | {row.timesteps} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -367,3 +368,8 @@ def verdicts_markdown(table: pd.DataFrame, confidence: float = 0.95, last: int =
         lines.append(f"| {row.claim} | {row.env} | {row.metric} | {better} | {worse} | "
                      f"{row.seeds_better} vs {row.seeds_worse} | {row.verdict} |")  # fmt: skip
     return "\n".join(lines) + "\n"
+
+
+def _error(standard_error: float) -> str:
+    """A standard error as the tables print it: none with a single seed."""
+    return "—" if np.isnan(standard_error) else f"{standard_error:.2f}"

@@ -153,7 +153,8 @@ def test_compare_splits_a_message_dimension_sweep_and_refuses_repeated_seeds(tmp
         (run / "config.yaml").write_text(yaml.safe_dump({**config, "hyperparameters": {"message_dim": d}}))
     main(["compare", str(tmp_path / "runs_d2"), str(tmp_path / "runs_d6"), "--out", str(tmp_path / "r"), "--last", "1"])
     table = (tmp_path / "r" / "final_returns.md").read_text()
-    assert "| PredatorPrey-6 | ccfpg (D=2) | 10.00" in table and "| PredatorPrey-6 | ccfpg (D=6) | 20.00" in table
+    assert "| PredatorPrey-6 | ccfpg (D=2) | 10.00 ± — | 1 |" in table  # one seed: no standard error
+    assert "| PredatorPrey-6 | ccfpg (D=6) | 20.00 ± — | 1 |" in table
     fake_run(tmp_path / "again", "PredatorPrey-6", "facmac", 0, [1.0])
     fake_run(tmp_path / "again2", "PredatorPrey-6", "facmac", 0, [2.0])
     with pytest.raises(SystemExit) as exit_info:
