@@ -233,6 +233,11 @@ def checkpoints_newest_first(run_dir: Path) -> list[Path]:
     return sorted(found, key=checkpoint_step, reverse=True)
 
 
+def buffer_of(checkpoint: Path) -> Path:
+    """The replay buffer SB3's ``CheckpointCallback`` saves beside a model checkpoint."""
+    return checkpoint.with_name(f"rl_model_replay_buffer_{checkpoint_step(checkpoint)}_steps.pkl")
+
+
 def latest_checkpoint(run_dir: Path) -> Path | None:
     found = checkpoints_newest_first(run_dir)
     return found[0] if found else None
@@ -250,7 +255,7 @@ def _load_checkpoint(run_dir: Path, config: dict[str, Any]):
     cls = FACMAC if config["algo"] == "facmac" else CCFPG
     skipped = []
     for checkpoint in checkpoints_newest_first(run_dir):
-        buffer = checkpoint.with_name(f"rl_model_replay_buffer_{checkpoint_step(checkpoint)}_steps.pkl")
+        buffer = buffer_of(checkpoint)
         try:
             if not _whole_save(checkpoint):
                 raise EOFError("the model zip was cut short")
@@ -277,7 +282,7 @@ def resumable_checkpoint(run_dir: Path) -> Path | None:
     from stable_baselines3.common.save_util import load_from_pkl
 
     for checkpoint in checkpoints_newest_first(run_dir):
-        buffer = checkpoint.with_name(f"rl_model_replay_buffer_{checkpoint_step(checkpoint)}_steps.pkl")
+        buffer = buffer_of(checkpoint)
         if not (_whole_save(checkpoint) and buffer.exists()):
             continue
         try:
