@@ -495,8 +495,7 @@ class CCFPG(OffPolicyAlgorithm):
         if comm.messages.shape[-1] > 0:
             stats["message_norm"] = mean(comm.messages.norm(dim=-1))
         if comm.alpha is not None:
-            alpha = comm.alpha.detach()
-            stats["attention_entropy"] = mean(-(alpha * th.log(alpha.clamp_min(1e-12))).sum(dim=-2))  # over senders
+            stats["attention_entropy"] = mean(th.special.entr(comm.alpha).sum(dim=-2))  # -sum_j alpha log alpha
         return stats
 
     # ------------------------------------------------------------------ SB3 plumbing

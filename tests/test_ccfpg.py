@@ -21,6 +21,7 @@ from toy_envs import DiscreteTeam, HeterogeneousTeam, PrivateBitGame
 import ccfpg_envs
 from ccfpg_envs import JointView, predator_prey_v0
 from sb3_ccfpg import CCFPG, FACMAC
+from sb3_ccfpg.aggregator import AttentionAggregator
 from sb3_ccfpg.mixers import QMixer
 
 SMALL = {"net_arch": {"actor": [16], "critic": [16], "encoder": [8]}, "mixer_embed_dim": 8}
@@ -68,19 +69,42 @@ def test_attention_weights_sum_to_one_over_senders_and_skip_the_receiver(env_id)
     assert (alpha[:, ~eye] > 0).all()
 
 
+def papers_attention(agg, m: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+    """Section 4's attention written receiver by receiver, sender by sender: the reference."""
+    q, k, v = agg.w_q(m), agg.w_k(m), th.relu(agg.w_v(m))
+    n = m.shape[1]
+    m_agg, alpha = [], th.zeros(*m.shape[:2], n, q.shape[-1], dtype=m.dtype)
+    for i in range(n):
+        senders = [j for j in range(n) if j != i]
+        scores = th.stack([q[:, i] * k[:, j] for j in senders], dim=1)  # (B, senders, D'), element-wise
+        weights = th.softmax(scores, dim=1)
+        m_agg.append(agg.w_p(sum(weights[:, s] * v[:, j] for s, j in enumerate(senders))))
+        alpha[:, i, senders] = weights.detach()
+    return th.stack(m_agg, dim=1), alpha
+
+
 def test_attention_is_the_papers_formula():
     model = small(env="PredatorPrey-3", attention_dim=5, message_dim=2)
     agg = model.policy.aggregator
-    m = th.randn(1, 3, 2)
+    m = th.randn(4, 3, 2)
     m_agg, alpha = agg(m)
-    q, k, v = agg.w_q(m)[0], agg.w_k(m)[0], th.relu(agg.w_v(m)[0])
-    for i in range(3):
-        senders = [j for j in range(3) if j != i]
-        scores = th.stack([q[i] * k[j] for j in senders])  # (senders, D'), element-wise product
-        weights = th.softmax(scores, dim=0)
-        expected = agg.w_p(sum(w * v[j] for w, j in zip(weights, senders)))
-        th.testing.assert_close(m_agg[0, i], expected)
-        th.testing.assert_close(alpha[0, i, senders], weights)
+    expected_m_agg, expected_alpha = papers_attention(agg, m)
+    th.testing.assert_close(m_agg, expected_m_agg)
+    th.testing.assert_close(alpha, expected_alpha)
+
+
+def test_attention_gradients_are_the_papers_formulas_gradients():
+    """The aggregator's hand-written backward pass against autograd through the reference."""
+    agg = AttentionAggregator(n_agents=5, message_dim=3, attention_dim=4).double()
+    m = th.randn(6, 5, 3, dtype=th.float64, requires_grad=True)
+    assert th.autograd.gradcheck(lambda x: agg(x)[0], (m,))
+    upstream = th.randn(6, 5, 3, dtype=th.float64)
+    inputs = [m, *agg.parameters()]
+    ours = th.autograd.grad((agg(m)[0] * upstream).sum(), inputs)
+    reference = th.autograd.grad((papers_attention(agg, m)[0] * upstream).sum(), inputs)
+    for got, expected in zip(ours, reference, strict=True):
+        th.testing.assert_close(got, expected)
+    assert not agg(m)[1].requires_grad  # alpha is for inspection: no gradient path through it
 
 
 def test_qmix_is_monotonic_in_every_agent_utility():
