@@ -14,7 +14,10 @@ round of each counts, as timeit does. SB3's TD3 on single-agent HalfCheetah-v5 w
 
 ``--predator-prey``: the paper's recurrent protocol on PredatorPrey-6: GRU(64) actors, one update
 per 25-step episode on a batch of 32 whole episodes, once the buffer holds 32 episodes;
-evaluation excluded. Reported as env steps per second of ``learn()``, the time of one update and
+evaluation excluded. ``--n-envs 1 8``: with one env, as the reference runs; with 8 envs stepping
+side by side (SB3's ``DummyVecEnv``), whose 8 episodes end together and are followed by 8 updates,
+so the ratio of updates to episodes stays the paper's. Reported as env steps per second of
+``learn()``, the time of one update and
 of collecting one episode with updates off (best rounds), and the update's matrix-product work
 (counted by ``torch.utils.flop_counter``) with the rate it achieves.
 """
@@ -22,12 +25,14 @@ of collecting one episode with updates off (best rounds), and the update's matri
 from __future__ import annotations
 
 import argparse
+import itertools
 import time
 
 import torch as th
 from stable_baselines3 import TD3
 from torch.nn import functional as F
 
+import ccfpg_envs  # noqa: F401  (registers the ids make_vec_env makes)
 from sb3_ccfpg import CCFPG, FACMAC
 
 ALGOS = {
@@ -105,15 +110,17 @@ def bare_update_rate(model, updates: int) -> float:
     return updates / (time.perf_counter() - start)
 
 
-def predator_prey_rows(episodes: int, threads: int, rounds: int) -> list[tuple]:
-    """Per algorithm: env steps/s of ``learn()``, ms per update, ms to collect an episode with
-    updates off, matmul GFLOP per update (counted, not timed) and the rate the update achieves."""
+def predator_prey_rows(episodes: int, threads: int, rounds: int, n_envs_list: list[int]) -> list[tuple]:
+    """Per algorithm and number of envs: env steps/s of ``learn()``, ms per update, ms to collect
+    an episode with updates off, matmul GFLOP per update (counted, not timed) and the rate the
+    update achieves. With n envs, n episodes are collected side by side and n updates follow."""
+    from stable_baselines3.common.env_util import make_vec_env
     from torch.utils.flop_counter import FlopCounterMode
 
     rows = []
-    for name in ("CCFPG", "FACMAC"):
-        model = ALGOS[name]("PredatorPrey-6", seed=0, n_threads=threads)
-        model.learn(model.learning_starts + 25)  # 33 episodes: updates are running
+    for name, n_envs in itertools.product(("CCFPG", "FACMAC"), n_envs_list):
+        model = ALGOS[name](make_vec_env("PredatorPrey-6", n_envs=n_envs, seed=0), seed=0, n_threads=threads)
+        model.learn(model.learning_starts + 25 * n_envs)  # past 32 episodes: updates are running
         batch = model.replay_buffer.sample(model.batch_size)
         rates, updates, collects = [], [], []
         for _ in range(rounds):  # alternate, so all three see the same machine load
@@ -123,7 +130,7 @@ def predator_prey_rows(episodes: int, threads: int, rounds: int) -> list[tuple]:
         with FlopCounterMode(display=False) as flops:
             model._update_episodes(batch)
         gflop = flops.get_total_flops() / 1e9
-        rows.append((name, max(rates), min(updates) * 1000, min(collects) * 1000, gflop, gflop / min(updates)))
+        rows.append((name, n_envs, max(rates), min(updates) * 1000, min(collects) * 1000, gflop, gflop / min(updates)))
     return rows
 
 
@@ -139,7 +146,7 @@ def collect_seconds(model, episodes: int) -> float:
     learning_starts, model.learning_starts = model.learning_starts, 10**12
     try:
         start = time.perf_counter()
-        model.learn(episodes * 25, reset_num_timesteps=False)
+        model.learn(episodes * 25, reset_num_timesteps=False)  # env steps of all envs together
         return (time.perf_counter() - start) / episodes
     finally:
         model.learning_starts = learning_starts
@@ -163,23 +170,26 @@ def main() -> None:
     parser.add_argument("--envs", nargs="*", default=["MultiAgentHalfCheetah-6x1", "MultiAgentHalfCheetah-2x3"])
     parser.add_argument("--predator-prey", action="store_true", help="the recurrent PredatorPrey-6 protocol")
     parser.add_argument("--episodes", type=int, default=40, help="timed episodes per round (--predator-prey)")
+    parser.add_argument(
+        "--n-envs", type=int, nargs="+", default=[1, 8], help="envs collecting side by side (--predator-prey)"
+    )
     args = parser.parse_args()
 
     if args.predator_prey:
-        rows = predator_prey_rows(args.episodes, args.threads, args.rounds)
+        rows = predator_prey_rows(args.episodes, args.threads, args.rounds, args.n_envs)
         command = (
             f"python benchmarks/train_throughput.py --predator-prey --episodes {args.episodes} "
-            f"--threads {args.threads} --rounds {args.rounds}"
+            f"--threads {args.threads} --rounds {args.rounds} --n-envs {' '.join(map(str, args.n_envs))}"
         )
         print(f"`{command}`")
         print()
-        print("| PredatorPrey-6, recurrent | env steps/s | update (32 episodes) | collect one episode "
+        print("| PredatorPrey-6, recurrent | envs | env steps/s | update (32 episodes) | collect one episode "
               "| matmul GFLOP / update | GFLOP/s in updates | vs reference |")  # fmt: skip
-        print("|---|---:|---:|---:|---:|---:|---:|")
-        for name, rate, update_ms, collect_ms, gflop, gflops in rows:
-            print(f"| {name} | {rate:.0f} | {update_ms:.0f} ms | {collect_ms:.0f} ms | {gflop:.2f} | {gflops:.0f} "
-                  f"| {rate / 110:.1f}x |")  # fmt: skip
-        print("| FACMAC reference code (issue #4) | 69-110 | 130-250 ms | 85-100 ms | — | — | 1.0x |")
+        print("|---|---:|---:|---:|---:|---:|---:|---:|")
+        for name, n_envs, rate, update_ms, collect_ms, gflop, gflops in rows:
+            print(f"| {name} | {n_envs} | {rate:.0f} | {update_ms:.0f} ms | {collect_ms:.1f} ms | {gflop:.2f} "
+                  f"| {gflops:.0f} | {rate / 110:.1f}x |")  # fmt: skip
+        print("| FACMAC reference code (issue #4) | 1 | 69-110 | 130-250 ms | 85-100 ms | — | — | 1.0x |")
         print()
         print(f"One (4800 x 192)(192 x 64) matmul alone: {matmul_gflops():.0f} GFLOP/s on this core.")
         return
