@@ -495,7 +495,11 @@ class CCFPG(OffPolicyAlgorithm):
         if comm.messages.shape[-1] > 0:
             stats["message_norm"] = mean(comm.messages.norm(dim=-1))
         if comm.alpha is not None:
-            stats["attention_entropy"] = mean(th.special.entr(comm.alpha).sum(dim=-2))  # -sum_j alpha log alpha
+            alpha = comm.alpha.detach()
+            # -sum_j alpha log alpha over senders, in place (2x faster than special.entr here);
+            # the self pairs' alpha = 0 contribute 0 * log(1e-30) = 0
+            alpha_log_alpha = alpha.clamp_min(1e-30).log_().mul_(alpha)
+            stats["attention_entropy"] = -mean(alpha_log_alpha.sum(dim=-2))
         return stats
 
     # ------------------------------------------------------------------ SB3 plumbing

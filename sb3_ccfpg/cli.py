@@ -3,6 +3,7 @@
     ccfpg train --env PredatorPrey-6 --algo ccfpg --seed 0 --timesteps 300000 --log-dir runs/
     ccfpg train --env MultiAgentHalfCheetah-6x1 --algo facmac --seeds 0-2 --set gamma=0.98
     ccfpg train --resume runs/PredatorPrey-6__ccfpg__seed0
+    ccfpg train --env PredatorPrey-6 --n-envs 8     # 8 episodes collected side by side
 
 A run folder holds ``config.yaml`` (the command's settings and the resolved hyperparameters),
 SB3's logs (``progress.csv`` and tensorboard events), ``checkpoints/`` (a model every
@@ -100,9 +101,9 @@ def settings_of(args: argparse.Namespace) -> dict[str, Any]:
 def check_train_args(args: argparse.Namespace) -> None:
     import ccfpg_envs
 
-    if args.resume and (args.seeds is not None or args.set or args.config):
-        raise UsageError("--resume continues a run as it was configured; drop --seeds, --set and --config")
-    for name in ("timesteps", "eval_every", "eval_episodes", "checkpoint_every"):
+    if args.resume and (args.seeds is not None or args.set or args.config or args.n_envs is not None):
+        raise UsageError("--resume continues a run as it was configured; drop --seeds, --set, --config and --n-envs")
+    for name in ("timesteps", "eval_every", "eval_episodes", "checkpoint_every", "n_envs"):
         value = getattr(args, name)
         if value is not None and value < 1:
             raise UsageError(f"--{name.replace('_', '-')} must be >= 1, got {value}")
@@ -144,6 +145,7 @@ def train(args: argparse.Namespace) -> Path:
         "eval_every": args.eval_every,
         "eval_episodes": args.eval_episodes,
         "checkpoint_every": args.checkpoint_every,
+        "n_envs": args.n_envs or 1,
         "settings": settings,
     }
     model = make_model(config, run_dir)
@@ -162,9 +164,22 @@ def make_model(config: dict[str, Any], run_dir: Path):
     cls = FACMAC if config["algo"] == "facmac" else CCFPG
     kwargs = algorithm_kwargs(config["algo"], config["settings"])
     try:
-        return cls(config["env"], seed=config["seed"], verbose=0, **kwargs)
+        return cls(training_env(config), seed=config["seed"], verbose=0, **kwargs)
     except (TypeError, ValueError, AssertionError) as error:
         raise UsageError(str(error).splitlines()[0]) from None
+
+
+def training_env(config: dict[str, Any]):
+    """The run's training env: its id, or with ``n_envs`` > 1 that many copies stepping side by
+    side in SB3's ``DummyVecEnv`` (one process: the networks, not the envs, take the time)."""
+    n_envs = config.get("n_envs", 1)  # runs made before --n-envs existed had one env
+    if n_envs == 1:
+        return config["env"]
+    from stable_baselines3.common.env_util import make_vec_env
+
+    import ccfpg_envs  # noqa: F401  (registers the ids make_vec_env makes)
+
+    return make_vec_env(config["env"], n_envs=n_envs)
 
 
 def callbacks(model, config: dict[str, Any], run_dir: Path):
@@ -259,7 +274,8 @@ def _load_checkpoint(run_dir: Path, config: dict[str, Any]):
         try:
             if not _whole_save(checkpoint):
                 raise EOFError("the model zip was cut short")
-            model = cls.load(checkpoint, env=ccfpg_envs.make(config["env"]))
+            env = training_env(config)
+            model = cls.load(checkpoint, env=ccfpg_envs.make(env) if isinstance(env, str) else env)
             if not buffer.exists():
                 raise FileNotFoundError(f"no {buffer.name}")
             model.load_replay_buffer(buffer)
@@ -332,7 +348,7 @@ def train_seeds(args: argparse.Namespace) -> None:
     base += ["--eval-episodes", str(args.eval_episodes)] + (
         ["--eval-every", str(args.eval_every)] if args.eval_every else []
     )
-    base += ["--checkpoint-every", str(args.checkpoint_every)]
+    base += ["--checkpoint-every", str(args.checkpoint_every)] + (["--n-envs", str(args.n_envs)] if args.n_envs else [])
     base += [f"--set={s}" for s in args.set] + (["--config", args.config] if args.config else [])
     limit = max(1, min(args.jobs or os.cpu_count() or 1, len(seeds)))
     running: list[subprocess.Popen] = []
@@ -472,6 +488,11 @@ def parser() -> argparse.ArgumentParser:
     t.add_argument("--eval-every", type=int, help="env steps between evaluations (default: the paper's)")
     t.add_argument("--eval-episodes", type=int, default=10)
     t.add_argument("--checkpoint-every", type=int, default=10_000, help="env steps between checkpoints")
+    t.add_argument(
+        "--n-envs",
+        type=int,
+        help="envs collecting side by side (default 1); recurrent models keep one update per episode",
+    )
     e = commands.add_parser("evaluate", help="greedy returns of a trained model")
     e.add_argument("target", metavar="RUN_DIR_or_MODEL")
     e.add_argument("--episodes", type=int, default=100)

@@ -61,6 +61,22 @@ def test_resume_continues_model_buffer_and_curve(tmp_path):
     assert (run / "progress_until_400.csv").exists() and (run / "progress.csv").exists()
 
 
+def test_n_envs_collect_side_by_side_and_a_resume_keeps_them(tmp_path):
+    from sb3_ccfpg import CCFPG
+
+    run = train(tmp_path, "--n-envs", "2")
+    config = yaml.safe_load((run / "config.yaml").read_text())
+    assert config["n_envs"] == 2
+    # two 25-step episodes end together, then two updates: one per episode, as with one env
+    assert config["hyperparameters"]["train_freq"] == [25, "step"] and config["hyperparameters"]["gradient_steps"] == 2
+    assert CCFPG.load(run / "model").n_envs == 2
+    assert np.load(run / "evaluations.npz")["timesteps"].tolist() == [200, 400]  # env steps, not calls
+    main(["train", "--resume", str(run), "--timesteps", "800"])
+    model = CCFPG.load(run / "model")
+    assert model.n_envs == 2 and model.num_timesteps == 800
+    assert np.load(run / "evaluations.npz")["timesteps"].tolist() == [200, 400, 600, 800]
+
+
 def fail_mid_save(monkeypatch, method: str, step: int) -> None:
     """Make CCFPG's ``method`` write half its file at ``step`` and fail, like a disk running full."""
     from sb3_ccfpg import CCFPG
@@ -131,6 +147,8 @@ def test_seeds_run_in_parallel_processes(tmp_path):
     (["--resume", "x", "--seeds", "0-1"], "--resume continues a run as it was configured"),
     (["--eval-every", "-5"], "--eval-every must be >= 1"),
     (["--checkpoint-every", "0"], "--checkpoint-every must be >= 1"),
+    (["--n-envs", "0"], "--n-envs must be >= 1"),
+    (["--resume", "x", "--n-envs", "2"], "--resume continues a run as it was configured"),
     (["--config", "/nonexistent.yaml"], "cannot read --config"),
 ])  # fmt: skip
 def test_bad_input_is_one_line_and_exit_code_2(tmp_path, capsys, args, message):
