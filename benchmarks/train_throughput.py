@@ -44,9 +44,9 @@ ALGOS = {
 
 def learn_rate(model, steps: int) -> float:
     """Env steps per second of ``learn`` with one update per step (call after a warm-up)."""
-    start = time.perf_counter()
-    model.learn(steps, reset_num_timesteps=False)
-    return steps / (time.perf_counter() - start)
+    start, before = time.perf_counter(), model.num_timesteps
+    model.learn(steps, reset_num_timesteps=False)  # whole rollouts: may run past ``steps``
+    return (model.num_timesteps - before) / (time.perf_counter() - start)
 
 
 def warm_up(model) -> None:
@@ -145,9 +145,9 @@ def collect_seconds(model, episodes: int) -> float:
     """Seconds to collect one 25-step episode with updates switched off."""
     learning_starts, model.learning_starts = model.learning_starts, 10**12
     try:
-        start = time.perf_counter()
+        start, before = time.perf_counter(), model.num_timesteps
         model.learn(episodes * 25, reset_num_timesteps=False)  # env steps of all envs together
-        return (time.perf_counter() - start) / episodes
+        return (time.perf_counter() - start) / ((model.num_timesteps - before) / 25)
     finally:
         model.learning_starts = learning_starts
 

@@ -39,6 +39,8 @@ class AttentionAggregator(nn.Module):
         """:param m: messages ``(B, N, D)``
         :return: ``m_agg`` ``(B, N, D)`` and ``alpha`` ``(B, N_receivers, N_senders, D')``
         """
+        if m.dim() != 3:
+            raise ValueError(f"the attention expects messages shaped (B, N, D), got {tuple(m.shape)}")
         query, key, value = self.w_q(m), self.w_k(m), F.relu(self.w_v(m))
         weighted, alpha = _SenderAttention.apply(query, key, value)  # sum_{j != i} alpha_ij * value_j
         return self.w_p(weighted), alpha
@@ -49,8 +51,9 @@ class _SenderAttention(th.autograd.Function):
     in D', with its gradient written out.
 
     Autograd's graph of the same three broadcasts makes about twice as many passes over the
-    ``(B, N, N, D')`` tensors, which are most of the attention's time on CPU; this is 1.6x faster
-    forward and backward (``benchmarks/train_throughput.py --predator-prey`` times the update).
+    ``(B, N, N, D')`` tensors, which are most of the attention's time on CPU; this is 1.5-1.7x
+    faster forward and backward (``benchmarks/train_throughput.py --predator-prey`` times the
+    update). It is differentiable once: nothing here takes second derivatives.
     With ``g`` the gradient of ``u``, the softmax's Jacobian gives
     ``dL/ds_ij = alpha_ij * g_i * (v_j - u_i)``, zero on the self pairs where ``alpha_ii = 0``.
     ``alpha`` is returned for inspection only: no gradient flows back through it.

@@ -109,6 +109,23 @@ def check_train_args(args: argparse.Namespace) -> None:
             raise UsageError(f"--{name.replace('_', '-')} must be >= 1, got {value}")
     if not args.resume and args.env not in ccfpg_envs.ENV_IDS:
         raise UsageError(f"unknown env {args.env!r}; registered ids are {list(ccfpg_envs.ENV_IDS)}")
+    if args.n_envs is not None and args.n_envs > 1:
+        check_steps_fit_envs(args)
+
+
+def check_steps_fit_envs(args: argparse.Namespace) -> None:
+    """With N envs the step counter moves N at a time: every step count must be a multiple of N,
+    or evaluations and the run's end land off the grid that runs are compared on."""
+    from sb3_ccfpg.evaluation import eval_interval
+
+    counts = {
+        "--timesteps": args.timesteps or DEFAULT_TIMESTEPS,
+        "--eval-every": args.eval_every or eval_interval(args.env),
+        "--checkpoint-every": args.checkpoint_every,
+    }
+    for name, steps in counts.items():
+        if steps % args.n_envs:
+            raise UsageError(f"{name} {steps} is not a multiple of --n-envs {args.n_envs}; pick counts N divides")
 
 
 def algorithm_kwargs(algo: str, settings: dict[str, Any]) -> dict[str, Any]:
@@ -164,9 +181,19 @@ def make_model(config: dict[str, Any], run_dir: Path):
     cls = FACMAC if config["algo"] == "facmac" else CCFPG
     kwargs = algorithm_kwargs(config["algo"], config["settings"])
     try:
-        return cls(training_env(config), seed=config["seed"], verbose=0, **kwargs)
+        model = cls(training_env(config), seed=config["seed"], verbose=0, **kwargs)
     except (TypeError, ValueError, AssertionError) as error:
         raise UsageError(str(error).splitlines()[0]) from None
+    n_envs = config.get("n_envs", 1)
+    if n_envs > 1 and not model.recurrent and "gradient_steps" not in config["settings"]:
+        steps = model.gradient_steps
+        raise UsageError(
+            f"--n-envs {n_envs} with MLP actors: SB3 makes gradient_steps={steps} update(s) per {n_envs} env steps, "
+            f"not per step; add --set gradient_steps={n_envs * steps} to keep the preset's ratio"
+        )
+    if n_envs > 1:  # SB3 seeds env i with seed + i: neighbouring seeds' runs would share envs
+        model.env.seed(config["seed"] * n_envs)
+    return model
 
 
 def training_env(config: dict[str, Any]):
@@ -268,14 +295,15 @@ def _load_checkpoint(run_dir: Path, config: dict[str, Any]):
     from sb3_ccfpg import CCFPG, FACMAC
 
     cls = FACMAC if config["algo"] == "facmac" else CCFPG
+    env = training_env(config)
+    env = ccfpg_envs.make(env) if isinstance(env, str) else env
     skipped = []
     for checkpoint in checkpoints_newest_first(run_dir):
         buffer = buffer_of(checkpoint)
         try:
             if not _whole_save(checkpoint):
                 raise EOFError("the model zip was cut short")
-            env = training_env(config)
-            model = cls.load(checkpoint, env=ccfpg_envs.make(env) if isinstance(env, str) else env)
+            model = cls.load(checkpoint, env=env)
             if not buffer.exists():
                 raise FileNotFoundError(f"no {buffer.name}")
             model.load_replay_buffer(buffer)

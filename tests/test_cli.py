@@ -77,6 +77,15 @@ def test_n_envs_collect_side_by_side_and_a_resume_keeps_them(tmp_path):
     assert np.load(run / "evaluations.npz")["timesteps"].tolist() == [200, 400, 600, 800]
 
 
+def test_runs_of_neighbouring_seeds_share_no_env_seed(tmp_path):
+    from sb3_ccfpg.cli import make_model
+
+    config = {"env": "PredatorPrey-3", "algo": "ccfpg", "n_envs": 3, "settings": {}}
+    first_obs = [make_model({**config, "seed": seed}, tmp_path).env.reset()["obs"] for seed in (0, 1)]
+    # SB3 alone would give seed 0 envs 0, 1, 2 and seed 1 envs 1, 2, 3: shared episode starts
+    assert not any(np.array_equal(a, b) for a in first_obs[0] for b in first_obs[1])
+
+
 def fail_mid_save(monkeypatch, method: str, step: int) -> None:
     """Make CCFPG's ``method`` write half its file at ``step`` and fail, like a disk running full."""
     from sb3_ccfpg import CCFPG
@@ -148,7 +157,10 @@ def test_seeds_run_in_parallel_processes(tmp_path):
     (["--eval-every", "-5"], "--eval-every must be >= 1"),
     (["--checkpoint-every", "0"], "--checkpoint-every must be >= 1"),
     (["--n-envs", "0"], "--n-envs must be >= 1"),
-    (["--resume", "x", "--n-envs", "2"], "--resume continues a run as it was configured"),
+    (["--resume", "x", "--n-envs", "2"], "drop --seeds, --set, --config and --n-envs"),
+    (["--n-envs", "3", "--timesteps", "1000"], "--timesteps 1000 is not a multiple of --n-envs 3"),
+    (["--n-envs", "3", "--timesteps", "6000"], "--eval-every 2000 is not a multiple of --n-envs 3"),
+    (["--set", "policy=CCFPGPolicy", "--n-envs", "2"], "add --set gradient_steps=2 to keep the preset's ratio"),
     (["--config", "/nonexistent.yaml"], "cannot read --config"),
 ])  # fmt: skip
 def test_bad_input_is_one_line_and_exit_code_2(tmp_path, capsys, args, message):
