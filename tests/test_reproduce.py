@@ -243,3 +243,14 @@ def test_a_published_finished_run_is_not_trained_again(tmp_path):
     longer = reproduce.Cell("PredatorPrey-3", "ccfpg", 0, timesteps=2000)  # another budget: another run
     reproduce.train_cell(longer, fresh, published=tmp_path / "results")
     assert analysis.load_run(longer.run_dir(fresh)).timesteps[-1] == 2000
+
+
+def test_the_committed_results_are_what_the_committed_csvs_make(tmp_path):
+    """Every published table comes from the CSVs in results/runs, which are committed with it."""
+    committed = REPO_ROOT / "results"
+    results = tmp_path / "results"
+    shutil.copytree(committed, results)
+    shutil.rmtree(results / "main")
+    reproduce.report(results)
+    for name in ("main/final_returns.csv", "main/bootstrap.csv", "main/verdicts.csv", "summary.md"):
+        assert (results / name).read_text() == (committed / name).read_text(), name
