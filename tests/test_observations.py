@@ -1,4 +1,5 @@
-"""``benchmarks/weights_moved.py``: its baseline is the very weights a run started from."""
+"""``benchmarks/weights_moved.py``: its baseline is the very weights a run started from;
+``benchmarks/comm_eps.py``: what it calls dead communication is dead."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import pytest
 REPO_ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO_ROOT / "benchmarks"))
 
+import comm_eps  # noqa: E402
 import weights_moved  # noqa: E402
 
 from sb3_ccfpg.cli import main as ccfpg  # noqa: E402
@@ -30,3 +32,19 @@ def test_a_run_that_cannot_learn_moved_nothing_and_one_that_can_moved(tmp_path):
         assert frozen[name] == pytest.approx(0.0, abs=1e-7), name  # rebuilt from the seed: the same start
     learning = weights_moved.moved(run(tmp_path / "learning"))
     assert learning["actor"] > 1e-3 and learning["critic"] > 1e-3
+
+
+def test_dead_attention_values_are_reported_as_no_message_at_all():
+    import torch as th
+
+    from sb3_ccfpg import CCFPG
+
+    model = CCFPG("PredatorPrey-3", seed=0, batch_size=4, learning_starts=100)
+    model.learn(150)
+    alive = comm_eps.communication_stats(model)
+    assert 0.0 < alive["values_alive"] < 1.0 and alive["m_agg_norm"] > 0.0
+    assert alive["attention_entropy"] == pytest.approx(th.log(th.tensor(2.0)).item(), abs=0.1)  # 2 senders
+    with th.no_grad():
+        model.policy.aggregator.w_v.weight.zero_()  # ReLU(0) = 0: every value dead
+    dead = comm_eps.communication_stats(model)
+    assert dead["values_alive"] == 0.0 and dead["m_agg_norm"] == 0.0
