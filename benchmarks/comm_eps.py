@@ -27,11 +27,9 @@ from torch.nn.utils import parameters_to_vector
 REPO_ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO_ROOT))
 
+from weights_moved import relative_move  # noqa: E402  (benchmarks/, beside this file)
+
 ARMS = {"eps 0.01 (preset)": None, "eps 1e-8 on encoders and aggregator": 1e-8}
-
-
-def relative_move(module: th.nn.Module, start: th.Tensor) -> float:
-    return float((parameters_to_vector(module.parameters()).detach() - start).norm() / start.norm())
 
 
 def communication_stats(model) -> dict[str, float]:

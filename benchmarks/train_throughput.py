@@ -17,9 +17,9 @@ per 25-step episode on a batch of 32 whole episodes, once the buffer holds 32 ep
 evaluation excluded. ``--n-envs 1 8``: with one env, as the reference runs; with 8 envs stepping
 side by side (SB3's ``DummyVecEnv``), whose 8 episodes end together and are followed by 8 updates,
 so the ratio of updates to episodes stays the paper's. Reported as env steps per second of
-``learn()``, the time of one update and
-of collecting one episode with updates off (best rounds), and the update's matrix-product work
-(counted by ``torch.utils.flop_counter``) with the rate it achieves.
+``learn()``, the time of one update and of collecting one episode with updates off (best rounds),
+and the update's matrix-product work (counted by ``torch.utils.flop_counter``) with the rate it
+achieves.
 """
 
 from __future__ import annotations

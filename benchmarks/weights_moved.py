@@ -46,10 +46,14 @@ def moved(run: Path) -> dict[str, float] | None:
     for name in COMPONENTS:
         if getattr(trained, name, None) is None or not list(getattr(trained, name).parameters()):
             continue  # not in this method, or nothing to learn (concatenation, VDN)
-        now = parameters_to_vector(getattr(trained, name).parameters()).detach()
-        start = parameters_to_vector(getattr(initial, name).parameters()).detach()
-        row[name] = float((now - start).norm() / start.norm())
+        row[name] = relative_move(getattr(trained, name), parameters_to_vector(getattr(initial, name).parameters()))
     return row
+
+
+def relative_move(module: th.nn.Module, start: th.Tensor) -> float:
+    """||theta - theta_0|| / ||theta_0|| of ``module``'s parameters against the flat ``start``."""
+    now, start = parameters_to_vector(module.parameters()).detach(), start.detach()
+    return float((now - start).norm() / start.norm())
 
 
 def gradient_rms(env_id: str) -> pd.DataFrame:
