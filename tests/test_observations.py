@@ -1,5 +1,6 @@
 """``benchmarks/weights_moved.py``: its baseline is the very weights a run started from;
-``benchmarks/comm_eps.py``: what it calls dead communication is dead."""
+``benchmarks/comm_eps.py``: what it calls dead communication is dead;
+``benchmarks/messages_zeroed.py``: the actors see m_agg = 0 while it is open, and only then."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO_ROOT / "benchmarks"))
 
 import comm_eps  # noqa: E402
+import messages_zeroed  # noqa: E402
 import weights_moved  # noqa: E402
 
 from sb3_ccfpg.cli import main as ccfpg  # noqa: E402
@@ -48,3 +50,27 @@ def test_dead_attention_values_are_reported_as_no_message_at_all():
         model.policy.aggregator.w_v.weight.zero_()  # ReLU(0) = 0: every value dead
     dead = comm_eps.communication_stats(model)
     assert dead["values_alive"] == 0.0 and dead["m_agg_norm"] == 0.0
+
+
+def test_messages_zeroed_feeds_the_actors_zeros_while_open_and_only_then():
+    import numpy as np
+    import torch as th
+
+    from sb3_ccfpg import CCFPG
+
+    model = CCFPG("PredatorPrey-3", policy="CCFPGPolicy", seed=0)
+    p, obs = model.policy, model.env.reset()
+    o, _ = p.split(p.obs_to_tensor(obs)[0])
+    with th.no_grad():
+        m_agg = p.communicate(obs).aggregated
+        as_sent, silent = p.act(o, m_agg).numpy(), p.act(o, th.zeros_like(m_agg)).numpy()
+    assert float(m_agg.norm(dim=-1).mean()) > 0 and not np.allclose(as_sent, silent)
+    with messages_zeroed.messages_zeroed(model) as norms:
+        zeroed, _ = model.predict(obs, deterministic=True)
+    np.testing.assert_allclose(zeroed.reshape(silent.shape), silent, atol=1e-6)
+    assert norms == [pytest.approx(float(m_agg.norm(dim=-1).mean()), rel=1e-5)]  # the m_agg it replaced
+    with messages_zeroed.messages_zeroed(model, zero=False):
+        kept, _ = model.predict(obs, deterministic=True)
+    after, _ = model.predict(obs, deterministic=True)  # the hook is gone
+    for actions in (kept, after):
+        np.testing.assert_allclose(actions.reshape(as_sent.shape), as_sent, atol=1e-6)
