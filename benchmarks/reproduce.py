@@ -24,9 +24,11 @@ import argparse
 import contextlib
 import csv
 import fnmatch
+import os
 import platform
 import shutil
 import sys
+import threading
 import time
 import warnings
 from dataclasses import dataclass
@@ -164,13 +166,11 @@ def train_cell(cell: Cell, runs: Path, published: Path | None = None) -> float:
     if not _finished(run, cell.timesteps):
         with _exclusive(run):  # decided under the lock: another worker may be training this run
             argv, start_step = _train_command(cell, run)
-            start = time.perf_counter()
-            try:
-                ccfpg(argv)
-            except SystemExit as stop:  # ccfpg's usage errors exit 2 with their message already printed
-                raise RuntimeError(f"ccfpg {' '.join(argv)} exited with {stop.code}") from None
-            finally:  # an interrupted call's time counts too
-                _log_timing(run, start_step, time.perf_counter() - start)
+            with _timed(run, start_step):
+                try:
+                    ccfpg(argv)
+                except SystemExit as stop:  # ccfpg's usage errors exit 2 with their message already printed
+                    raise RuntimeError(f"ccfpg {' '.join(argv)} exited with {stop.code}") from None
     return float(analysis.load_run(run).curve[-LAST:].mean())
 
 
@@ -224,15 +224,53 @@ def _steps_done(run: Path) -> int:
     return int(float(rows[-1][0])) if rows else 0
 
 
-def _log_timing(run: Path, start_step: int, seconds: float) -> None:
-    """``timing.csv``: wall-clock of each training call of the run (evaluations included)."""
-    path = run / "timing.csv"
-    new = not path.exists()
-    with path.open("a", newline="") as f:
-        writer = csv.writer(f)
-        if new:
-            writer.writerow(["from_step", "to_step", "seconds", "machine"])
-        writer.writerow([start_step, _steps_done(run), f"{seconds:.1f}", machine()])
+TIMING_HEADER = ["from_step", "to_step", "seconds", "machine"]
+
+
+@contextlib.contextmanager
+def _timed(run: Path, start_step: int, every: float = 60.0):
+    """Time one training call in ``timing.csv`` (evaluations and checkpoints included).
+
+    Its row is written when the call starts and rewritten every ``every`` seconds from a thread,
+    not only at the end: a worker killed outright (SIGKILL, or a session's end) runs no
+    ``finally``, and its call's time would be lost. It loses at most ``every`` seconds instead.
+    """
+    path, start = run / "timing.csv", time.perf_counter()
+    rows = list(csv.reader(path.open())) if path.exists() else [TIMING_HEADER]
+    index, evaluated_before = len(rows), _steps_done(run)  # a resumed run may have evaluated past start_step
+    rows.append([start_step, start_step, "0.0", machine()])
+
+    def write() -> None:
+        if not run.is_dir():  # a fresh run: ccfpg train makes its folder, and refuses one that exists
+            return
+        with contextlib.suppress(ValueError, IndexError):  # evaluations.csv caught mid-append: next time
+            evaluated = _steps_done(run)
+            reached = evaluated if evaluated > evaluated_before else start_step  # this call's own progress
+            rows[index] = [start_step, reached, f"{time.perf_counter() - start:.1f}", machine()]
+        _write_rows(path, rows)
+
+    stopped = threading.Event()
+
+    def keep_writing() -> None:
+        while not stopped.wait(every):
+            write()
+
+    write()
+    writer = threading.Thread(target=keep_writing, daemon=True)
+    writer.start()
+    try:
+        yield
+    finally:  # an interrupted call's time counts too
+        stopped.set()
+        writer.join()
+        write()
+
+
+def _write_rows(path: Path, rows: list[list]) -> None:
+    partial = path.with_name(path.name + ".partial")
+    with partial.open("w", newline="") as f:
+        csv.writer(f).writerows(rows)
+    os.replace(partial, path)  # whole, or not at all: a kill mid-write leaves the last version
 
 
 def machine() -> str:
@@ -472,13 +510,23 @@ def write_summary(results: Path) -> None:
         "",
     ]
     lines += [
-        "| env | algorithm | runs | steps per run | minutes per run | env steps/s |",
-        "|---|---|---:|---:|---:|---:|",
+        "| env | algorithm | runs | steps per run | runs timed whole | minutes per run | env steps/s |",
+        "|---|---|---:|---:|---:|---:|---:|",
     ]
-    for (env, algo), timing in sorted(_timings(results / "runs" / "main").items()):
-        steps, seconds = zip(*timing)
-        lines.append(f"| {env} | {algo} | {len(timing)} | {int(np.mean(steps)):,} | {np.mean(seconds) / 60:.1f} | "
-                     f"{sum(steps) / sum(seconds):.0f} |")  # fmt: skip
+    for (env, algo), timings in sorted(_timings(results / "runs" / "main").items()):
+        whole = [t.seconds for t in timings if t.whole]
+        minutes = f"{np.mean(whole) / 60:.1f}" if whole else "—"
+        rate = sum(t.steps for t in timings) / sum(t.seconds for t in timings)
+        lines.append(f"| {env} | {algo} | {len(timings)} | {int(np.mean([t.budget for t in timings])):,} | "
+                     f"{len(whole)} | {minutes} | {rate:.0f} |")  # fmt: skip
+    lines += [
+        "",
+        "Minutes per run: the mean over the runs timed whole, whose `timing.csv` covers every step from 0",
+        "to the end (a call cut short and continued counts in full: its checkpoint's steps are trained",
+        "again). Env steps/s: all the steps trained over all the time of every timed call, retrained",
+        "steps included. A worker killed outright used to leave no row for its call; such runs are not",
+        "timed whole.",
+    ]
     lines += _in_progress(results / "in_progress")
     (results / "summary.md").write_text("\n".join(lines) + "\n")
 
@@ -518,17 +566,40 @@ def _in_progress(folder: Path) -> list[str]:
     return lines if len(lines) > 5 else []
 
 
-def _timings(folder: Path) -> dict[tuple[str, str], list[tuple[int, float]]]:
-    """Per (env, algo): (steps trained, seconds) of each run, over all its training calls."""
+@dataclass(frozen=True)
+class RunTiming:
+    """What a run's ``timing.csv`` says: steps trained and seconds over all its recorded calls,
+    its budget, and whether those calls cover every step from 0 to the budget."""
+
+    budget: int
+    steps: int
+    seconds: float
+    whole: bool
+
+
+def _timings(folder: Path) -> dict[tuple[str, str], list[RunTiming]]:
+    """Per (env, algo): the timing of each run."""
     import pandas as pd
 
-    found: dict[tuple[str, str], list[tuple[int, float]]] = {}
+    found: dict[tuple[str, str], list[RunTiming]] = {}
     for path in sorted(folder.glob("*/timing.csv")):
         env, algo, _ = path.parent.name.split("__")
-        table = pd.read_csv(path)
-        steps = int((table.to_step - table.from_step).sum())
-        found.setdefault((env, algo), []).append((steps, float(table.seconds.sum())))
+        table = pd.read_csv(path).sort_values("from_step")
+        budget = _budget(path.parent) or int(table.to_step.max())
+        timing = RunTiming(budget, int((table.to_step - table.from_step).sum()), float(table.seconds.sum()),
+                           _covers(table.from_step.tolist(), table.to_step.tolist(), budget))  # fmt: skip
+        found.setdefault((env, algo), []).append(timing)
     return found
+
+
+def _covers(starts: list[int], ends: list[int], budget: int) -> bool:
+    """Whether the calls ``[start, end)``, sorted by start, leave no step of ``[0, budget)`` untimed."""
+    reached = 0
+    for start, end in zip(starts, ends):
+        if start > reached:
+            return False
+        reached = max(reached, end)
+    return reached >= budget
 
 
 def write_verdicts(results: Path) -> None:

@@ -254,3 +254,36 @@ def test_the_committed_results_are_what_the_committed_csvs_make(tmp_path):
     reproduce.report(results)
     for name in ("main/final_returns.csv", "main/bootstrap.csv", "main/verdicts.csv", "summary.md"):
         assert (results / name).read_text() == (committed / name).read_text(), name
+
+
+def test_a_training_calls_time_is_on_disk_while_it_runs_not_only_when_it_ends(tmp_path):
+    """A worker killed outright runs no ``finally``: its call's row must already be there."""
+    import time
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "evaluations.csv").write_text("timesteps,mean,std,min,max,episodes\n4000,1,0,1,1,10\n")
+    with reproduce._timed(run, 0, every=0.05):
+        time.sleep(0.3)
+        with (run / "evaluations.csv").open("a") as f:
+            f.write("8000,1,0,1,1,10\n")
+        time.sleep(0.3)
+        start, reached, seconds, _ = (run / "timing.csv").read_text().splitlines()[1].split(",", 3)
+        assert (start, reached) == ("0", "8000") and 0.3 < float(seconds) < 1.0  # as a kill would leave it
+    with reproduce._timed(run, 4000, every=10):  # resumed from 4,000 behind its last evaluation, 8,000
+        pass
+    rows = (run / "timing.csv").read_text().splitlines()
+    assert rows[0] == "from_step,to_step,seconds,machine" and rows[2].startswith("4000,4000,")  # no steps yet
+
+
+def test_only_runs_timed_from_their_first_step_to_their_last_give_minutes_per_run(tmp_path):
+    for seed, calls in enumerate(["0,60000,100\n40000,100000,200", "60000,100000,300"]):
+        run = tmp_path / f"PredatorPrey-6__ccfpg__seed{seed}"
+        run.mkdir()
+        (run / "config.yaml").write_text("timesteps: 100000\n")
+        (run / "timing.csv").write_text("from_step,to_step,seconds,machine\n" + calls.replace("\n", ",m\n") + ",m\n")
+    (timings,) = reproduce._timings(tmp_path).values()
+    assert [(t.budget, t.steps, t.seconds, t.whole) for t in timings] == [
+        (100000, 120000, 300.0, True),  # 40,000 to 60,000 trained twice, both timed
+        (100000, 40000, 300.0, False),  # its first 60,000 steps were never timed
+    ]
