@@ -13,8 +13,8 @@ each over the budget's seeds. Every cell is an Optuna trial queued in advance in
 (the tuner's storage code, ``tuning/storage.py``): a worker claims a queued trial atomically,
 trains its run, and takes the next, so any number of workers on any number of machines share the
 grid. A run that stops (Ctrl-C, a killed worker, the end of a session) keeps its checkpoints;
-the cell goes back to the queue (at once on Ctrl-C, after the heartbeat's grace period when a
-worker is killed) and the next worker that takes it continues the run with ``--resume``, where
+the cell goes back to the queue (at once on Ctrl-C or SIGTERM, after the heartbeat's grace period
+when a worker is killed outright) and the next worker that takes it continues the run with ``--resume``, where
 the runs folder is shared (locally, always).
 """
 
@@ -27,6 +27,7 @@ import fnmatch
 import os
 import platform
 import shutil
+import signal
 import sys
 import threading
 import time
@@ -240,22 +241,23 @@ def _timed(run: Path, start_step: int, every: float = 60.0):
     index, evaluated_before = len(rows), _steps_done(run)  # a resumed run may have evaluated past start_step
     rows.append([start_step, start_step, "0.0", machine()])
 
-    def write() -> None:
+    def write() -> bool:
         if not run.is_dir():  # a fresh run: ccfpg train makes its folder, and refuses one that exists
-            return
+            return False
         with contextlib.suppress(ValueError, IndexError):  # evaluations.csv caught mid-append: next time
             evaluated = _steps_done(run)
             reached = evaluated if evaluated > evaluated_before else start_step  # this call's own progress
             rows[index] = [start_step, reached, f"{time.perf_counter() - start:.1f}", machine()]
         _write_rows(path, rows)
+        return True
 
     stopped = threading.Event()
 
     def keep_writing() -> None:
-        while not stopped.wait(every):
-            write()
+        written = write()
+        while not stopped.wait(every if written else min(every, 1.0)):  # the first row as soon as it can
+            written = write() or written
 
-    write()
     writer = threading.Thread(target=keep_writing, daemon=True)
     writer.start()
     try:
@@ -683,12 +685,31 @@ def main(argv: list[str] | None = None) -> None:
         log.write(f"{time.strftime('%Y-%m-%d %H:%M:%S')} {machine()}: {command}\n")
     current: list[int | None] = [None]
     try:
-        work(study, cells, runs, results, poll_seconds=min(args.heartbeat, 30), current=current)
+        with _stop_on_signals():
+            work(study, cells, runs, results, poll_seconds=min(args.heartbeat, 30), current=current)
     except KeyboardInterrupt:  # Optuna marks this worker's trial failed: queue its cell again, checkpoints kept
         requeue_trial(study, current[0])
         print("\nstopped; the cell is queued again, and the same command continues the grid", file=sys.stderr)
         raise SystemExit(130) from None
     print(f"queue {name}: {status(study)}")
+
+
+@contextlib.contextmanager
+def _stop_on_signals():
+    """While open, SIGTERM (``kill``, a scheduler, the end of a session) stops a worker as Ctrl-C
+    does: its cell is queued again at once and its call's time written. A job started in the
+    background (``nohup ... &``) inherits SIGINT ignored; a worker takes it back, so ``kill -INT``
+    works too."""
+
+    def stop(_signum: int, _frame: object) -> None:
+        raise KeyboardInterrupt
+
+    before = signal.signal(signal.SIGTERM, stop), signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, before[0])
+        signal.signal(signal.SIGINT, before[1])
 
 
 def spawn_workers(n: int, argv: list[str]) -> int:
@@ -699,6 +720,7 @@ def spawn_workers(n: int, argv: list[str]) -> int:
     alone = [a for i, a in enumerate(argv) if a != "--workers" and (i == 0 or argv[i - 1] != "--workers")]
     alone = [a for a in alone if not a.startswith("--workers=")]
     workers = [subprocess.Popen([sys.executable, __file__, *alone]) for _ in range(n)]
+    signal.signal(signal.SIGTERM, lambda *_: [worker.terminate() for worker in workers])  # each stops as above
     try:
         return max(worker.wait() for worker in workers)
     except KeyboardInterrupt:  # each worker got the Ctrl-C too, and queues its cell again

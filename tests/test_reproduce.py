@@ -287,3 +287,34 @@ def test_only_runs_timed_from_their_first_step_to_their_last_give_minutes_per_ru
         (100000, 120000, 300.0, True),  # 40,000 to 60,000 trained twice, both timed
         (100000, 40000, 300.0, False),  # its first 60,000 steps were never timed
     ]
+
+
+def test_a_terminated_worker_queues_its_cell_again_and_keeps_its_time(tmp_path):
+    import signal
+    import time
+
+    args = ["--budget", "smoke", "--envs", "PredatorPrey-6", "--algos", "facmac", "--no-sweep"]
+    args += ["--results", str(tmp_path / "results")]
+    worker = subprocess.Popen(
+        [*REPRODUCE, *args],
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
+    )  # as `&`
+    run = tmp_path / "runs/reproduce-smoke/main/PredatorPrey-6__facmac__seed0"
+    deadline = time.monotonic() + 300
+    while not (run / "timing.csv").exists() and worker.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.2)  # training: its row is written within a second of its folder
+    assert worker.poll() is None, "the cell finished before it could be stopped"
+    worker.send_signal(signal.SIGTERM)  # what kill sends, mid-training
+    _, err = worker.communicate(timeout=120)
+    assert worker.returncode == 130, err
+    assert "the cell is queued again" in err
+    db = tmp_path / "runs/reproduce-smoke/optuna.db"
+    study = optuna.load_study(study_name="reproduce-smoke", storage=f"sqlite:///{db}")
+    waiting = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.WAITING,))
+    assert [t.system_attrs["fixed_params"]["cell"] for t in waiting] == ["PredatorPrey-6/facmac/seed0"]
+    (row,) = (run / "timing.csv").read_text().splitlines()[1:]
+    assert row.startswith("0,") and float(row.split(",")[2]) > 0
