@@ -2,9 +2,9 @@
 
     python benchmarks/messages_zeroed.py runs/reproduce/main --env MultiAgentHalfCheetah-2x3 --out results/observations
 
-On MultiAgentHalfCheetah-2x3 two of CCFPG's three seeds stay at every action at the bounds for
-all 100,000 steps, where CCFPG w/o attention leaves that state in all three seeds and FACMAC in
-two. If the messages were what holds CCFPG's actors at the bounds, setting m_agg to 0 would
+On MultiAgentHalfCheetah-2x3 two of CCFPG's three seeds have every action at the bounds for at
+least 90,000 of their 100,000 steps, where CCFPG w/o attention leaves that state in all three
+seeds and FACMAC in two. If the messages were what holds CCFPG's actors at the bounds, setting m_agg to 0 would
 unsaturate them. For every run of ``--env`` under the given folders and every ``--every``-th
 checkpoint this plays ``--episodes`` greedy episodes (seeded as ``saturation.py``'s) twice: as
 trained, and with every aggregator's output replaced by zeros (a forward hook, so the actors and
@@ -27,15 +27,22 @@ import numpy as np
 import pandas as pd
 import torch as th
 
+from sb3_ccfpg import CCFPG
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from saturation import checkpoints, greedy_actions  # benchmarks/, beside this file
 
 
 @contextlib.contextmanager
-def messages_zeroed(model, zero: bool = True) -> Iterator[list[float]]:
-    """While open, every online aggregation ``m_agg`` of ``model``'s policy is 0 when ``zero``;
-    yields the list the norms of the m_agg the aggregator computed (before zeroing) are appended to."""
+def messages_zeroed(model: CCFPG, zero: bool = True) -> Iterator[list[float]]:
+    """While open, every online aggregation ``m_agg`` of ``model``'s policy is 0.
+
+    :param model: a CCFPG model (either aggregator)
+    :param zero: replace m_agg by zeros (``False``: only record its norms)
+    :return: a list to which the mean norm of each m_agg the aggregator computes, before any
+        zeroing, is appended
+    """
     norms: list[float] = []
 
     def hook(_module, _inputs, output):
@@ -50,7 +57,7 @@ def messages_zeroed(model, zero: bool = True) -> Iterator[list[float]]:
         handle.remove()
 
 
-def play(model, env_id: str, episodes: int, zero: bool) -> tuple[float, float, float]:
+def play(model: CCFPG, env_id: str, episodes: int, zero: bool) -> tuple[float, float, float]:
     """Share of greedy action entries at the bounds, mean return and mean ||m_agg||."""
     if not model.policy.communicates:
         actions, mean_return = greedy_actions(model, env_id, episodes)
@@ -61,9 +68,11 @@ def play(model, env_id: str, episodes: int, zero: bool) -> tuple[float, float, f
 
 
 def measure(folders: list[Path], env_id: str, every: int, episodes: int) -> pd.DataFrame:
+    """One row per checkpoint of every run of ``env_id`` under ``folders``: :func:`play` as trained
+    and, for the runs that communicate, with m_agg set to 0."""
     import yaml
 
-    from sb3_ccfpg import CCFPG, FACMAC
+    from sb3_ccfpg import FACMAC
 
     rows = []
     for folder in folders:

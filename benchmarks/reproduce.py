@@ -32,6 +32,7 @@ import sys
 import threading
 import time
 import warnings
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -179,11 +180,13 @@ def _train_command(cell: Cell, run: Path) -> tuple[list[str], int]:
     """``ccfpg`` arguments that continue the run from its newest whole checkpoint, or start it
     afresh when it has none (stopped before the first, or every one cut short), and the step
     it starts from."""
-    from sb3_ccfpg.cli import checkpoint_step, resumable_checkpoint
+    from sb3_ccfpg.cli import checkpoint_step, resumable_checkpoint, trim_evaluations
 
     resume_from = resumable_checkpoint(run) if (run / "config.yaml").exists() else None
     if resume_from is not None:
-        return ["train", "--resume", str(run), "--timesteps", str(cell.timesteps)], checkpoint_step(resume_from)
+        start_step = checkpoint_step(resume_from)
+        trim_evaluations(run, start_step)  # as --resume does, now: the curve then shows this call's progress
+        return ["train", "--resume", str(run), "--timesteps", str(cell.timesteps)], start_step
     if run.exists():
         print(f"{cell.key}: no checkpoint to continue from in {run}; starting it again", flush=True)
         shutil.rmtree(run)
@@ -220,44 +223,47 @@ def _finished(run: Path, timesteps: int) -> bool:
 
 
 def _steps_done(run: Path) -> int:
+    """The step of the run's last whole evaluation (0 for none)."""
     path = run / "evaluations.csv"
-    rows = list(csv.reader(path.open()))[1:] if path.exists() else []
-    return int(float(rows[-1][0])) if rows else 0
+    text = path.read_text() if path.exists() else ""
+    lines = text.splitlines()[1:] if text.endswith("\n") else text.splitlines()[1:-1]  # a row mid-append: not yet
+    return int(float(lines[-1].split(",", 1)[0])) if lines else 0
 
 
 TIMING_HEADER = ["from_step", "to_step", "seconds", "machine"]
 
 
 @contextlib.contextmanager
-def _timed(run: Path, start_step: int, every: float = 60.0):
+def _timed(run: Path, start_step: int, every: float = 60.0) -> Iterator[None]:
     """Time one training call in ``timing.csv`` (evaluations and checkpoints included).
 
     Its row is written when the call starts and rewritten every ``every`` seconds from a thread,
-    not only at the end: a worker killed outright (SIGKILL, or a session's end) runs no
-    ``finally``, and its call's time would be lost. It loses at most ``every`` seconds instead.
-    """
-    path, start = run / "timing.csv", time.perf_counter()
-    rows = list(csv.reader(path.open())) if path.exists() else [TIMING_HEADER]
-    index, evaluated_before = len(rows), _steps_done(run)  # a resumed run may have evaluated past start_step
-    rows.append([start_step, start_step, "0.0", machine()])
+    not only at the end: a worker killed outright (SIGKILL) runs no ``finally``, and its call's
+    time would be lost. It loses at most ``every`` seconds instead. Timing is best effort: a
+    write that fails (a full disk) is reported and does not stop the training.
 
-    def write() -> bool:
-        if not run.is_dir():  # a fresh run: ccfpg train makes its folder, and refuses one that exists
-            return False
-        with contextlib.suppress(ValueError, IndexError):  # evaluations.csv caught mid-append: next time
-            evaluated = _steps_done(run)
-            reached = evaluated if evaluated > evaluated_before else start_step  # this call's own progress
-            rows[index] = [start_step, reached, f"{time.perf_counter() - start:.1f}", machine()]
+    :param run: the run folder (made here if it does not exist: ``ccfpg train`` accepts it empty)
+    :param start_step: the step the call starts from (its checkpoint's, or 0)
+    :param every: seconds between rewrites
+    """
+    run.mkdir(parents=True, exist_ok=True)
+    path, start = run / "timing.csv", time.perf_counter()
+    rows = _read_rows(path) if path.exists() else [TIMING_HEADER]
+    index = len(rows)
+    rows.append([])
+
+    def write() -> None:
+        reached = max(start_step, _steps_done(run))  # evaluations past start_step were trimmed: this call's
+        rows[index] = [start_step, reached, f"{time.perf_counter() - start:.1f}", machine()]
         _write_rows(path, rows)
-        return True
 
     stopped = threading.Event()
 
     def keep_writing() -> None:
-        written = write()
-        while not stopped.wait(every if written else min(every, 1.0)):  # the first row as soon as it can
-            written = write() or written
+        while not stopped.wait(every):
+            write()
 
+    write()
     writer = threading.Thread(target=keep_writing, daemon=True)
     writer.start()
     try:
@@ -268,11 +274,22 @@ def _timed(run: Path, start_step: int, every: float = 60.0):
         write()
 
 
+def _read_rows(path: Path) -> list[list[str]]:
+    with path.open(newline="") as f:
+        return list(csv.reader(f))
+
+
 def _write_rows(path: Path, rows: list[list]) -> None:
+    """Replace ``path`` by ``rows`` whole, or leave it as it was: a kill mid-write keeps the last
+    version. A failed write is a warning, not an error: the training it times goes on."""
     partial = path.with_name(path.name + ".partial")
-    with partial.open("w", newline="") as f:
-        csv.writer(f).writerows(rows)
-    os.replace(partial, path)  # whole, or not at all: a kill mid-write leaves the last version
+    try:
+        with partial.open("w", newline="") as f:
+            csv.writer(f).writerows(rows)
+        os.replace(partial, path)
+    except OSError as error:
+        partial.unlink(missing_ok=True)
+        print(f"could not write {path} ({error}); this call's time is missing from it", file=sys.stderr)
 
 
 def machine() -> str:
@@ -684,27 +701,31 @@ def main(argv: list[str] | None = None) -> None:
     with (runs / "commands.log").open("a") as log:
         log.write(f"{time.strftime('%Y-%m-%d %H:%M:%S')} {machine()}: {command}\n")
     current: list[int | None] = [None]
-    try:
-        with _stop_on_signals():
+    with _stop_on_signals():
+        try:
             work(study, cells, runs, results, poll_seconds=min(args.heartbeat, 30), current=current)
-    except KeyboardInterrupt:  # Optuna marks this worker's trial failed: queue its cell again, checkpoints kept
-        requeue_trial(study, current[0])
-        print("\nstopped; the cell is queued again, and the same command continues the grid", file=sys.stderr)
-        raise SystemExit(130) from None
+        except KeyboardInterrupt:  # Optuna marks this worker's trial failed: queue its cell again, checkpoints kept
+            requeue_trial(study, current[0])
+            print("\nstopped; the cell is queued again, and the same command continues the grid", file=sys.stderr)
+            raise SystemExit(130) from None
     print(f"queue {name}: {status(study)}")
 
 
 @contextlib.contextmanager
-def _stop_on_signals():
+def _stop_on_signals() -> Iterator[None]:
     """While open, SIGTERM (``kill``, a scheduler, the end of a session) stops a worker as Ctrl-C
-    does: its cell is queued again at once and its call's time written. A job started in the
-    background (``nohup ... &``) inherits SIGINT ignored; a worker takes it back, so ``kill -INT``
-    works too."""
+    does: its cell is queued again at once and its call's time written. A worker started alone in
+    the background (``nohup ... &``) inherits SIGINT ignored and takes it back, so ``kill -INT``
+    stops it too. After the first signal both are ignored until the context closes, so that a
+    second one (a signal to the whole process group reaches a worker twice through
+    ``--workers``) cannot cut the requeueing short."""
 
     def stop(_signum: int, _frame: object) -> None:
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
         raise KeyboardInterrupt
 
-    before = signal.signal(signal.SIGTERM, stop), signal.signal(signal.SIGINT, signal.default_int_handler)
+    before = signal.signal(signal.SIGTERM, stop), signal.signal(signal.SIGINT, stop)
     try:
         yield
     finally:
@@ -719,12 +740,21 @@ def spawn_workers(n: int, argv: list[str]) -> int:
 
     alone = [a for i, a in enumerate(argv) if a != "--workers" and (i == 0 or argv[i - 1] != "--workers")]
     alone = [a for a in alone if not a.startswith("--workers=")]
-    workers = [subprocess.Popen([sys.executable, __file__, *alone]) for _ in range(n)]
-    signal.signal(signal.SIGTERM, lambda *_: [worker.terminate() for worker in workers])  # each stops as above
-    try:
-        return max(worker.wait() for worker in workers)
-    except KeyboardInterrupt:  # each worker got the Ctrl-C too, and queues its cell again
-        return max(worker.wait() for worker in workers)
+    workers: list[subprocess.Popen] = []
+    stopping = threading.Event()
+
+    def forward(_signum: int, _frame: object) -> None:  # each worker stops as it does alone, then we return
+        stopping.set()
+        for worker in workers:
+            worker.terminate()
+
+    # Ctrl-C reaches the workers by itself; `kill` of this process, SIGTERM or SIGINT, does not
+    signal.signal(signal.SIGTERM, forward)
+    signal.signal(signal.SIGINT, forward)
+    for _ in range(n):
+        if not stopping.is_set():
+            workers.append(subprocess.Popen([sys.executable, __file__, *alone]))
+    return max((worker.wait() for worker in workers), default=130)
 
 
 def _subset(text: str, allowed: tuple[str, ...], flag: str) -> tuple[str, ...]:

@@ -260,20 +260,47 @@ def test_a_training_calls_time_is_on_disk_while_it_runs_not_only_when_it_ends(tm
     """A worker killed outright runs no ``finally``: its call's row must already be there."""
     import time
 
-    run = tmp_path / "run"
-    run.mkdir()
-    (run / "evaluations.csv").write_text("timesteps,mean,std,min,max,episodes\n4000,1,0,1,1,10\n")
+    run = tmp_path / "fresh"  # ccfpg train has not made its folder yet
+    evaluations = run / "evaluations.csv"
     with reproduce._timed(run, 0, every=0.05):
-        time.sleep(0.3)
-        with (run / "evaluations.csv").open("a") as f:
-            f.write("8000,1,0,1,1,10\n")
-        time.sleep(0.3)
-        start, reached, seconds, _ = (run / "timing.csv").read_text().splitlines()[1].split(",", 3)
-        assert (start, reached) == ("0", "8000") and 0.3 < float(seconds) < 1.0  # as a kill would leave it
-    with reproduce._timed(run, 4000, every=10):  # resumed from 4,000 behind its last evaluation, 8,000
+        assert (run / "timing.csv").read_text().splitlines()[1].startswith("0,0,")  # from the first moment
+        evaluations.write_text("timesteps,mean,std,min,max,episodes\n4000,1,0,1,1,10\n8000,1,0,1,1,1")
+        time.sleep(0.3)  # the last row is still being written: not counted
+        assert (run / "timing.csv").read_text().splitlines()[1].startswith("0,4000,")
+        with evaluations.open("a") as f:
+            f.write("0\n")
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            start, reached, seconds, _ = (run / "timing.csv").read_text().splitlines()[1].split(",", 3)
+            if reached == "8000":
+                break
+            time.sleep(0.05)
+        assert (start, reached) == ("0", "8000") and float(seconds) >= 0.3  # as a kill would leave it
+    assert not list(run.glob("*.partial"))
+
+
+def test_a_resumed_call_counts_only_its_own_progress(tmp_path):
+    """Evaluations past the checkpoint are made again, so a call resumed from 200 that is stopped
+    before its first evaluation has trained 0 timed steps, not up to the old curve's end."""
+    runs = tmp_path / "runs"
+    small = ["--set", "batch_size=4", "--set", "learning_starts=100", "--set", "buffer_size=100"]
+    ccfpg(["train", "--env", "PredatorPrey-3", "--timesteps", "400", "--eval-every", "100", "--eval-episodes", "1",
+           "--checkpoint-every", "200", "--log-dir", str(runs / "main"), *small])  # fmt: skip
+    cell = reproduce.Cell("PredatorPrey-3", "ccfpg", 0, timesteps=400)
+    run = cell.run_dir(runs)
+    (run / "model.zip").unlink()
+    shutil.rmtree(run / "checkpoints")
+    (run / "checkpoints").mkdir()
+    ccfpg(["train", "--env", "PredatorPrey-3", "--timesteps", "200", "--eval-every", "100", "--eval-episodes", "1",
+           "--checkpoint-every", "200", "--log-dir", str(tmp_path / "other"), *small])  # fmt: skip
+    for checkpoint in (tmp_path / "other/PredatorPrey-3__ccfpg__seed0/checkpoints").iterdir():
+        shutil.copy(checkpoint, run / "checkpoints")  # as if stopped at 400 with only the 200 checkpoint whole
+    argv, start_step = reproduce._train_command(cell, run)
+    assert argv[:2] == ["train", "--resume"] and start_step == 200
+    assert analysis.load_run(run).timesteps.tolist() == [100, 200]  # trimmed before the call is timed
+    with reproduce._timed(run, start_step):
         pass
-    rows = (run / "timing.csv").read_text().splitlines()
-    assert rows[0] == "from_step,to_step,seconds,machine" and rows[2].startswith("4000,4000,")  # no steps yet
+    assert (run / "timing.csv").read_text().splitlines()[-1].startswith("200,200,")
 
 
 def test_only_runs_timed_from_their_first_step_to_their_last_give_minutes_per_run(tmp_path):
@@ -305,8 +332,8 @@ def test_a_terminated_worker_queues_its_cell_again_and_keeps_its_time(tmp_path):
     )  # as `&`
     run = tmp_path / "runs/reproduce-smoke/main/PredatorPrey-6__facmac__seed0"
     deadline = time.monotonic() + 300
-    while not (run / "timing.csv").exists() and worker.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.2)  # training: its row is written within a second of its folder
+    while not (run / "config.yaml").exists() and worker.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)  # ccfpg train writes its config as it starts training
     assert worker.poll() is None, "the cell finished before it could be stopped"
     worker.send_signal(signal.SIGTERM)  # what kill sends, mid-training
     _, err = worker.communicate(timeout=120)
