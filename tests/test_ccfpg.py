@@ -69,6 +69,15 @@ def test_attention_weights_sum_to_one_over_senders_and_skip_the_receiver(env_id)
     assert (alpha[:, ~eye] > 0).all()
 
 
+def test_with_two_agents_each_receiver_takes_its_one_sender_whole():
+    """HalfCheetah-2x3: one sender per receiver, so alpha = 1 and m_agg_i = W_P ReLU(W_V m^j)."""
+    agg = AttentionAggregator(n_agents=2, message_dim=3, attention_dim=4)
+    m = th.randn(5, 2, 3) * 10  # large scores change nothing
+    m_agg, alpha = agg(m)
+    th.testing.assert_close(alpha[:, [0, 1], [1, 0]], th.ones(5, 2, 4))
+    th.testing.assert_close(m_agg, agg.w_p(th.relu(agg.w_v(m.flip(1)))))
+
+
 def papers_attention(agg, m: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
     """Section 4's attention written receiver by receiver, sender by sender: the reference."""
     q, k, v = agg.w_q(m), agg.w_k(m), th.relu(agg.w_v(m))
