@@ -138,7 +138,8 @@ def plot_learning_curves(curves: pd.DataFrame, out_dir: str | Path) -> list[Path
     for env, frame in curves.groupby("env"):
         fig, ax = plt.subplots(figsize=(6, 4))
         for algo, part in frame.groupby("algo"):
-            ax.plot(part["timesteps"], part["mean"], label=f"{algo} ({part['seeds'].iloc[0]} seeds)")
+            seeds = int(part["seeds"].iloc[0])
+            ax.plot(part["timesteps"], part["mean"], label=f"{algo} ({seeds} seed{'s' if seeds != 1 else ''})")
             ax.fill_between(part["timesteps"], part["min"], part["max"], alpha=0.2)
         ax.set(xlabel="env steps", ylabel="mean greedy return", title=env)
         ax.legend()
