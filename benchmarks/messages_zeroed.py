@@ -17,7 +17,6 @@ regenerated from a machine that holds the runs.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import sys
 from collections.abc import Iterator
@@ -31,7 +30,7 @@ from sb3_ccfpg import CCFPG
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from saturation import checkpoints, greedy_actions  # benchmarks/, beside this file
+from saturation import greedy_actions, survey_main, trained_checkpoints  # benchmarks/, beside this file
 
 
 @contextlib.contextmanager
@@ -70,21 +69,12 @@ def play(model: CCFPG, env_id: str, episodes: int, zero: bool) -> tuple[float, f
 def measure(folders: list[Path], env_id: str, every: int, episodes: int) -> pd.DataFrame:
     """One row per checkpoint of every run of ``env_id`` under ``folders``: :func:`play` as trained
     and, for the runs that communicate, with m_agg set to 0."""
-    import yaml
-
-    from sb3_ccfpg import FACMAC
-
     rows = []
-    for folder in folders:
-        for config in sorted(folder.glob(f"{env_id}__*/config.yaml")):
-            run, algo = config.parent, yaml.safe_load(config.read_text())["algo"]
-            cls = FACMAC if algo == "facmac" else CCFPG
-            for step, path in checkpoints(run, every):
-                model = cls.load(path)
-                sat, ret, norm = play(model, env_id, episodes, zero=False)
-                sat0, ret0, _ = play(model, env_id, episodes, zero=True) if model.policy.communicates else (np.nan,) * 3
-                rows.append((run.name, algo, step, sat, sat0, ret, ret0, norm))
-                print(f"{run.name} {step}: {sat:.0%} at the bounds, return {ret:.0f}", file=sys.stderr)
+    for run, algo, step, model in trained_checkpoints(folders, env_id, every):
+        sat, ret, norm = play(model, env_id, episodes, zero=False)
+        sat0, ret0, _ = play(model, env_id, episodes, zero=True) if model.policy.communicates else (np.nan,) * 3
+        rows.append((run.name, algo, step, sat, sat0, ret, ret0, norm))
+        print(f"{run.name} {step}: {sat:.0%} at the bounds, return {ret:.0f}", file=sys.stderr)
     columns = ["run", "algo", "step", "saturated", "saturated_zeroed", "greedy_return", "greedy_return_zeroed"]
     return pd.DataFrame(rows, columns=[*columns, "m_agg_norm"])
 
@@ -111,21 +101,5 @@ def markdown(table: pd.DataFrame, command: str, episodes: int) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("folders", nargs="+", type=Path, help="folders holding run folders")
-    parser.add_argument("--env", default="MultiAgentHalfCheetah-2x3")
-    parser.add_argument("--every", type=int, default=1, help="every k-th checkpoint (and the last)")
-    parser.add_argument("--episodes", type=int, default=2)
-    parser.add_argument("--out", type=Path, default=Path("results/observations"))
-    args = parser.parse_args()
-    table = measure(args.folders, args.env, args.every, args.episodes)
-    args.out.mkdir(parents=True, exist_ok=True)
-    table.to_csv(args.out / "messages_zeroed.csv", index=False)
-    command = "python benchmarks/messages_zeroed.py " + " ".join(sys.argv[1:])
-    (args.out / "messages_zeroed.md").write_text(markdown(table, command, args.episodes))
-    print(f"wrote {args.out / 'messages_zeroed.csv'} and messages_zeroed.md ({len(table)} checkpoints)")
-
-
 if __name__ == "__main__":
-    main()
+    survey_main(__doc__, "messages_zeroed", measure, markdown, env="MultiAgentHalfCheetah-2x3", every=1, episodes=2)

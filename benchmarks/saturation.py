@@ -14,7 +14,9 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -58,21 +60,28 @@ def attention_entropy(run: Path, step: int) -> float:
     return float(near["train/attention_entropy"].iloc[-1]) if len(near) else float("nan")
 
 
-def measure(folders: list[Path], env_id: str, every: int, episodes: int) -> pd.DataFrame:
+def trained_checkpoints(folders: list[Path], env_id: str, every: int) -> Iterator[tuple[Path, str, int, Any]]:
+    """``(run, algo, step, model)`` for every ``every``-th checkpoint (and the last) of every run of
+    ``env_id`` under ``folders``, in run order."""
     import yaml
 
     from sb3_ccfpg import CCFPG, FACMAC
 
-    rows = []
     for folder in folders:
         for config in sorted(folder.glob(f"{env_id}__*/config.yaml")):
             run, algo = config.parent, yaml.safe_load(config.read_text())["algo"]
             cls = FACMAC if algo == "facmac" else CCFPG
             for step, path in checkpoints(run, every):
-                actions, mean_return = greedy_actions(cls.load(path), env_id, episodes)
-                saturated = float((np.abs(actions) > 0.99).mean())
-                rows.append((run.name, algo, step, saturated, mean_return, attention_entropy(run, step)))
-                print(f"{run.name} {step}: {saturated:.0%} saturated, return {mean_return:.1f}", file=sys.stderr)
+                yield run, algo, step, cls.load(path)
+
+
+def measure(folders: list[Path], env_id: str, every: int, episodes: int) -> pd.DataFrame:
+    rows = []
+    for run, algo, step, model in trained_checkpoints(folders, env_id, every):
+        actions, mean_return = greedy_actions(model, env_id, episodes)
+        saturated = float((np.abs(actions) > 0.99).mean())
+        rows.append((run.name, algo, step, saturated, mean_return, attention_entropy(run, step)))
+        print(f"{run.name} {step}: {saturated:.0%} saturated, return {mean_return:.1f}", file=sys.stderr)
     return pd.DataFrame(rows, columns=["run", "algo", "step", "saturated", "greedy_return", "attention_entropy"])
 
 
@@ -92,21 +101,24 @@ def markdown(table: pd.DataFrame, command: str, episodes: int) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+def survey_main(doc: str, name: str, measure, markdown, env: str, every: int, episodes: int) -> None:
+    """The command line of a survey of trained checkpoints (this one, ``messages_zeroed.py``):
+    ``measure(folders, env, every, episodes)`` to ``<name>.csv``, ``markdown(table, command,
+    episodes)`` to ``<name>.md``."""
+    parser = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("folders", nargs="+", type=Path, help="folders holding run folders")
-    parser.add_argument("--env", default="PredatorPrey-6")
-    parser.add_argument("--every", type=int, default=10, help="every k-th checkpoint (and the last)")
-    parser.add_argument("--episodes", type=int, default=5)
+    parser.add_argument("--env", default=env)
+    parser.add_argument("--every", type=int, default=every, help="every k-th checkpoint (and the last)")
+    parser.add_argument("--episodes", type=int, default=episodes)
     parser.add_argument("--out", type=Path, default=Path("results/observations"))
     args = parser.parse_args()
     table = measure(args.folders, args.env, args.every, args.episodes)
     args.out.mkdir(parents=True, exist_ok=True)
-    table.to_csv(args.out / "saturation.csv", index=False)
-    command = "python benchmarks/saturation.py " + " ".join(sys.argv[1:])
-    (args.out / "saturation.md").write_text(markdown(table, command, args.episodes))
-    print(f"wrote {args.out / 'saturation.csv'} and saturation.md ({len(table)} checkpoints)")
+    table.to_csv(args.out / f"{name}.csv", index=False)
+    command = f"python benchmarks/{name}.py " + " ".join(sys.argv[1:])
+    (args.out / f"{name}.md").write_text(markdown(table, command, args.episodes))
+    print(f"wrote {args.out / name}.csv and {name}.md ({len(table)} checkpoints)")
 
 
 if __name__ == "__main__":
-    main()
+    survey_main(__doc__, "saturation", measure, markdown, env="PredatorPrey-6", every=10, episodes=5)
