@@ -284,17 +284,15 @@ def test_a_resumed_call_counts_only_its_own_progress(tmp_path):
     before its first evaluation has trained 0 timed steps, not up to the old curve's end."""
     runs = tmp_path / "runs"
     small = ["--set", "batch_size=4", "--set", "learning_starts=100", "--set", "buffer_size=100"]
-    ccfpg(["train", "--env", "PredatorPrey-3", "--timesteps", "400", "--eval-every", "100", "--eval-episodes", "1",
+    ccfpg(["train", "--env", "PredatorPrey-3", "--timesteps", "200", "--eval-every", "100", "--eval-episodes", "1",
            "--checkpoint-every", "200", "--log-dir", str(runs / "main"), *small])  # fmt: skip
     cell = reproduce.Cell("PredatorPrey-3", "ccfpg", 0, timesteps=400)
     run = cell.run_dir(runs)
+    config = run / "config.yaml"  # as if stopped at 400 of its 400 steps with only the 200 checkpoint whole
+    config.write_text(config.read_text().replace("timesteps: 200", "timesteps: 400"))
     (run / "model.zip").unlink()
-    shutil.rmtree(run / "checkpoints")
-    (run / "checkpoints").mkdir()
-    ccfpg(["train", "--env", "PredatorPrey-3", "--timesteps", "200", "--eval-every", "100", "--eval-episodes", "1",
-           "--checkpoint-every", "200", "--log-dir", str(tmp_path / "other"), *small])  # fmt: skip
-    for checkpoint in (tmp_path / "other/PredatorPrey-3__ccfpg__seed0/checkpoints").iterdir():
-        shutil.copy(checkpoint, run / "checkpoints")  # as if stopped at 400 with only the 200 checkpoint whole
+    with (run / "evaluations.csv").open("a") as f:
+        f.write("300,1,0,1,1,1\n400,1,0,1,1,1\n")
     argv, start_step = reproduce._train_command(cell, run)
     assert argv[:2] == ["train", "--resume"] and start_step == 200
     assert analysis.load_run(run).timesteps.tolist() == [100, 200]  # trimmed before the call is timed
