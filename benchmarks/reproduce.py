@@ -247,14 +247,14 @@ def _timed(run: Path, start_step: int, every: float = 60.0) -> Iterator[None]:
     :param every: seconds between rewrites
     """
     run.mkdir(parents=True, exist_ok=True)
-    path, start = run / "timing.csv", time.perf_counter()
+    path, start, host = run / "timing.csv", time.perf_counter(), machine()
     rows = _read_rows(path) if path.exists() else [TIMING_HEADER]
     index = len(rows)
     rows.append([])
 
     def write() -> None:
         reached = max(start_step, _steps_done(run))  # evaluations past start_step were trimmed: this call's
-        rows[index] = [start_step, reached, f"{time.perf_counter() - start:.1f}", machine()]
+        rows[index] = [start_step, reached, f"{time.perf_counter() - start:.1f}", host]
         _write_rows(path, rows)
 
     stopped = threading.Event()
