@@ -13,6 +13,8 @@ from torch import nn
 from torch.autograd.function import once_differentiable
 from torch.nn import functional as F
 
+from sb3_ccfpg import kernels
+
 
 class AttentionAggregator(nn.Module):
     """``m_i^agg = W_P sum_{j != i} alpha_ij * ReLU(W_V m^j)`` with
@@ -53,7 +55,9 @@ class _SenderAttention(th.autograd.Function):
     Autograd's graph of the same three broadcasts makes about twice as many passes over the
     ``(B, N, N, D')`` tensors, which are most of the attention's time on CPU; this is 1.5-1.7x
     faster forward and backward (``benchmarks/train_throughput.py --predator-prey`` times the
-    update). It is differentiable once: nothing here takes second derivatives.
+    update). On CPU both passes run fused in :mod:`sb3_ccfpg.kernels` (one pass over the senders
+    instead of several over ``(B, N, N, D')`` tensors, 3x faster again). It is differentiable once:
+    nothing here takes second derivatives.
     With ``g`` the gradient of ``u``, the softmax's Jacobian gives
     ``dL/ds_ij = alpha_ij * g_i * (v_j - u_i)``, zero on the self pairs where ``alpha_ii = 0``.
     ``alpha`` is returned for inspection only: no gradient flows back through it.
@@ -61,14 +65,20 @@ class _SenderAttention(th.autograd.Function):
 
     @staticmethod
     def forward(ctx: Any, q: th.Tensor, k: th.Tensor, v: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        scores = q.unsqueeze(2) * k.unsqueeze(1)  # (B, i, j, D'): W_Q m^i ⊗ W_K m^j
-        scores.diagonal(dim1=1, dim2=2).fill_(float("-inf"))  # a receiver never attends to itself
-        alpha = th.softmax(scores, dim=2)  # over senders j != i
-        u = (alpha * v.unsqueeze(1)).sum(dim=2)
+        ctx.fused = kernels.applies(q, k, v)
+        u, alpha = kernels.attention_forward(q, k, v) if ctx.fused else _SenderAttention.attend(q, k, v)
         ctx.save_for_backward(q, k, v, alpha, u)
         ctx.mark_non_differentiable(alpha)
         ctx.set_materialize_grads(False)  # no zero-filled gradient for alpha, which takes none
         return u, alpha
+
+    @staticmethod
+    def attend(q: th.Tensor, k: th.Tensor, v: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """The forward pass as PyTorch operations: ``u`` and ``alpha``."""
+        scores = q.unsqueeze(2) * k.unsqueeze(1)  # (B, i, j, D'): W_Q m^i ⊗ W_K m^j
+        scores.diagonal(dim1=1, dim2=2).fill_(float("-inf"))  # a receiver never attends to itself
+        alpha = th.softmax(scores, dim=2)  # over senders j != i
+        return (alpha * v.unsqueeze(1)).sum(dim=2), alpha
 
     @staticmethod
     @once_differentiable
@@ -76,6 +86,8 @@ class _SenderAttention(th.autograd.Function):
         q, k, v, alpha, u = ctx.saved_tensors
         if grad_u is None:
             return None, None, None
+        if ctx.fused:
+            return kernels.attention_backward(q, k, v, u, alpha, grad_u)
         weighted_grad = alpha * grad_u.unsqueeze(2)  # alpha_ij * g_i, reused as scratch below
         grad_v = weighted_grad.sum(dim=1)  # sum_i alpha_ij g_i
         grad_scores = (v.unsqueeze(1) - u.unsqueeze(2)).mul_(weighted_grad)  # alpha_ij g_i (v_j - u_i)

@@ -2,7 +2,9 @@
 
 One GRU for every agent (parameters shared, agent id in the input), as FACMAC's predator-prey
 actor: Linear(in, H) -> ReLU -> GRU(H). The same module unrolls whole episodes in training and
-steps once per env step while collecting, so both compute the same h.
+steps once per env step while collecting, so both compute the same h. On CPU the recurrence runs
+in :mod:`sb3_ccfpg.kernels` (one fused pass per step), elsewhere in ``nn.GRU``: the same parameters
+and the same maths.
 """
 
 from __future__ import annotations
@@ -10,6 +12,8 @@ from __future__ import annotations
 import torch as th
 from torch import nn
 from torch.nn import functional as F
+
+from sb3_ccfpg import kernels
 
 
 class TrajectoryEncoder(nn.Module):
@@ -30,7 +34,13 @@ class TrajectoryEncoder(nn.Module):
         :return: ``h`` for every step ``(B, T, N, H)`` and the last one ``(B, N, H)``
         """
         b, t, n, _ = inputs.shape
-        x = F.relu(self.input(inputs)).transpose(1, 2).reshape(b * n, t, self.hidden_dim)  # agents into the batch
-        h_init = None if h0 is None else h0.reshape(1, b * n, self.hidden_dim).contiguous()
-        out, h_last = self.gru(x, h_init)
+        x = F.relu(self.input(inputs))
+        h_init = None if h0 is None else h0.reshape(b * n, self.hidden_dim)
+        if kernels.applies(x):  # time-major: each step's rows are contiguous for the kernel
+            g = self.gru
+            x = x.transpose(0, 1).reshape(t, b * n, self.hidden_dim)  # agents into the batch
+            out, h_last = kernels.gru(x, h_init, g.weight_ih_l0, g.weight_hh_l0, g.bias_ih_l0, g.bias_hh_l0)
+            return out.view(t, b, n, self.hidden_dim).transpose(0, 1), h_last.view(b, n, self.hidden_dim)
+        x = x.transpose(1, 2).reshape(b * n, t, self.hidden_dim)  # agents into the batch
+        out, h_last = self.gru(x, None if h_init is None else h_init[None].contiguous())
         return out.reshape(b, n, t, self.hidden_dim).transpose(1, 2), h_last.reshape(b, n, self.hidden_dim)

@@ -1,0 +1,250 @@
+"""Fused CPU kernels for the GRU and the sender attention (``kernels.c``), with PyTorch fallbacks.
+
+The recurrent update spends most of its time in small element-wise operations (a GRU step is
+about ten forward and twenty backward, the attention's softmax several passes over
+``(B, N, N, D')`` tensors), each costing more to dispatch and stream through memory than to
+compute. ``kernels.c`` does each step in one pass; the matrix products stay in PyTorch (its BLAS).
+
+The C file is compiled on first use with the system's C compiler (``$CC``, else ``cc``) for this
+CPU, and cached under ``$SB3_CCFPG_CACHE`` (default ``~/.cache/sb3_ccfpg``), keyed by the source,
+the flags, the compiler and the CPU. Without a compiler, or with ``SB3_CCFPG_KERNELS=0``, the same
+maths runs as PyTorch operations: same results to float tolerance (``tests/test_kernels.py``),
+slower. Only float32 tensors on CPU take the kernels; anything else (CUDA, float64) takes PyTorch.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+import warnings
+from pathlib import Path
+from typing import Any
+
+import torch as th
+
+SOURCE = Path(__file__).with_name("kernels.c")
+FLAGS = ("-O3", "-march=native", "-mprefer-vector-width=512", "-fno-math-errno", "-fopenmp-simd", "-fPIC", "-shared")
+_FLOAT = ctypes.sizeof(ctypes.c_float)
+_P, _L = ctypes.c_void_p, ctypes.c_long
+_SIGNATURES = {
+    "gru_step_forward": [_P] * 5 + [_L] * 2,
+    "gru_step_backward": [_P] * 7 + [_L] * 2,
+    "attention_forward": [_P] * 5 + [_L] * 3,
+    "attention_backward": [_P] * 9 + [_L] * 3,
+}
+
+
+class KernelsUnavailable(RuntimeError):
+    """The fused kernels could not be built or loaded here (the message says why)."""
+
+
+def _cpu_flags() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith(("flags", "Features")):
+                return line
+    except OSError:
+        pass
+    return platform.processor()
+
+
+def _build(compiler: str) -> Path:
+    version = subprocess.run([compiler, "--version"], capture_output=True, text=True, timeout=30).stdout
+    key = hashlib.sha256(
+        "\0".join([SOURCE.read_text(), *FLAGS, version, _cpu_flags(), platform.machine()]).encode()
+    ).hexdigest()[:16]
+    cache = os.environ.get("SB3_CCFPG_CACHE") or Path(os.environ.get("XDG_CACHE_HOME") or "~/.cache") / "sb3_ccfpg"
+    target = Path(cache).expanduser() / f"kernels-{key}.so"
+    if target.exists():
+        return target
+    target.parent.mkdir(parents=True, exist_ok=True)
+    # built beside its final name and moved there in one step: workers starting together never
+    # load a half-written library
+    with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
+        built = Path(tmp) / target.name
+        result = subprocess.run(
+            [compiler, *FLAGS, str(SOURCE), "-o", str(built), "-lm"], capture_output=True, text=True, timeout=300
+        )
+        if result.returncode != 0:
+            raise KernelsUnavailable(f"{compiler} failed on {SOURCE.name}: {result.stderr.strip()[-500:]}")
+        os.replace(built, target)
+    return target
+
+
+@functools.lru_cache(maxsize=1)
+def _library() -> ctypes.CDLL | KernelsUnavailable:
+    if os.environ.get("SB3_CCFPG_KERNELS", "1") == "0":
+        return KernelsUnavailable("switched off by SB3_CCFPG_KERNELS=0")
+    compiler = os.environ.get("CC") or "cc"
+    if shutil.which(compiler) is None:
+        return _unavailable(f"no C compiler: {compiler!r} is not on PATH (install gcc, or set CC)")
+    try:
+        lib = ctypes.CDLL(str(_build(compiler)))
+    except (KernelsUnavailable, OSError, subprocess.SubprocessError) as error:
+        return _unavailable(str(error))
+    for name, argtypes in _SIGNATURES.items():
+        getattr(lib, name).argtypes = argtypes
+    return lib
+
+
+def _unavailable(reason: str) -> KernelsUnavailable:
+    warnings.warn(
+        f"sb3_ccfpg's fused CPU kernels are unavailable ({reason}); the GRU and the attention run as "
+        "PyTorch operations instead: the same results, a slower update. Set SB3_CCFPG_KERNELS=0 to "
+        "choose that without this warning.",
+        RuntimeWarning,
+        stacklevel=3,
+    )
+    return KernelsUnavailable(reason)
+
+
+def available() -> bool:
+    """Whether the fused kernels are built and loaded (building them on the first call)."""
+    return not isinstance(_library(), KernelsUnavailable)
+
+
+def require() -> None:
+    """Raise :class:`KernelsUnavailable`, saying why, unless the fused kernels are loaded."""
+    lib = _library()
+    if isinstance(lib, KernelsUnavailable):
+        raise lib
+
+
+def applies(*tensors: th.Tensor) -> bool:
+    """Whether these tensors take the fused kernels: float32 on CPU, and the kernels loaded."""
+    return all(t.device.type == "cpu" and t.dtype == th.float32 for t in tensors) and available()
+
+
+def _ptr(t: th.Tensor) -> int:
+    return t.data_ptr()
+
+
+# ---------------------------------------------------------------------------- GRU over a sequence
+
+
+def gru(
+    x: th.Tensor,
+    h0: th.Tensor | None,
+    weight_ih: th.Tensor,
+    weight_hh: th.Tensor,
+    bias_ih: th.Tensor,
+    bias_hh: th.Tensor,
+) -> tuple[th.Tensor, th.Tensor]:
+    """``nn.GRU`` (one layer, PyTorch's gate order and parameters) over time-major ``x`` ``(T, B, I)``
+    from ``h0`` ``(B, H)`` (zeros when None): ``h`` for every step ``(T, B, H)`` and the last ``(B, H)``.
+    Differentiable in every argument."""
+    h0 = x.new_zeros(x.shape[1], weight_hh.shape[1]) if h0 is None else h0
+    tensors = (x, h0, weight_ih, weight_hh, bias_ih, bias_hh)
+    if th.is_grad_enabled() and any(t.requires_grad for t in tensors):
+        return _GRUSequence.apply(*tensors)
+    hs, _, _ = _gru_forward(*tensors, keep=False)
+    return hs[1:], hs[-1]
+
+
+def _gru_forward(
+    x: th.Tensor, h0: th.Tensor, w_ih: th.Tensor, w_hh: th.Tensor, b_ih: th.Tensor, b_hh: th.Tensor, keep: bool
+) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+    """``hs`` ``(T + 1, B, H)`` from ``h0`` on; with ``keep``, every step's ``gh`` and gates ``(T, B, 3H)``
+    for the backward pass (else one step's scratch)."""
+    lib = _library()
+    steps, rows, _ = x.shape
+    width = w_hh.shape[1]
+    gx = th.addmm(b_ih, x.reshape(steps * rows, -1), w_ih.t()).view(steps, rows, 3 * width)  # batched over time
+    hs = x.new_empty(steps + 1, rows, width)
+    hs[0] = h0
+    kept = steps if keep else 1
+    gh, gates = x.new_empty(kept, rows, 3 * width), x.new_empty(kept, rows, 3 * width)
+    w_hh_t = w_hh.t()
+    gate_stride, h_stride = rows * 3 * width * _FLOAT, rows * width * _FLOAT
+    for t in range(steps):
+        slot = t if keep else 0
+        th.addmm(b_hh, hs[t], w_hh_t, out=gh[slot])
+        lib.gru_step_forward(
+            _ptr(gx) + t * gate_stride,
+            _ptr(gh) + slot * gate_stride,
+            _ptr(hs) + t * h_stride,
+            _ptr(hs) + (t + 1) * h_stride,
+            _ptr(gates) + slot * gate_stride,
+            rows,
+            width,
+        )
+    return hs, gh, gates
+
+
+class _GRUSequence(th.autograd.Function):
+    """The GRU's forward pass keeping what its backward needs, and the backward by hand: per step
+    one kernel and one product with ``W_hh``; the weight gradients as one product each over all
+    steps."""
+
+    @staticmethod
+    def forward(ctx: Any, x, h0, w_ih, w_hh, b_ih, b_hh) -> tuple[th.Tensor, th.Tensor]:
+        x, h0 = x.contiguous(), h0.contiguous()
+        hs, gh, gates = _gru_forward(x, h0, w_ih, w_hh, b_ih, b_hh, keep=True)
+        ctx.save_for_backward(x, w_ih, w_hh, hs, gh, gates)
+        ctx.set_materialize_grads(False)
+        return hs[1:], hs[-1]
+
+    @staticmethod
+    def backward(ctx: Any, grad_out: th.Tensor | None, grad_last: th.Tensor | None) -> tuple[th.Tensor | None, ...]:
+        x, w_ih, w_hh, hs, gh, gates = ctx.saved_tensors
+        lib = _library()
+        steps, rows, width = hs.shape[0] - 1, hs.shape[1], hs.shape[2]
+        dgx, dgh = th.empty_like(gh), th.empty_like(gh)
+        carry = x.new_zeros(rows, width) if grad_last is None else grad_last.clone(memory_format=th.contiguous_format)
+        direct = th.empty_like(carry)
+        grad_out = None if grad_out is None else grad_out.contiguous()
+        gate_stride, h_stride = rows * 3 * width * _FLOAT, rows * width * _FLOAT
+        for t in range(steps - 1, -1, -1):  # carry: dL/dh_{t+1}, then dL/dh_t
+            if grad_out is not None:
+                carry.add_(grad_out[t])
+            lib.gru_step_backward(
+                _ptr(carry),
+                _ptr(gates) + t * gate_stride,
+                _ptr(gh) + t * gate_stride,
+                _ptr(hs) + t * h_stride,
+                _ptr(dgx) + t * gate_stride,
+                _ptr(dgh) + t * gate_stride,
+                _ptr(direct),
+                rows,
+                width,
+            )
+            th.addmm(direct, dgh[t], w_hh, out=carry)
+        dgx, dgh = dgx.view(steps * rows, 3 * width), dgh.view(steps * rows, 3 * width)
+        need = ctx.needs_input_grad
+        return (
+            (dgx @ w_ih).view_as(x) if need[0] else None,
+            carry if need[1] else None,
+            dgx.t() @ x.view(steps * rows, -1) if need[2] else None,
+            dgh.t() @ hs[:-1].view(steps * rows, width) if need[3] else None,
+            dgx.sum(0) if need[4] else None,
+            dgh.sum(0) if need[5] else None,
+        )
+
+
+# ---------------------------------------------------------------------------- sender attention
+
+
+def attention_forward(q: th.Tensor, k: th.Tensor, v: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+    """``u`` ``(B, N, D')`` and ``alpha`` ``(B, N, N, D')`` of ``_SenderAttention`` (aggregator.py)."""
+    q, k, v = q.contiguous(), k.contiguous(), v.contiguous()
+    b, n, d = q.shape
+    u, alpha = q.new_empty(b, n, d), q.new_empty(b, n, n, d)
+    _library().attention_forward(_ptr(q), _ptr(k), _ptr(v), _ptr(u), _ptr(alpha), b, n, d)
+    return u, alpha
+
+
+def attention_backward(q, k, v, u, alpha, grad_u) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+    """Gradients with respect to ``q``, ``k`` and ``v`` given ``grad_u``."""
+    q, k, v, u, alpha, grad_u = (t.contiguous() for t in (q, k, v, u, alpha, grad_u))
+    b, n, d = q.shape
+    grad_q, grad_k, grad_v = th.empty_like(q), th.empty_like(k), th.empty_like(v)
+    _library().attention_backward(
+        _ptr(q), _ptr(k), _ptr(v), _ptr(u), _ptr(alpha), _ptr(grad_u), _ptr(grad_q), _ptr(grad_k), _ptr(grad_v), b, n, d
+    )
+    return grad_q, grad_k, grad_v

@@ -1,0 +1,138 @@
+"""The fused CPU kernels compute what PyTorch computes, and everything works without them."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import pytest
+import torch as th
+
+from sb3_ccfpg import kernels
+from sb3_ccfpg.aggregator import AttentionAggregator
+from sb3_ccfpg.trajectory import TrajectoryEncoder
+
+needs_kernels = pytest.mark.skipif(
+    not kernels.available() and os.environ.get("CCFPG_REQUIRE_KERNELS") != "1",
+    reason="no C compiler here: the fused kernels cannot be built",
+)
+
+
+def test_the_kernels_build_where_ci_requires_them():
+    if os.environ.get("CCFPG_REQUIRE_KERNELS") != "1":
+        pytest.skip("CCFPG_REQUIRE_KERNELS is not set")
+    kernels.require()
+
+
+def _torch_only(monkeypatch):
+    monkeypatch.setattr(kernels, "applies", lambda *tensors: False)
+
+
+def _grads_of(module: th.nn.Module, *inputs: th.Tensor, fused: bool, monkeypatch) -> list[th.Tensor]:
+    """Outputs and the gradients of a loss that weighs every output entry differently."""
+    with monkeypatch.context() as m:
+        if not fused:
+            _torch_only(m)
+        module.zero_grad()
+        inputs = tuple(x.detach().requires_grad_() for x in inputs)
+        outputs = [y for y in module(*inputs) if y is not None and y.requires_grad]
+        loss = sum((y * th.linspace(-1, 2, y.numel()).view_as(y)).sum() for y in outputs)
+        loss.backward()
+        return [y.detach() for y in outputs] + [x.grad for x in inputs] + [p.grad.clone() for p in module.parameters()]
+
+
+@needs_kernels
+@pytest.mark.parametrize(("batch", "steps", "with_h0"), [(4, 25, False), (3, 1, True), (2, 7, True)])
+def test_the_fused_gru_equals_nn_gru_forward_and_backward(monkeypatch, batch, steps, with_h0):
+    th.manual_seed(steps)
+    encoder = TrajectoryEncoder(in_features=11, hidden_dim=16)
+    inputs = [th.randn(batch, steps, 3, 11)] + ([th.randn(batch, 3, 16)] if with_h0 else [])
+    fused = _grads_of(encoder, *inputs, fused=True, monkeypatch=monkeypatch)
+    reference = _grads_of(encoder, *inputs, fused=False, monkeypatch=monkeypatch)
+    assert len(fused) == len(reference) == 2 + len(inputs) + 6  # h, h_last, inputs, 6 parameters
+    for ours, theirs in zip(fused, reference):
+        th.testing.assert_close(ours, theirs, rtol=1e-5, atol=1e-5)
+
+
+@needs_kernels
+def test_the_fused_gru_without_gradients_equals_the_one_with():
+    th.manual_seed(0)
+    encoder = TrajectoryEncoder(in_features=5, hidden_dim=8)
+    inputs, h0 = th.randn(2, 6, 4, 5), th.randn(2, 4, 8)
+    h, h_last = encoder(inputs, h0)
+    with th.no_grad():
+        h_no_grad, h_last_no_grad = encoder(inputs, h0)
+    assert th.equal(h.detach(), h_no_grad) and th.equal(h_last.detach(), h_last_no_grad)
+
+
+@needs_kernels
+@pytest.mark.parametrize("n_agents", [2, 3, 6])
+def test_the_fused_attention_equals_the_pytorch_one(monkeypatch, n_agents):
+    th.manual_seed(n_agents)
+    aggregator = AttentionAggregator(n_agents, message_dim=3, attention_dim=8)
+    messages = 3 * th.randn(5, n_agents, 3)  # large scores: the softmax's max shift matters
+    fused = _grads_of(aggregator, messages, fused=True, monkeypatch=monkeypatch)
+    reference = _grads_of(aggregator, messages, fused=False, monkeypatch=monkeypatch)
+    for ours, theirs in zip(fused, reference):
+        th.testing.assert_close(ours, theirs, rtol=1e-5, atol=1e-5)
+    with th.no_grad():
+        _, alpha = aggregator(messages)
+    with monkeypatch.context() as m, th.no_grad():
+        _torch_only(m)
+        _, alpha_reference = aggregator(messages)
+    th.testing.assert_close(alpha, alpha_reference)
+    assert (alpha.diagonal(dim1=1, dim2=2) == 0).all()  # a receiver never attends to itself
+
+
+def test_only_float32_cpu_tensors_take_the_kernels():
+    assert not kernels.applies(th.zeros(2, dtype=th.float64))
+    assert kernels.applies(th.zeros(2)) == kernels.available()
+
+
+def _python(code: str, **env: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-W", "always::RuntimeWarning", "-c", code],
+        env={**os.environ, **env},
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+
+
+TRAIN_WITHOUT_KERNELS = """
+import torch as th
+from sb3_ccfpg import kernels
+from sb3_ccfpg.trajectory import TrajectoryEncoder
+h, _ = TrajectoryEncoder(3, 4)(th.randn(2, 5, 2, 3))
+h.sum().backward()
+print("available", kernels.available(), "h", tuple(h.shape))
+"""
+
+
+def test_switched_off_the_same_maths_runs_in_pytorch_without_a_warning(tmp_path):
+    result = _python(TRAIN_WITHOUT_KERNELS, SB3_CCFPG_KERNELS="0", SB3_CCFPG_CACHE=str(tmp_path))
+    assert result.returncode == 0, result.stderr
+    assert "available False h (2, 5, 2, 4)" in result.stdout
+    assert "RuntimeWarning" not in result.stderr
+    assert not list(tmp_path.iterdir())  # nothing was compiled
+
+
+def test_a_failing_compiler_falls_back_with_a_warning_that_says_why(tmp_path):
+    result = _python(TRAIN_WITHOUT_KERNELS, CC="false", SB3_CCFPG_CACHE=str(tmp_path))
+    assert result.returncode == 0, result.stderr
+    assert "available False" in result.stdout
+    assert "fused CPU kernels are unavailable (false failed on kernels.c" in result.stderr
+    missing = _python(TRAIN_WITHOUT_KERNELS, CC="no-such-compiler", SB3_CCFPG_CACHE=str(tmp_path))
+    assert "no C compiler: 'no-such-compiler' is not on PATH" in missing.stderr
+
+
+@needs_kernels
+def test_the_library_is_built_once_and_then_loaded_from_the_cache(tmp_path):
+    first = _python("from sb3_ccfpg import kernels; kernels.require()", SB3_CCFPG_CACHE=str(tmp_path))
+    assert first.returncode == 0, first.stderr
+    (built,) = tmp_path.glob("kernels-*.so")
+    stamp = built.stat().st_mtime_ns
+    second = _python("from sb3_ccfpg import kernels; kernels.require()", SB3_CCFPG_CACHE=str(tmp_path))
+    assert second.returncode == 0, second.stderr
+    assert list(tmp_path.glob("kernels-*")) == [built] and built.stat().st_mtime_ns == stamp  # not rebuilt
