@@ -16,43 +16,47 @@ extern float tanhf(float) __attribute__((__simd__("notinbranch")));
 static inline float sigmoid(float x) { return 1.0f / (1.0f + expf(-x)); }
 
 /* One GRU step for B rows of width H, PyTorch's gate order (r, z, n):
-     r = sigmoid(gx_r + gh_r), z = sigmoid(gx_z + gh_z), n = tanh(gx_n + r * gh_n),
-     h' = (1 - z) * n + z * h
-   gx = W_ih x + b_ih and gh = W_hh h + b_hh are (B, 3H); h, h_next (B, H); gates (B, 3H) gets r, z, n
-   for the backward pass. */
-void gru_step_forward(const float *gx, const float *gh, const float *h, float *h_next, float *gates,
-                      long B, long H) {
+     r = sigmoid(gx_r + gh_r + b_hr), z = sigmoid(gx_z + gh_z + b_hz),
+     n = tanh(gx_n + r * hn) with hn = gh_n + b_hn,   h' = (1 - z) * n + z * h
+   gx = W_ih x + b_ih (B, 3H); gh = W_hh h (B, 3H), without its bias b_hh (3H), added here; h, h_next
+   (B, H). saved (B, 4H) gets r, z, n and hn for the backward pass. */
+void gru_step_forward(const float *gx, const float *gh, const float *b_hh, const float *h, float *h_next,
+                      float *saved, long B, long H) {
     for (long b = 0; b < B; ++b) {
         const float *gxb = gx + b * 3 * H, *ghb = gh + b * 3 * H, *hb = h + b * H;
-        float *hn = h_next + b * H, *gb = gates + b * 3 * H;
+        float *out = h_next + b * H, *sb = saved + b * 4 * H;
 #pragma omp simd
         for (long k = 0; k < H; ++k) {
-            float r = sigmoid(gxb[k] + ghb[k]);
-            float z = sigmoid(gxb[H + k] + ghb[H + k]);
-            float n = tanhf(gxb[2 * H + k] + r * ghb[2 * H + k]);
-            gb[k] = r;
-            gb[H + k] = z;
-            gb[2 * H + k] = n;
-            hn[k] = n + z * (hb[k] - n);
+            float r = sigmoid(gxb[k] + ghb[k] + b_hh[k]);
+            float z = sigmoid(gxb[H + k] + ghb[H + k] + b_hh[H + k]);
+            float hn = ghb[2 * H + k] + b_hh[2 * H + k];
+            float n = tanhf(gxb[2 * H + k] + r * hn);
+            sb[k] = r;
+            sb[H + k] = z;
+            sb[2 * H + k] = n;
+            sb[3 * H + k] = hn;
+            out[k] = n + z * (hb[k] - n);
         }
     }
 }
 
-/* The same step backward. dh (B, H): the loss's gradient with respect to h'. Writes the gradients
-   of the gate pre-activations, dgx with respect to gx and dgh with respect to gh (B, 3H; they differ
-   only in n, where gh_n is scaled by r), and dh_direct = dh * z, the part of dh/dh that bypasses
-   W_hh (the caller adds dgh W_hh). */
-void gru_step_backward(const float *dh, const float *gates, const float *gh, const float *h,
-                       float *dgx, float *dgh, float *dh_direct, long B, long H) {
+/* The same step backward. dh (B, H): dL/dh' from later steps, to which this step's own output
+   gradient g_out (B, H; NULL: none) is added. Writes the gradients of the gate pre-activations, dgx
+   with respect to gx and dgh with respect to W_hh h (B, 3H; they differ only in n, where hn is
+   scaled by r), adds their sums over rows to db_ih and db_hh (3H), and writes dh_direct = dh * z,
+   the part of dL/dh that bypasses W_hh (the caller adds dgh W_hh). */
+void gru_step_backward(const float *dh, const float *g_out, const float *saved, const float *h, float *dgx,
+                       float *dgh, float *dh_direct, float *db_ih, float *db_hh, long B, long H) {
     for (long b = 0; b < B; ++b) {
-        const float *db = dh + b * H, *gb = gates + b * 3 * H, *ghb = gh + b * 3 * H, *hb = h + b * H;
+        const float *db = dh + b * H, *gob = g_out ? g_out + b * H : 0, *sb = saved + b * 4 * H, *hb = h + b * H;
         float *dgxb = dgx + b * 3 * H, *dghb = dgh + b * 3 * H, *ddb = dh_direct + b * H;
 #pragma omp simd
         for (long k = 0; k < H; ++k) {
-            float r = gb[k], z = gb[H + k], n = gb[2 * H + k], g = db[k];
-            float dn = g * (1.0f - z) * (1.0f - n * n);        /* through tanh */
-            float dz = g * (hb[k] - n) * z * (1.0f - z);       /* through sigmoid */
-            float dr = dn * ghb[2 * H + k] * r * (1.0f - r);   /* through sigmoid */
+            float r = sb[k], z = sb[H + k], n = sb[2 * H + k], hn = sb[3 * H + k];
+            float g = gob ? db[k] + gob[k] : db[k];
+            float dn = g * (1.0f - z) * (1.0f - n * n); /* through tanh */
+            float dz = g * (hb[k] - n) * z * (1.0f - z);  /* through sigmoid */
+            float dr = dn * hn * r * (1.0f - r);           /* through sigmoid */
             dgxb[k] = dr;
             dghb[k] = dr;
             dgxb[H + k] = dz;
@@ -60,6 +64,12 @@ void gru_step_backward(const float *dh, const float *gates, const float *gh, con
             dgxb[2 * H + k] = dn;
             dghb[2 * H + k] = dn * r;
             ddb[k] = g * z;
+            db_ih[k] += dr;
+            db_hh[k] += dr;
+            db_ih[H + k] += dz;
+            db_hh[H + k] += dz;
+            db_ih[2 * H + k] += dn;
+            db_hh[2 * H + k] += dn * r;
         }
     }
 }

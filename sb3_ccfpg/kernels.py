@@ -33,8 +33,8 @@ FLAGS = ("-O3", "-march=native", "-mprefer-vector-width=512", "-fno-math-errno",
 _FLOAT = ctypes.sizeof(ctypes.c_float)
 _P, _L = ctypes.c_void_p, ctypes.c_long
 _SIGNATURES = {
-    "gru_step_forward": [_P] * 5 + [_L] * 2,
-    "gru_step_backward": [_P] * 7 + [_L] * 2,
+    "gru_step_forward": [_P] * 6 + [_L] * 2,
+    "gru_step_backward": [_P] * 9 + [_L] * 2,
     "attention_forward": [_P] * 5 + [_L] * 3,
     "attention_backward": [_P] * 9 + [_L] * 3,
 }
@@ -143,74 +143,74 @@ def gru(
     tensors = (x, h0, weight_ih, weight_hh, bias_ih, bias_hh)
     if th.is_grad_enabled() and any(t.requires_grad for t in tensors):
         return _GRUSequence.apply(*tensors)
-    hs, _, _ = _gru_forward(*tensors, keep=False)
+    hs, _ = _gru_forward(*tensors, keep=False)
     return hs[1:], hs[-1]
 
 
 def _gru_forward(
     x: th.Tensor, h0: th.Tensor, w_ih: th.Tensor, w_hh: th.Tensor, b_ih: th.Tensor, b_hh: th.Tensor, keep: bool
-) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
-    """``hs`` ``(T + 1, B, H)`` from ``h0`` on; with ``keep``, every step's ``gh`` and gates ``(T, B, 3H)``
-    for the backward pass (else one step's scratch)."""
+) -> tuple[th.Tensor, th.Tensor]:
+    """``hs`` ``(T + 1, B, H)`` from ``h0`` on and, with ``keep``, every step's r, z, n and
+    ``W_hn h + b_hn`` ``(T, B, 4H)`` for the backward pass (else one step's scratch)."""
     lib = _library()
     steps, rows, _ = x.shape
     width = w_hh.shape[1]
     gx = th.addmm(b_ih, x.reshape(steps * rows, -1), w_ih.t()).view(steps, rows, 3 * width)  # batched over time
     hs = x.new_empty(steps + 1, rows, width)
     hs[0] = h0
-    kept = steps if keep else 1
-    gh, gates = x.new_empty(kept, rows, 3 * width), x.new_empty(kept, rows, 3 * width)
+    gh, saved = x.new_empty(rows, 3 * width), x.new_empty(steps if keep else 1, rows, 4 * width)
     w_hh_t = w_hh.t()
-    gate_stride, h_stride = rows * 3 * width * _FLOAT, rows * width * _FLOAT
+    gx_stride, saved_stride, h_stride = (rows * c * width * _FLOAT for c in (3, 4, 1))
     for t in range(steps):
-        slot = t if keep else 0
-        th.addmm(b_hh, hs[t], w_hh_t, out=gh[slot])
+        th.mm(hs[t], w_hh_t, out=gh)  # b_hh is added in the kernel: no copy of it into gh first
         lib.gru_step_forward(
-            _ptr(gx) + t * gate_stride,
-            _ptr(gh) + slot * gate_stride,
+            _ptr(gx) + t * gx_stride,
+            _ptr(gh),
+            _ptr(b_hh),
             _ptr(hs) + t * h_stride,
             _ptr(hs) + (t + 1) * h_stride,
-            _ptr(gates) + slot * gate_stride,
+            _ptr(saved) + (t if keep else 0) * saved_stride,
             rows,
             width,
         )
-    return hs, gh, gates
+    return hs, saved
 
 
 class _GRUSequence(th.autograd.Function):
     """The GRU's forward pass keeping what its backward needs, and the backward by hand: per step
     one kernel and one product with ``W_hh``; the weight gradients as one product each over all
-    steps."""
+    steps, the bias gradients summed in the kernel."""
 
     @staticmethod
     def forward(ctx: Any, x, h0, w_ih, w_hh, b_ih, b_hh) -> tuple[th.Tensor, th.Tensor]:
         x, h0 = x.contiguous(), h0.contiguous()
-        hs, gh, gates = _gru_forward(x, h0, w_ih, w_hh, b_ih, b_hh, keep=True)
-        ctx.save_for_backward(x, w_ih, w_hh, hs, gh, gates)
+        hs, saved = _gru_forward(x, h0, w_ih, w_hh, b_ih, b_hh, keep=True)
+        ctx.save_for_backward(x, w_ih, w_hh, hs, saved)
         ctx.set_materialize_grads(False)
         return hs[1:], hs[-1]
 
     @staticmethod
     def backward(ctx: Any, grad_out: th.Tensor | None, grad_last: th.Tensor | None) -> tuple[th.Tensor | None, ...]:
-        x, w_ih, w_hh, hs, gh, gates = ctx.saved_tensors
+        x, w_ih, w_hh, hs, saved = ctx.saved_tensors
         lib = _library()
         steps, rows, width = hs.shape[0] - 1, hs.shape[1], hs.shape[2]
-        dgx, dgh = th.empty_like(gh), th.empty_like(gh)
+        dgx, dgh = x.new_empty(steps, rows, 3 * width), x.new_empty(steps, rows, 3 * width)
+        db_ih, db_hh = x.new_zeros(3 * width), x.new_zeros(3 * width)
         carry = x.new_zeros(rows, width) if grad_last is None else grad_last.clone(memory_format=th.contiguous_format)
         direct = th.empty_like(carry)
         grad_out = None if grad_out is None else grad_out.contiguous()
-        gate_stride, h_stride = rows * 3 * width * _FLOAT, rows * width * _FLOAT
-        for t in range(steps - 1, -1, -1):  # carry: dL/dh_{t+1}, then dL/dh_t
-            if grad_out is not None:
-                carry.add_(grad_out[t])
+        gx_stride, saved_stride, h_stride = (rows * c * width * _FLOAT for c in (3, 4, 1))
+        for t in range(steps - 1, -1, -1):  # carry: dL/dh_{t+1} from later steps, then dL/dh_t
             lib.gru_step_backward(
                 _ptr(carry),
-                _ptr(gates) + t * gate_stride,
-                _ptr(gh) + t * gate_stride,
+                None if grad_out is None else _ptr(grad_out) + t * h_stride,
+                _ptr(saved) + t * saved_stride,
                 _ptr(hs) + t * h_stride,
-                _ptr(dgx) + t * gate_stride,
-                _ptr(dgh) + t * gate_stride,
+                _ptr(dgx) + t * gx_stride,
+                _ptr(dgh) + t * gx_stride,
                 _ptr(direct),
+                _ptr(db_ih),
+                _ptr(db_hh),
                 rows,
                 width,
             )
@@ -222,8 +222,8 @@ class _GRUSequence(th.autograd.Function):
             carry if need[1] else None,
             dgx.t() @ x.view(steps * rows, -1) if need[2] else None,
             dgh.t() @ hs[:-1].view(steps * rows, width) if need[3] else None,
-            dgx.sum(0) if need[4] else None,
-            dgh.sum(0) if need[5] else None,
+            db_ih if need[4] else None,
+            db_hh if need[5] else None,
         )
 
 
