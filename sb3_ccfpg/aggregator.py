@@ -96,6 +96,15 @@ class _SenderAttention(th.autograd.Function):
         return grad_q, grad_k, grad_v
 
 
+def sender_entropy(alpha: th.Tensor) -> th.Tensor:
+    """The attention's entropy over senders, ``-sum_{j != i} alpha_ij log alpha_ij``, per receiver
+    and value dimension: ``alpha`` ``(..., N, N, D')`` -> ``(..., N, D')``; log(N - 1) when uniform."""
+    if kernels.applies(alpha):
+        return kernels.sender_entropy(alpha)
+    # in place (2x faster than special.entr); the self pairs' alpha = 0 give 0 * log(1e-30) = 0
+    return -alpha.clamp_min(1e-30).log_().mul_(alpha).sum(dim=-2)
+
+
 class ConcatAggregator(nn.Module):
     """``m_i^agg = [m^j for j != i]``, in agent order: the receiver sees every other message.
 

@@ -28,6 +28,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
 
 from sb3_ccfpg import presets
+from sb3_ccfpg.aggregator import sender_entropy
 from sb3_ccfpg.buffers import CommReplayBuffer, EpisodeBatch, EpisodeReplayBuffer
 from sb3_ccfpg.policies import CCFPGPolicy, Communication, RecurrentCCFPGPolicy, check_choice, joint_view_dims
 
@@ -495,11 +496,7 @@ class CCFPG(OffPolicyAlgorithm):
         if comm.messages.shape[-1] > 0:
             stats["message_norm"] = mean(comm.messages.norm(dim=-1))
         if comm.alpha is not None:
-            alpha = comm.alpha.detach()
-            # -sum_j alpha log alpha over senders, in place (2x faster than special.entr here);
-            # the self pairs' alpha = 0 contribute 0 * log(1e-30) = 0
-            alpha_log_alpha = alpha.clamp_min(1e-30).log_().mul_(alpha)
-            stats["attention_entropy"] = -mean(alpha_log_alpha.sum(dim=-2))
+            stats["attention_entropy"] = mean(sender_entropy(comm.alpha.detach()))
         return stats
 
     # ------------------------------------------------------------------ SB3 plumbing

@@ -159,3 +159,19 @@ void attention_backward(const float *q, const float *k, const float *v, const fl
         }
     }
 }
+
+extern float logf(float) __attribute__((__simd__("notinbranch")));
+
+/* The attention's entropy over senders, entropy_id = -sum_j alpha_ijd log alpha_ijd, for alpha
+   (B, N, N, D) into entropy (B, N, D); the self pairs' alpha = 0 contribute 0. */
+void sender_entropy(const float *alpha, float *entropy, long B, long N, long D) {
+    for (long row = 0; row < B * N; ++row) {
+        float *e = entropy + row * D;
+        for (long d = 0; d < D; ++d) e[d] = 0.0f;
+        for (long j = 0; j < N; ++j) {
+            const float *a = alpha + (row * N + j) * D;
+#pragma omp simd
+            for (long d = 0; d < D; ++d) e[d] -= a[d] > 0.0f ? a[d] * logf(a[d]) : 0.0f;
+        }
+    }
+}

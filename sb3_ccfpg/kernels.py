@@ -37,6 +37,7 @@ _SIGNATURES = {
     "gru_step_backward": [_P] * 9 + [_L] * 2,
     "attention_forward": [_P] * 5 + [_L] * 3,
     "attention_backward": [_P] * 9 + [_L] * 3,
+    "sender_entropy": [_P] * 2 + [_L] * 3,
 }
 
 
@@ -248,3 +249,12 @@ def attention_backward(q, k, v, u, alpha, grad_u) -> tuple[th.Tensor, th.Tensor,
         _ptr(q), _ptr(k), _ptr(v), _ptr(u), _ptr(alpha), _ptr(grad_u), _ptr(grad_q), _ptr(grad_k), _ptr(grad_v), b, n, d
     )
     return grad_q, grad_k, grad_v
+
+
+def sender_entropy(alpha: th.Tensor) -> th.Tensor:
+    """``-sum_j alpha_ij log alpha_ij`` over senders: ``alpha`` ``(..., N, N, D')`` -> ``(..., N, D')``."""
+    alpha = alpha.contiguous()
+    *lead, n, _, d = alpha.shape
+    entropy = alpha.new_empty(*lead, n, d)
+    _library().sender_entropy(_ptr(alpha), _ptr(entropy), entropy.numel() // (n * d), n, d)
+    return entropy

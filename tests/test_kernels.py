@@ -10,7 +10,7 @@ import pytest
 import torch as th
 
 from sb3_ccfpg import kernels
-from sb3_ccfpg.aggregator import AttentionAggregator
+from sb3_ccfpg.aggregator import AttentionAggregator, sender_entropy
 from sb3_ccfpg.trajectory import TrajectoryEncoder
 
 needs_kernels = pytest.mark.skipif(
@@ -81,7 +81,11 @@ def test_the_fused_attention_equals_the_pytorch_one(monkeypatch, n_agents):
     with monkeypatch.context() as m, th.no_grad():
         _torch_only(m)
         _, alpha_reference = aggregator(messages)
+        entropy_reference = sender_entropy(alpha_reference)
     th.testing.assert_close(alpha, alpha_reference)
+    th.testing.assert_close(sender_entropy(alpha), entropy_reference)
+    th.testing.assert_close(sender_entropy(alpha.view(5, 1, *alpha.shape[1:])), entropy_reference[:, None])
+    assert entropy_reference.shape == (5, n_agents, 8) and (entropy_reference > 0).any() == (n_agents > 2)
     assert (alpha.diagonal(dim1=1, dim2=2) == 0).all()  # a receiver never attends to itself
 
 
