@@ -10,6 +10,10 @@
 */
 #include <stddef.h>
 
+/* Rows are split over PyTorch's OpenMP threads (torch.set_num_threads; the same libgomp, which
+   PyTorch loads first) from this many elements on; below it one thread is faster. */
+#define PARALLEL_MIN 4096
+
 extern float expf(float) __attribute__((__simd__("notinbranch")));
 extern float tanhf(float) __attribute__((__simd__("notinbranch")));
 
@@ -22,6 +26,7 @@ static inline float sigmoid(float x) { return 1.0f / (1.0f + expf(-x)); }
    (B, H). saved (B, 4H) gets r, z, n and hn for the backward pass. */
 void gru_step_forward(const float *gx, const float *gh, const float *b_hh, const float *h, float *h_next,
                       float *saved, long B, long H) {
+#pragma omp parallel for schedule(static) if (B * H >= PARALLEL_MIN)
     for (long b = 0; b < B; ++b) {
         const float *gxb = gx + b * 3 * H, *ghb = gh + b * 3 * H, *hb = h + b * H;
         float *out = h_next + b * H, *sb = saved + b * 4 * H;
@@ -47,29 +52,38 @@ void gru_step_forward(const float *gx, const float *gh, const float *b_hh, const
    the part of dL/dh that bypasses W_hh (the caller adds dgh W_hh). */
 void gru_step_backward(const float *dh, const float *g_out, const float *saved, const float *h, float *dgx,
                        float *dgh, float *dh_direct, float *db_ih, float *db_hh, long B, long H) {
-    for (long b = 0; b < B; ++b) {
-        const float *db = dh + b * H, *gob = g_out ? g_out + b * H : 0, *sb = saved + b * 4 * H, *hb = h + b * H;
-        float *dgxb = dgx + b * 3 * H, *dghb = dgh + b * 3 * H, *ddb = dh_direct + b * H;
+#pragma omp parallel if (B * H >= PARALLEL_MIN)
+    {
+        float sum_ih[3 * H], sum_hh[3 * H]; /* this thread's rows' share of the bias gradients */
+        for (long k = 0; k < 3 * H; ++k) sum_ih[k] = sum_hh[k] = 0.0f;
+#pragma omp for schedule(static)
+        for (long b = 0; b < B; ++b) {
+            const float *db = dh + b * H, *gob = g_out ? g_out + b * H : 0, *sb = saved + b * 4 * H, *hb = h + b * H;
+            float *dgxb = dgx + b * 3 * H, *dghb = dgh + b * 3 * H, *ddb = dh_direct + b * H;
 #pragma omp simd
-        for (long k = 0; k < H; ++k) {
-            float r = sb[k], z = sb[H + k], n = sb[2 * H + k], hn = sb[3 * H + k];
-            float g = gob ? db[k] + gob[k] : db[k];
-            float dn = g * (1.0f - z) * (1.0f - n * n); /* through tanh */
-            float dz = g * (hb[k] - n) * z * (1.0f - z);  /* through sigmoid */
-            float dr = dn * hn * r * (1.0f - r);           /* through sigmoid */
-            dgxb[k] = dr;
-            dghb[k] = dr;
-            dgxb[H + k] = dz;
-            dghb[H + k] = dz;
-            dgxb[2 * H + k] = dn;
-            dghb[2 * H + k] = dn * r;
-            ddb[k] = g * z;
-            db_ih[k] += dr;
-            db_hh[k] += dr;
-            db_ih[H + k] += dz;
-            db_hh[H + k] += dz;
-            db_ih[2 * H + k] += dn;
-            db_hh[2 * H + k] += dn * r;
+            for (long k = 0; k < H; ++k) {
+                float r = sb[k], z = sb[H + k], n = sb[2 * H + k], hn = sb[3 * H + k];
+                float g = gob ? db[k] + gob[k] : db[k];
+                float dn = g * (1.0f - z) * (1.0f - n * n); /* through tanh */
+                float dz = g * (hb[k] - n) * z * (1.0f - z);  /* through sigmoid */
+                float dr = dn * hn * r * (1.0f - r);           /* through sigmoid */
+                dgxb[k] = dr;
+                dghb[k] = dr;
+                dgxb[H + k] = dz;
+                dghb[H + k] = dz;
+                dgxb[2 * H + k] = dn;
+                dghb[2 * H + k] = dn * r;
+                ddb[k] = g * z;
+                sum_ih[k] += dr;
+                sum_ih[H + k] += dz;
+                sum_ih[2 * H + k] += dn;
+                sum_hh[2 * H + k] += dn * r;
+            }
+        }
+#pragma omp critical
+        for (long k = 0; k < 3 * H; ++k) {
+            db_ih[k] += sum_ih[k];
+            db_hh[k] += k < 2 * H ? sum_ih[k] : sum_hh[k]; /* r and z: the same gradient */
         }
     }
 }
@@ -79,8 +93,9 @@ void gru_step_backward(const float *dh, const float *g_out, const float *saved, 
    q, k, v, u: (B, N, D); alpha: (B, N receivers, N senders, D), zero on the self pairs. N >= 2. */
 void attention_forward(const float *q, const float *k, const float *v, float *u, float *alpha, long B,
                        long N, long D) {
-    float peak[D], total[D], acc[D];
+#pragma omp parallel for schedule(static) if (B * N * D >= PARALLEL_MIN)
     for (long b = 0; b < B; ++b) {
+        float peak[D], total[D], acc[D];
         const float *qb = q + b * N * D, *kb = k + b * N * D, *vb = v + b * N * D;
         for (long i = 0; i < N; ++i) {
             const float *qi = qb + i * D;
@@ -132,13 +147,14 @@ void attention_forward(const float *q, const float *k, const float *v, float *u,
      gv_j = sum_i alpha_ij g_i,  gq_i = sum_j dL/ds_ij k_j,  gk_j = sum_i dL/ds_ij q_i   */
 void attention_backward(const float *q, const float *k, const float *v, const float *u, const float *alpha,
                         const float *g, float *gq, float *gk, float *gv, long B, long N, long D) {
-    for (long x = 0; x < B * N * D; ++x) {
-        gq[x] = 0.0f;
-        gk[x] = 0.0f;
-        gv[x] = 0.0f;
-    }
+#pragma omp parallel for schedule(static) if (B * N * D >= PARALLEL_MIN)
     for (long b = 0; b < B; ++b) {
         const long row = b * N * D;
+        for (long x = row; x < row + N * D; ++x) {
+            gq[x] = 0.0f;
+            gk[x] = 0.0f;
+            gv[x] = 0.0f;
+        }
         for (long i = 0; i < N; ++i) {
             const float *qi = q + row + i * D, *ui = u + row + i * D, *gi = g + row + i * D;
             const float *ai = alpha + (b * N + i) * N * D;
@@ -165,6 +181,7 @@ extern float logf(float) __attribute__((__simd__("notinbranch")));
 /* The attention's entropy over senders, entropy_id = -sum_j alpha_ijd log alpha_ijd, for alpha
    (B, N, N, D) into entropy (B, N, D); the self pairs' alpha = 0 contribute 0. */
 void sender_entropy(const float *alpha, float *entropy, long B, long N, long D) {
+#pragma omp parallel for schedule(static) if (B * N * D >= PARALLEL_MIN)
     for (long row = 0; row < B * N; ++row) {
         float *e = entropy + row * D;
         for (long d = 0; d < D; ++d) e[d] = 0.0f;

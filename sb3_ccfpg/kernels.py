@@ -29,7 +29,7 @@ from typing import Any
 import torch as th
 
 SOURCE = Path(__file__).with_name("kernels.c")
-FLAGS = ("-O3", "-march=native", "-mprefer-vector-width=512", "-fno-math-errno", "-fopenmp-simd", "-fPIC", "-shared")
+FLAGS = ("-O3", "-march=native", "-mprefer-vector-width=512", "-fno-math-errno", "-fopenmp", "-fPIC", "-shared")
 _FLOAT = ctypes.sizeof(ctypes.c_float)
 _P, _L = ctypes.c_void_p, ctypes.c_long
 _SIGNATURES = {

@@ -55,6 +55,35 @@ def test_the_fused_gru_equals_nn_gru_forward_and_backward(monkeypatch, batch, st
         th.testing.assert_close(ours, theirs, rtol=1e-5, atol=1e-5)
 
 
+@pytest.fixture
+def two_threads():
+    before = th.get_num_threads()
+    th.set_num_threads(2)
+    yield
+    th.set_num_threads(before)
+
+
+@needs_kernels
+def test_the_kernels_split_over_threads_compute_the_same(monkeypatch, two_threads):
+    """Shapes past the kernels' PARALLEL_MIN (4,096 elements), where rows go to both threads and
+    the bias gradients are summed per thread."""
+    th.manual_seed(1)
+    encoder = TrajectoryEncoder(in_features=9, hidden_dim=64)
+    inputs = (th.randn(32, 5, 3, 9), th.randn(32, 3, 64))  # 96 rows x 64
+    for ours, theirs in zip(
+        _grads_of(encoder, *inputs, fused=True, monkeypatch=monkeypatch),
+        _grads_of(encoder, *inputs, fused=False, monkeypatch=monkeypatch),
+    ):
+        th.testing.assert_close(ours, theirs, rtol=1e-5, atol=1e-5)
+    aggregator = AttentionAggregator(4, message_dim=3, attention_dim=16)
+    messages = th.randn(64, 4, 3)  # 64 x 4 x 16
+    for ours, theirs in zip(
+        _grads_of(aggregator, messages, fused=True, monkeypatch=monkeypatch),
+        _grads_of(aggregator, messages, fused=False, monkeypatch=monkeypatch),
+    ):
+        th.testing.assert_close(ours, theirs, rtol=1e-5, atol=1e-5)
+
+
 @needs_kernels
 def test_the_fused_gru_without_gradients_equals_the_one_with():
     th.manual_seed(0)
