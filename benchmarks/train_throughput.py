@@ -19,12 +19,15 @@ side by side (SB3's ``DummyVecEnv``), whose 8 episodes end together and are foll
 so the ratio of updates to episodes stays the paper's. Reported as env steps per second of
 ``learn()``, the time of one update and of collecting one episode with updates off (best rounds),
 and the update's matrix-product work (counted by ``torch.utils.flop_counter``) with the rate it
-achieves.
+achieves. Each configuration runs twice, alternating within every round: with the fused CPU
+kernels for the GRU and the attention (``sb3_ccfpg.kernels``) and with the same maths as PyTorch
+operations (``kernels.switched_off()``), so their ratio is measured side by side.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import itertools
 import time
 
@@ -33,7 +36,7 @@ from stable_baselines3 import TD3
 from torch.nn import functional as F
 
 import ccfpg_envs  # noqa: F401  (registers the ids make_vec_env makes)
-from sb3_ccfpg import CCFPG, FACMAC
+from sb3_ccfpg import CCFPG, FACMAC, kernels
 
 ALGOS = {
     "CCFPG": lambda env, **kw: CCFPG(env, **kw),
@@ -122,16 +125,27 @@ def predator_prey_rows(episodes: int, threads: int, rounds: int, n_envs_list: li
         model = ALGOS[name](make_vec_env("PredatorPrey-6", n_envs=n_envs, seed=0), seed=0, n_threads=threads)
         model.learn(model.learning_starts + 25 * n_envs)  # past 32 episodes: updates are running
         batch = model.replay_buffer.sample(model.batch_size)
-        rates, updates, collects = [], [], []
-        for _ in range(rounds):  # alternate, so all three see the same machine load
-            rates.append(learn_rate(model, episodes * 25))
-            updates.append(update_seconds(model, batch, 10))
-            collects.append(collect_seconds(model, episodes))
         with FlopCounterMode(display=False) as flops:
             model._update_episodes(batch)
         gflop = flops.get_total_flops() / 1e9
-        rows.append((name, n_envs, max(rates), min(updates) * 1000, min(collects) * 1000, gflop, gflop / min(updates)))
+        ways = {"fused": contextlib.nullcontext, "PyTorch ops": kernels.switched_off}
+        if not kernels.available():
+            ways = {"PyTorch ops": contextlib.nullcontext}
+        times: dict[str, list[tuple[float, float, float]]] = {way: [] for way in ways}
+        for _ in range(rounds):  # alternate, so every measurement sees the same machine load
+            for way, context in ways.items():
+                with context():
+                    times[way].append(recurrent_round(model, batch, episodes))
+        for way, measured in times.items():
+            rates, updates, collects = zip(*measured)
+            rows.append((name, way, n_envs, max(rates), min(updates) * 1000, min(collects) * 1000, gflop,
+                         gflop / min(updates)))  # fmt: skip
     return rows
+
+
+def recurrent_round(model, batch, episodes: int) -> tuple[float, float, float]:
+    """Env steps/s of ``learn()``, seconds per update and seconds to collect one episode."""
+    return learn_rate(model, episodes * 25), update_seconds(model, batch, 10), collect_seconds(model, episodes)
 
 
 def update_seconds(model, batch, updates: int) -> float:
@@ -183,13 +197,15 @@ def main() -> None:
         )
         print(f"`{command}`")
         print()
-        print("| PredatorPrey-6, recurrent | envs | env steps/s | update (32 episodes) | collect one episode "
-              "| matmul GFLOP / update | GFLOP/s in updates | vs reference |")  # fmt: skip
-        print("|---|---:|---:|---:|---:|---:|---:|---:|")
-        for name, n_envs, rate, update_ms, collect_ms, gflop, gflops in rows:
-            print(f"| {name} | {n_envs} | {rate:.0f} | {update_ms:.0f} ms | {collect_ms:.1f} ms | {gflop:.2f} "
-                  f"| {gflops:.0f} | {rate / 110:.1f}x |")  # fmt: skip
-        print("| FACMAC reference code (issue #4) | 1 | 69-110 | 130-250 ms | 85-100 ms | — | — | 1.0x |")
+        print("| PredatorPrey-6, recurrent | GRU and attention | envs | env steps/s | update (32 episodes) "
+              "| collect one episode | matmul GFLOP / update | GFLOP/s in updates | vs reference |")  # fmt: skip
+        print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
+        for name, way, n_envs, rate, update_ms, collect_ms, gflop, gflops in rows:
+            print(f"| {name} | {way} | {n_envs} | {rate:.0f} | {update_ms:.0f} ms | {collect_ms:.1f} ms "
+                  f"| {gflop:.2f} | {gflops:.0f} | {rate / 110:.1f}x |")  # fmt: skip
+        print("| FACMAC reference code (issue #4) | PyTorch ops | 1 | 69-110 | 130-250 ms | 85-100 ms | — | — | 1.0x |")
+        if not kernels.available():
+            print("\n(The fused kernels are unavailable here: every row ran as PyTorch operations.)")
         print()
         print(f"One (4800 x 192)(192 x 64) matmul alone: {matmul_gflops():.0f} GFLOP/s on this core.")
         return

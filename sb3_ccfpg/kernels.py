@@ -14,6 +14,7 @@ slower. Only float32 tensors on CPU take the kernels; anything else (CUDA, float
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import functools
 import hashlib
@@ -23,6 +24,7 @@ import shutil
 import subprocess
 import tempfile
 import warnings
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -117,9 +119,26 @@ def require() -> None:
         raise lib
 
 
+_switched_off = False
+
+
+@contextlib.contextmanager
+def switched_off() -> Iterator[None]:
+    """Inside this context every operation takes the PyTorch path (to compare, or to debug)."""
+    global _switched_off
+    before, _switched_off = _switched_off, True
+    try:
+        yield
+    finally:
+        _switched_off = before
+
+
 def applies(*tensors: th.Tensor) -> bool:
-    """Whether these tensors take the fused kernels: float32 on CPU, and the kernels loaded."""
-    return all(t.device.type == "cpu" and t.dtype == th.float32 for t in tensors) and available()
+    """Whether these tensors take the fused kernels: float32 on CPU, the kernels loaded, and not
+    :func:`switched_off`."""
+    if _switched_off or not all(t.device.type == "cpu" and t.dtype == th.float32 for t in tensors):
+        return False
+    return available()
 
 
 def _ptr(t: th.Tensor) -> int:

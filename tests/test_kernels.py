@@ -26,7 +26,7 @@ def test_the_kernels_build_where_ci_requires_them():
 
 
 def _torch_only(monkeypatch):
-    monkeypatch.setattr(kernels, "applies", lambda *tensors: False)
+    monkeypatch.setattr(kernels, "_switched_off", True)
 
 
 def _grads_of(module: th.nn.Module, *inputs: th.Tensor, fused: bool, monkeypatch) -> list[th.Tensor]:
@@ -118,8 +118,11 @@ def test_the_fused_attention_equals_the_pytorch_one(monkeypatch, n_agents):
     assert (alpha.diagonal(dim1=1, dim2=2) == 0).all()  # a receiver never attends to itself
 
 
-def test_only_float32_cpu_tensors_take_the_kernels():
+def test_only_float32_cpu_tensors_take_the_kernels_outside_switched_off():
     assert not kernels.applies(th.zeros(2, dtype=th.float64))
+    assert kernels.applies(th.zeros(2)) == kernels.available()
+    with kernels.switched_off():
+        assert not kernels.applies(th.zeros(2))
     assert kernels.applies(th.zeros(2)) == kernels.available()
 
 
