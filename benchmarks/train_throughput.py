@@ -132,8 +132,8 @@ def predator_prey_rows(episodes: int, threads: int, rounds: int, n_envs_list: li
         if not kernels.available():
             ways = {"PyTorch ops": contextlib.nullcontext}
         times: dict[str, list[tuple[float, float, float]]] = {way: [] for way in ways}
-        for _ in range(rounds):  # alternate, so every measurement sees the same machine load
-            for way, context in ways.items():
+        for round_ in range(rounds):  # alternate, in turn first, so both see the same machine load
+            for way, context in list(ways.items())[:: 1 if round_ % 2 == 0 else -1]:
                 with context():
                     times[way].append(recurrent_round(model, batch, episodes))
         for way, measured in times.items():

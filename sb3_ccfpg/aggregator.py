@@ -43,6 +43,8 @@ class AttentionAggregator(nn.Module):
         """
         if m.dim() != 3:
             raise ValueError(f"the attention expects messages shaped (B, N, D), got {tuple(m.shape)}")
+        if m.shape[1] < 2:
+            raise ValueError(f"the attention needs 2 agents or more (each receiver needs a sender), got {m.shape[1]}")
         query, key, value = self.w_q(m), self.w_k(m), F.relu(self.w_v(m))
         weighted, alpha = _SenderAttention.apply(query, key, value)  # sum_{j != i} alpha_ij * value_j
         return self.w_p(weighted), alpha

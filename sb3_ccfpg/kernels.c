@@ -10,8 +10,8 @@
 */
 #include <stddef.h>
 
-/* Rows are split over PyTorch's OpenMP threads (torch.set_num_threads; the same libgomp, which
-   PyTorch loads first) from this many elements on; below it one thread is faster. */
+/* Rows are split over `threads` OpenMP threads (the caller passes torch.get_num_threads(); the
+   runtime is the libgomp PyTorch loaded) from this many elements on; below it one is faster. */
 #define PARALLEL_MIN 4096
 
 extern float expf(float) __attribute__((__simd__("notinbranch")));
@@ -25,8 +25,8 @@ static inline float sigmoid(float x) { return 1.0f / (1.0f + expf(-x)); }
    gx = W_ih x + b_ih (B, 3H); gh = W_hh h (B, 3H), without its bias b_hh (3H), added here; h, h_next
    (B, H). saved (B, 4H) gets r, z, n and hn for the backward pass. */
 void gru_step_forward(const float *gx, const float *gh, const float *b_hh, const float *h, float *h_next,
-                      float *saved, long B, long H) {
-#pragma omp parallel for schedule(static) if (B * H >= PARALLEL_MIN)
+                      float *saved, long B, long H, int threads) {
+#pragma omp parallel for schedule(static) num_threads(threads) if (B * H >= PARALLEL_MIN)
     for (long b = 0; b < B; ++b) {
         const float *gxb = gx + b * 3 * H, *ghb = gh + b * 3 * H, *hb = h + b * H;
         float *out = h_next + b * H, *sb = saved + b * 4 * H;
@@ -49,15 +49,17 @@ void gru_step_forward(const float *gx, const float *gh, const float *b_hh, const
    gradient g_out (B, H; NULL: none) is added. Writes the gradients of the gate pre-activations, dgx
    with respect to gx and dgh with respect to W_hh h (B, 3H; they differ only in n, where hn is
    scaled by r), adds their sums over rows to db_ih and db_hh (3H), and writes dh_direct = dh * z,
-   the part of dL/dh that bypasses W_hh (the caller adds dgh W_hh). */
+   the part of dL/dh that bypasses W_hh (the caller adds dgh W_hh). The bias sums go over `blocks`
+   fixed blocks of rows (scratch: blocks * 4H floats), then block by block in order: the same bits
+   with any number of threads. */
 void gru_step_backward(const float *dh, const float *g_out, const float *saved, const float *h, float *dgx,
-                       float *dgh, float *dh_direct, float *db_ih, float *db_hh, long B, long H) {
-#pragma omp parallel if (B * H >= PARALLEL_MIN)
-    {
-        float sum_ih[3 * H], sum_hh[3 * H]; /* this thread's rows' share of the bias gradients */
-        for (long k = 0; k < 3 * H; ++k) sum_ih[k] = sum_hh[k] = 0.0f;
-#pragma omp for schedule(static)
-        for (long b = 0; b < B; ++b) {
+                       float *dgh, float *dh_direct, float *db_ih, float *db_hh, float *scratch, long blocks,
+                       long B, long H, int threads) {
+#pragma omp parallel for schedule(static) num_threads(threads) if (B * H >= PARALLEL_MIN)
+    for (long block = 0; block < blocks; ++block) {
+        float *sum = scratch + block * 4 * H; /* this block's sums of dr, dz, dn and dn * r */
+        for (long k = 0; k < 4 * H; ++k) sum[k] = 0.0f;
+        for (long b = B * block / blocks; b < B * (block + 1) / blocks; ++b) {
             const float *db = dh + b * H, *gob = g_out ? g_out + b * H : 0, *sb = saved + b * 4 * H, *hb = h + b * H;
             float *dgxb = dgx + b * 3 * H, *dghb = dgh + b * 3 * H, *ddb = dh_direct + b * H;
 #pragma omp simd
@@ -74,16 +76,18 @@ void gru_step_backward(const float *dh, const float *g_out, const float *saved, 
                 dgxb[2 * H + k] = dn;
                 dghb[2 * H + k] = dn * r;
                 ddb[k] = g * z;
-                sum_ih[k] += dr;
-                sum_ih[H + k] += dz;
-                sum_ih[2 * H + k] += dn;
-                sum_hh[2 * H + k] += dn * r;
+                sum[k] += dr;
+                sum[H + k] += dz;
+                sum[2 * H + k] += dn;
+                sum[3 * H + k] += dn * r;
             }
         }
-#pragma omp critical
+    }
+    for (long block = 0; block < blocks; ++block) {
+        const float *sum = scratch + block * 4 * H;
         for (long k = 0; k < 3 * H; ++k) {
-            db_ih[k] += sum_ih[k];
-            db_hh[k] += k < 2 * H ? sum_ih[k] : sum_hh[k]; /* r and z: the same gradient */
+            db_ih[k] += sum[k];
+            db_hh[k] += sum[k < 2 * H ? k : k + H]; /* r and z: the same gradient; n: scaled by r */
         }
     }
 }
@@ -92,8 +96,8 @@ void gru_step_backward(const float *dh, const float *g_out, const float *saved, 
      alpha_ij = softmax over senders j != i of q_i * k_j,   u_i = sum_{j != i} alpha_ij * v_j
    q, k, v, u: (B, N, D); alpha: (B, N receivers, N senders, D), zero on the self pairs. N >= 2. */
 void attention_forward(const float *q, const float *k, const float *v, float *u, float *alpha, long B,
-                       long N, long D) {
-#pragma omp parallel for schedule(static) if (B * N * D >= PARALLEL_MIN)
+                       long N, long D, int threads) {
+#pragma omp parallel for schedule(static) num_threads(threads) if (B * N * D >= PARALLEL_MIN)
     for (long b = 0; b < B; ++b) {
         float peak[D], total[D], acc[D];
         const float *qb = q + b * N * D, *kb = k + b * N * D, *vb = v + b * N * D;
@@ -146,8 +150,8 @@ void attention_forward(const float *q, const float *k, const float *v, float *u,
 /* Its backward, with g = dL/du (B, N, D) and dL/ds_ij = alpha_ij * g_i * (v_j - u_i):
      gv_j = sum_i alpha_ij g_i,  gq_i = sum_j dL/ds_ij k_j,  gk_j = sum_i dL/ds_ij q_i   */
 void attention_backward(const float *q, const float *k, const float *v, const float *u, const float *alpha,
-                        const float *g, float *gq, float *gk, float *gv, long B, long N, long D) {
-#pragma omp parallel for schedule(static) if (B * N * D >= PARALLEL_MIN)
+                        const float *g, float *gq, float *gk, float *gv, long B, long N, long D, int threads) {
+#pragma omp parallel for schedule(static) num_threads(threads) if (B * N * D >= PARALLEL_MIN)
     for (long b = 0; b < B; ++b) {
         const long row = b * N * D;
         for (long x = row; x < row + N * D; ++x) {
@@ -180,15 +184,15 @@ extern float logf(float) __attribute__((__simd__("notinbranch")));
 
 /* The attention's entropy over senders, entropy_id = -sum_j alpha_ijd log alpha_ijd, for alpha
    (B, N, N, D) into entropy (B, N, D); the self pairs' alpha = 0 contribute 0. */
-void sender_entropy(const float *alpha, float *entropy, long B, long N, long D) {
-#pragma omp parallel for schedule(static) if (B * N * D >= PARALLEL_MIN)
+void sender_entropy(const float *alpha, float *entropy, long B, long N, long D, int threads) {
+#pragma omp parallel for schedule(static) num_threads(threads) if (B * N * D >= PARALLEL_MIN)
     for (long row = 0; row < B * N; ++row) {
         float *e = entropy + row * D;
         for (long d = 0; d < D; ++d) e[d] = 0.0f;
         for (long j = 0; j < N; ++j) {
             const float *a = alpha + (row * N + j) * D;
 #pragma omp simd
-            for (long d = 0; d < D; ++d) e[d] -= a[d] > 0.0f ? a[d] * logf(a[d]) : 0.0f;
+            for (long d = 0; d < D; ++d) e[d] -= a[d] == 0.0f ? 0.0f : a[d] * logf(a[d]); /* NaN stays NaN */
         }
     }
 }

@@ -6,10 +6,12 @@ about ten forward and twenty backward, the attention's softmax several passes ov
 compute. ``kernels.c`` does each step in one pass; the matrix products stay in PyTorch (its BLAS).
 
 The C file is compiled on first use with the system's C compiler (``$CC``, else ``cc``) for this
-CPU, and cached under ``$SB3_CCFPG_CACHE`` (default ``~/.cache/sb3_ccfpg``), keyed by the source,
-the flags, the compiler and the CPU. Without a compiler, or with ``SB3_CCFPG_KERNELS=0``, the same
-maths runs as PyTorch operations: same results to float tolerance (``tests/test_kernels.py``),
-slower. Only float32 tensors on CPU take the kernels; anything else (CUDA, float64) takes PyTorch.
+CPU, and cached under ``$SB3_CCFPG_CACHE`` (default ``$XDG_CACHE_HOME/sb3_ccfpg``, else
+``~/.cache/sb3_ccfpg``), keyed by the source, the flags, the compiler and the CPU. The kernels run
+on ``torch.get_num_threads()`` threads of PyTorch's own OpenMP runtime. Without a compiler, or
+with ``SB3_CCFPG_KERNELS=0``, the same maths runs as PyTorch operations: same results to float
+tolerance (``tests/test_kernels.py``), slower. Only float32 tensors on CPU take the kernels;
+anything else (CUDA, float64) takes PyTorch.
 """
 
 from __future__ import annotations
@@ -20,8 +22,11 @@ import functools
 import hashlib
 import os
 import platform
+import re
+import shlex
 import shutil
 import subprocess
+import sys
 import tempfile
 import warnings
 from collections.abc import Iterator
@@ -29,17 +34,19 @@ from pathlib import Path
 from typing import Any
 
 import torch as th
+from torch.autograd.function import once_differentiable
 
 SOURCE = Path(__file__).with_name("kernels.c")
 FLAGS = ("-O3", "-march=native", "-mprefer-vector-width=512", "-fno-math-errno", "-fopenmp", "-fPIC", "-shared")
+BIAS_BLOCKS = 8  # the GRU's bias gradients are summed over this many fixed blocks of rows (kernels.c)
 _FLOAT = ctypes.sizeof(ctypes.c_float)
-_P, _L = ctypes.c_void_p, ctypes.c_long
+_P, _L, _I = ctypes.c_void_p, ctypes.c_long, ctypes.c_int
 _SIGNATURES = {
-    "gru_step_forward": [_P] * 6 + [_L] * 2,
-    "gru_step_backward": [_P] * 9 + [_L] * 2,
-    "attention_forward": [_P] * 5 + [_L] * 3,
-    "attention_backward": [_P] * 9 + [_L] * 3,
-    "sender_entropy": [_P] * 2 + [_L] * 3,
+    "gru_step_forward": [_P] * 6 + [_L] * 2 + [_I],
+    "gru_step_backward": [_P] * 10 + [_L] * 3 + [_I],
+    "attention_forward": [_P] * 5 + [_L] * 3 + [_I],
+    "attention_backward": [_P] * 9 + [_L] * 3 + [_I],
+    "sender_entropy": [_P] * 2 + [_L] * 3 + [_I],
 }
 
 
@@ -57,43 +64,70 @@ def _cpu_flags() -> str:
     return platform.processor()
 
 
-def _build(compiler: str) -> Path:
-    version = subprocess.run([compiler, "--version"], capture_output=True, text=True, timeout=30).stdout
-    key = hashlib.sha256(
-        "\0".join([SOURCE.read_text(), *FLAGS, version, _cpu_flags(), platform.machine()]).encode()
-    ).hexdigest()[:16]
+def _cache_dir() -> Path:
     cache = os.environ.get("SB3_CCFPG_CACHE") or Path(os.environ.get("XDG_CACHE_HOME") or "~/.cache") / "sb3_ccfpg"
-    target = Path(cache).expanduser() / f"kernels-{key}.so"
-    if target.exists():
+    return Path(cache).expanduser()  # RuntimeError where no home directory can be found
+
+
+def _build(compiler: list[str], rebuild: bool = False) -> Path:
+    version = subprocess.run([*compiler, "--version"], capture_output=True, text=True, timeout=30).stdout
+    key = hashlib.sha256(
+        "\0".join([SOURCE.read_text(), *FLAGS, *compiler, version, _cpu_flags(), platform.machine()]).encode()
+    ).hexdigest()[:16]
+    target = _cache_dir() / f"kernels-{key}.so"
+    if target.exists() and not rebuild:
         return target
     target.parent.mkdir(parents=True, exist_ok=True)
     # built beside its final name and moved there in one step: workers starting together never
     # load a half-written library
     with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
         built = Path(tmp) / target.name
-        result = subprocess.run(
-            [compiler, *FLAGS, str(SOURCE), "-o", str(built), "-lm"], capture_output=True, text=True, timeout=300
-        )
+        command = [*compiler, *FLAGS, str(SOURCE), "-o", str(built), "-lm"]
+        result = subprocess.run(command, capture_output=True, text=True, timeout=300)
         if result.returncode != 0:
-            raise KernelsUnavailable(f"{compiler} failed on {SOURCE.name}: {result.stderr.strip()[-500:]}")
+            raise KernelsUnavailable(f"{' '.join(compiler)} failed on {SOURCE.name}: {result.stderr.strip()[-500:]}")
         os.replace(built, target)
     return target
+
+
+def _load(compiler: list[str]) -> ctypes.CDLL:
+    path = _build(compiler)
+    try:
+        return ctypes.CDLL(str(path))
+    except OSError:  # a damaged cached copy: built again once, and a second failure is reported
+        return ctypes.CDLL(str(_build(compiler, rebuild=True)))
 
 
 @functools.lru_cache(maxsize=1)
 def _library() -> ctypes.CDLL | KernelsUnavailable:
     if os.environ.get("SB3_CCFPG_KERNELS", "1") == "0":
         return KernelsUnavailable("switched off by SB3_CCFPG_KERNELS=0")
-    compiler = os.environ.get("CC") or "cc"
-    if shutil.which(compiler) is None:
-        return _unavailable(f"no C compiler: {compiler!r} is not on PATH (install gcc, or set CC)")
+    compiler = shlex.split(os.environ.get("CC") or "cc")
+    if not compiler or shutil.which(compiler[0]) is None:
+        return _unavailable(f"no C compiler: {os.environ.get('CC') or 'cc'!r} is not on PATH (install gcc, or set CC)")
     try:
-        lib = ctypes.CDLL(str(_build(compiler)))
-    except (KernelsUnavailable, OSError, subprocess.SubprocessError) as error:
+        lib = _load(compiler)
+    except (KernelsUnavailable, OSError, RuntimeError, subprocess.SubprocessError) as error:
         return _unavailable(str(error))
     for name, argtypes in _SIGNATURES.items():
         getattr(lib, name).argtypes = argtypes
     return lib
+
+
+@functools.lru_cache(maxsize=1)
+def _one_openmp_runtime() -> bool:
+    """Whether the kernels share PyTorch's OpenMP runtime (one libgomp/libomp mapped in the process).
+    A build of PyTorch with a runtime of its own would leave the kernels a second thread pool,
+    which competes with PyTorch's; the kernels then stay on one thread."""
+    try:
+        maps = Path("/proc/self/maps").read_text()
+    except OSError:
+        return False
+    return len({line.split()[-1] for line in maps.splitlines() if re.search(r"lib[gi]?omp[^/]*\.so", line)}) <= 1
+
+
+def _threads() -> int:
+    return th.get_num_threads() if _one_openmp_runtime() else 1
 
 
 def _unavailable(reason: str) -> KernelsUnavailable:
@@ -102,9 +136,18 @@ def _unavailable(reason: str) -> KernelsUnavailable:
         "PyTorch operations instead: the same results, a slower update. Set SB3_CCFPG_KERNELS=0 to "
         "choose that without this warning.",
         RuntimeWarning,
-        stacklevel=3,
+        stacklevel=_first_frame_outside(),
     )
     return KernelsUnavailable(reason)
+
+
+def _first_frame_outside() -> int:
+    """The warning's stacklevel for the first caller outside sb3_ccfpg and torch."""
+    inside = (str(Path(__file__).parent), str(Path(th.__file__).parent))
+    level, frame = 2, sys._getframe(2)  # 1: _unavailable's caller
+    while frame is not None and frame.f_code.co_filename.startswith(inside):
+        level, frame = level + 1, frame.f_back
+    return level
 
 
 def available() -> bool:
@@ -116,7 +159,7 @@ def require() -> None:
     """Raise :class:`KernelsUnavailable`, saying why, unless the fused kernels are loaded."""
     lib = _library()
     if isinstance(lib, KernelsUnavailable):
-        raise lib
+        raise KernelsUnavailable(str(lib))
 
 
 _switched_off = False
@@ -158,9 +201,14 @@ def gru(
 ) -> tuple[th.Tensor, th.Tensor]:
     """``nn.GRU`` (one layer, PyTorch's gate order and parameters) over time-major ``x`` ``(T, B, I)``
     from ``h0`` ``(B, H)`` (zeros when None): ``h`` for every step ``(T, B, H)`` and the last ``(B, H)``.
-    Differentiable in every argument."""
+    Differentiable once in every argument; all of them float32 CPU tensors (:func:`applies`)."""
     h0 = x.new_zeros(x.shape[1], weight_hh.shape[1]) if h0 is None else h0
-    tensors = (x, h0, weight_ih, weight_hh, bias_ih, bias_hh)
+    tensors = (x, h0, weight_ih, weight_hh, bias_ih, bias_hh.contiguous())  # the kernel reads b_hh by pointer
+    if not applies(*tensors):
+        raise ValueError(
+            "kernels.gru takes float32 CPU tensors, with the kernels built (kernels.applies); got "
+            + ", ".join(f"{t.dtype} on {t.device}" for t in tensors)
+        )
     if th.is_grad_enabled() and any(t.requires_grad for t in tensors):
         return _GRUSequence.apply(*tensors)
     hs, _ = _gru_forward(*tensors, keep=False)
@@ -179,7 +227,7 @@ def _gru_forward(
     hs = x.new_empty(steps + 1, rows, width)
     hs[0] = h0
     gh, saved = x.new_empty(rows, 3 * width), x.new_empty(steps if keep else 1, rows, 4 * width)
-    w_hh_t = w_hh.t()
+    w_hh_t, threads = w_hh.t(), _threads()
     gx_stride, saved_stride, h_stride = (rows * c * width * _FLOAT for c in (3, 4, 1))
     for t in range(steps):
         th.mm(hs[t], w_hh_t, out=gh)  # b_hh is added in the kernel: no copy of it into gh first
@@ -192,6 +240,7 @@ def _gru_forward(
             _ptr(saved) + (t if keep else 0) * saved_stride,
             rows,
             width,
+            threads,
         )
     return hs, saved
 
@@ -210,14 +259,15 @@ class _GRUSequence(th.autograd.Function):
         return hs[1:], hs[-1]
 
     @staticmethod
+    @once_differentiable
     def backward(ctx: Any, grad_out: th.Tensor | None, grad_last: th.Tensor | None) -> tuple[th.Tensor | None, ...]:
         x, w_ih, w_hh, hs, saved = ctx.saved_tensors
-        lib = _library()
+        lib, threads = _library(), _threads()
         steps, rows, width = hs.shape[0] - 1, hs.shape[1], hs.shape[2]
         dgx, dgh = x.new_empty(steps, rows, 3 * width), x.new_empty(steps, rows, 3 * width)
         db_ih, db_hh = x.new_zeros(3 * width), x.new_zeros(3 * width)
         carry = x.new_zeros(rows, width) if grad_last is None else grad_last.clone(memory_format=th.contiguous_format)
-        direct = th.empty_like(carry)
+        direct, scratch = th.empty_like(carry), x.new_empty(BIAS_BLOCKS, 4 * width)
         grad_out = None if grad_out is None else grad_out.contiguous()
         gx_stride, saved_stride, h_stride = (rows * c * width * _FLOAT for c in (3, 4, 1))
         for t in range(steps - 1, -1, -1):  # carry: dL/dh_{t+1} from later steps, then dL/dh_t
@@ -231,8 +281,11 @@ class _GRUSequence(th.autograd.Function):
                 _ptr(direct),
                 _ptr(db_ih),
                 _ptr(db_hh),
+                _ptr(scratch),
+                BIAS_BLOCKS,
                 rows,
                 width,
+                threads,
             )
             th.addmm(direct, dgh[t], w_hh, out=carry)
         dgx, dgh = dgx.view(steps * rows, 3 * width), dgh.view(steps * rows, 3 * width)
@@ -254,8 +307,10 @@ def attention_forward(q: th.Tensor, k: th.Tensor, v: th.Tensor) -> tuple[th.Tens
     """``u`` ``(B, N, D')`` and ``alpha`` ``(B, N, N, D')`` of ``_SenderAttention`` (aggregator.py)."""
     q, k, v = q.contiguous(), k.contiguous(), v.contiguous()
     b, n, d = q.shape
+    if n < 2:
+        raise ValueError(f"the attention needs at least 2 agents, so that every receiver has a sender; got {n}")
     u, alpha = q.new_empty(b, n, d), q.new_empty(b, n, n, d)
-    _library().attention_forward(_ptr(q), _ptr(k), _ptr(v), _ptr(u), _ptr(alpha), b, n, d)
+    _library().attention_forward(_ptr(q), _ptr(k), _ptr(v), _ptr(u), _ptr(alpha), b, n, d, _threads())
     return u, alpha
 
 
@@ -264,9 +319,8 @@ def attention_backward(q, k, v, u, alpha, grad_u) -> tuple[th.Tensor, th.Tensor,
     q, k, v, u, alpha, grad_u = (t.contiguous() for t in (q, k, v, u, alpha, grad_u))
     b, n, d = q.shape
     grad_q, grad_k, grad_v = th.empty_like(q), th.empty_like(k), th.empty_like(v)
-    _library().attention_backward(
-        _ptr(q), _ptr(k), _ptr(v), _ptr(u), _ptr(alpha), _ptr(grad_u), _ptr(grad_q), _ptr(grad_k), _ptr(grad_v), b, n, d
-    )
+    pointers = [_ptr(t) for t in (q, k, v, u, alpha, grad_u, grad_q, grad_k, grad_v)]
+    _library().attention_backward(*pointers, b, n, d, _threads())
     return grad_q, grad_k, grad_v
 
 
@@ -275,5 +329,6 @@ def sender_entropy(alpha: th.Tensor) -> th.Tensor:
     alpha = alpha.contiguous()
     *lead, n, _, d = alpha.shape
     entropy = alpha.new_empty(*lead, n, d)
-    _library().sender_entropy(_ptr(alpha), _ptr(entropy), entropy.numel() // (n * d), n, d)
+    if entropy.numel():
+        _library().sender_entropy(_ptr(alpha), _ptr(entropy), entropy.numel() // (n * d), n, d, _threads())
     return entropy

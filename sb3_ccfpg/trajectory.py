@@ -36,8 +36,8 @@ class TrajectoryEncoder(nn.Module):
         b, t, n, _ = inputs.shape
         x = F.relu(self.input(inputs))
         h_init = None if h0 is None else h0.reshape(b * n, self.hidden_dim)
-        if kernels.applies(x):  # time-major: each step's rows are contiguous for the kernel
-            g = self.gru
+        g = self.gru
+        if kernels.applies(x, g.weight_hh_l0):  # time-major: each step's rows are contiguous for the kernel
             x = x.transpose(0, 1).reshape(t, b * n, self.hidden_dim)  # agents into the batch
             out, h_last = kernels.gru(x, h_init, g.weight_ih_l0, g.weight_hh_l0, g.bias_ih_l0, g.bias_hh_l0)
             return out.view(t, b, n, self.hidden_dim).transpose(0, 1), h_last.view(b, n, self.hidden_dim)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 
@@ -29,30 +30,64 @@ def _torch_only(monkeypatch):
     monkeypatch.setattr(kernels, "_switched_off", True)
 
 
-def _grads_of(module: th.nn.Module, *inputs: th.Tensor, fused: bool, monkeypatch) -> list[th.Tensor]:
-    """Outputs and the gradients of a loss that weighs every output entry differently."""
+def _grads_of(module: th.nn.Module, *inputs: th.Tensor, fused: bool, monkeypatch, use=None) -> list[th.Tensor]:
+    """Outputs and the gradients of a loss that weighs every entry of the outputs it uses (all, or
+    those numbered in ``use``) differently; on the fused path the kernels must have run."""
+    calls = []
     with monkeypatch.context() as m:
-        if not fused:
+        if fused:
+            for name in ("gru", "attention_forward"):
+                m.setattr(kernels, name, _counted(getattr(kernels, name), calls))
+        else:
             _torch_only(m)
         module.zero_grad()
         inputs = tuple(x.detach().requires_grad_() for x in inputs)
         outputs = [y for y in module(*inputs) if y is not None and y.requires_grad]
-        loss = sum((y * th.linspace(-1, 2, y.numel()).view_as(y)).sum() for y in outputs)
+        used = outputs if use is None else [outputs[i] for i in use]
+        loss = sum((y * th.linspace(-1, 2, y.numel()).view_as(y)).sum() for y in used)
         loss.backward()
-        return [y.detach() for y in outputs] + [x.grad for x in inputs] + [p.grad.clone() for p in module.parameters()]
+    assert bool(calls) == fused, "the fused path must run the kernels, the PyTorch path none"
+    grads = [x.grad for x in inputs] + [p.grad.clone() for p in module.parameters()]
+    return [y.detach() for y in outputs] + grads
+
+
+def _counted(function, calls: list):
+    def counted(*args, **kwargs):
+        calls.append(function.__name__)
+        return function(*args, **kwargs)
+
+    return counted
 
 
 @needs_kernels
-@pytest.mark.parametrize(("batch", "steps", "with_h0"), [(4, 25, False), (3, 1, True), (2, 7, True)])
-def test_the_fused_gru_equals_nn_gru_forward_and_backward(monkeypatch, batch, steps, with_h0):
+@pytest.mark.parametrize(
+    ("batch", "steps", "with_h0", "use"),
+    [(4, 25, False, None), (3, 1, True, None), (2, 7, True, None), (4, 6, True, [0]), (4, 6, True, [1])],
+    ids=["25-steps", "1-step", "7-steps", "h-only-as-in-training", "last-h-only"],
+)
+def test_the_fused_gru_equals_nn_gru_forward_and_backward(monkeypatch, batch, steps, with_h0, use):
     th.manual_seed(steps)
     encoder = TrajectoryEncoder(in_features=11, hidden_dim=16)
     inputs = [th.randn(batch, steps, 3, 11)] + ([th.randn(batch, 3, 16)] if with_h0 else [])
-    fused = _grads_of(encoder, *inputs, fused=True, monkeypatch=monkeypatch)
-    reference = _grads_of(encoder, *inputs, fused=False, monkeypatch=monkeypatch)
+    fused = _grads_of(encoder, *inputs, fused=True, monkeypatch=monkeypatch, use=use)
+    reference = _grads_of(encoder, *inputs, fused=False, monkeypatch=monkeypatch, use=use)
     assert len(fused) == len(reference) == 2 + len(inputs) + 6  # h, h_last, inputs, 6 parameters
     for ours, theirs in zip(fused, reference):
         th.testing.assert_close(ours, theirs, rtol=1e-5, atol=1e-5)
+
+
+def test_the_fused_gru_refuses_what_it_cannot_read_and_copes_with_a_strided_bias():
+    th.manual_seed(0)
+    gru, x = th.nn.GRU(4, 4), th.randn(3, 2, 4)
+    weights = (gru.weight_ih_l0, gru.weight_hh_l0, gru.bias_ih_l0)
+    with pytest.raises(ValueError, match=r"kernels\.gru takes float32 CPU tensors"):
+        kernels.gru(x.double(), None, *weights, gru.bias_hh_l0)
+    if not kernels.available():
+        return
+    spaced = th.zeros(24)
+    spaced[::2] = gru.bias_hh_l0.detach()
+    out, _ = kernels.gru(x, None, *weights, spaced[::2])  # b_hh with a stride of 2
+    th.testing.assert_close(out, gru(x)[0], rtol=1e-5, atol=1e-5)
 
 
 @pytest.fixture
@@ -100,7 +135,7 @@ def test_the_fused_gru_without_gradients_equals_the_one_with():
 def test_the_fused_attention_equals_the_pytorch_one(monkeypatch, n_agents):
     th.manual_seed(n_agents)
     aggregator = AttentionAggregator(n_agents, message_dim=3, attention_dim=8)
-    messages = 3 * th.randn(5, n_agents, 3)  # large scores: the softmax's max shift matters
+    messages = 3 * th.randn(5, n_agents, 3)
     fused = _grads_of(aggregator, messages, fused=True, monkeypatch=monkeypatch)
     reference = _grads_of(aggregator, messages, fused=False, monkeypatch=monkeypatch)
     for ours, theirs in zip(fused, reference):
@@ -116,6 +151,54 @@ def test_the_fused_attention_equals_the_pytorch_one(monkeypatch, n_agents):
     th.testing.assert_close(sender_entropy(alpha.view(5, 1, *alpha.shape[1:])), entropy_reference[:, None])
     assert entropy_reference.shape == (5, n_agents, 8) and (entropy_reference > 0).any() == (n_agents > 2)
     assert (alpha.diagonal(dim1=1, dim2=2) == 0).all()  # a receiver never attends to itself
+
+
+@needs_kernels
+def test_the_fused_attention_shifts_scores_beyond_what_exp_can_hold(monkeypatch):
+    """Scores in the hundreds (exp overflows float32 past 88): the softmax must subtract each
+    receiver's largest score first, as PyTorch's does."""
+    th.manual_seed(0)
+    aggregator = AttentionAggregator(4, message_dim=3, attention_dim=8)
+    with th.no_grad():
+        aggregator.w_q.weight.mul_(40)
+        aggregator.w_k.weight.mul_(40)
+    messages = th.randn(6, 4, 3)
+    with th.no_grad():
+        q, k = aggregator.w_q(messages), aggregator.w_k(messages)
+        assert (q.unsqueeze(2) * k.unsqueeze(1)).abs().max() > 200
+    fused = _grads_of(aggregator, messages, fused=True, monkeypatch=monkeypatch)
+    reference = _grads_of(aggregator, messages, fused=False, monkeypatch=monkeypatch)
+    assert all(t.isfinite().all() for t in fused)
+    for ours, theirs in zip(fused, reference):
+        th.testing.assert_close(ours, theirs, rtol=1e-4, atol=1e-4)
+
+
+def test_the_attention_needs_two_agents_and_the_entropy_keeps_nan():
+    with pytest.raises(ValueError, match="the attention needs 2 agents or more"):
+        AttentionAggregator(1, message_dim=2, attention_dim=4)(th.zeros(3, 1, 2))
+    alpha = th.full((1, 3, 3, 2), 0.5)
+    alpha[0, 0, 1, 0] = float("nan")
+    entropy = sender_entropy(alpha)
+    with kernels.switched_off():
+        assert th.equal(entropy.isnan(), sender_entropy(alpha).isnan())
+    assert entropy[0, 0, 0].isnan() and not entropy[0, 1].isnan().any()
+
+
+@needs_kernels
+def test_the_bias_gradients_have_the_same_bits_on_every_run_and_thread_count(two_threads):
+    """Summed over fixed blocks of rows in a fixed order, not in whatever order threads finish."""
+    th.manual_seed(0)
+    gru, x = th.nn.GRU(64, 64), th.randn(25, 192, 64)
+    weights = (gru.weight_ih_l0, gru.weight_hh_l0, gru.bias_ih_l0, gru.bias_hh_l0)
+
+    def bias_grads(threads: int) -> tuple[th.Tensor, th.Tensor]:
+        th.set_num_threads(threads)
+        out, _ = kernels.gru(x, None, *weights)
+        return th.autograd.grad(out.sum(), weights[2:])
+
+    first = bias_grads(2)
+    for threads in (2, 2, 2, 1):
+        assert all(th.equal(a, b) for a, b in zip(bias_grads(threads), first))
 
 
 def test_only_float32_cpu_tensors_take_the_kernels_outside_switched_off():
@@ -159,6 +242,7 @@ def test_a_failing_compiler_falls_back_with_a_warning_that_says_why(tmp_path):
     assert result.returncode == 0, result.stderr
     assert "available False" in result.stdout
     assert "fused CPU kernels are unavailable (false failed on kernels.c" in result.stderr
+    assert re.search(r"<string>:\d+: RuntimeWarning: sb3_ccfpg's fused", result.stderr)  # at the caller's line
     missing = _python(TRAIN_WITHOUT_KERNELS, CC="no-such-compiler", SB3_CCFPG_CACHE=str(tmp_path))
     assert "no C compiler: 'no-such-compiler' is not on PATH" in missing.stderr
 
@@ -172,3 +256,14 @@ def test_the_library_is_built_once_and_then_loaded_from_the_cache(tmp_path):
     second = _python("from sb3_ccfpg import kernels; kernels.require()", SB3_CCFPG_CACHE=str(tmp_path))
     assert second.returncode == 0, second.stderr
     assert list(tmp_path.glob("kernels-*")) == [built] and built.stat().st_mtime_ns == stamp  # not rebuilt
+
+
+@needs_kernels
+def test_a_damaged_cached_library_is_built_again_and_cc_may_carry_flags(tmp_path):
+    require = "from sb3_ccfpg import kernels; kernels.require()"
+    assert _python(require, SB3_CCFPG_CACHE=str(tmp_path), CC="cc -Wall").returncode == 0
+    (built,) = tmp_path.glob("kernels-*.so")
+    built.write_bytes(b"not a library")
+    again = _python(require, SB3_CCFPG_CACHE=str(tmp_path), CC="cc -Wall")
+    assert again.returncode == 0, again.stderr
+    assert built.read_bytes() != b"not a library"
