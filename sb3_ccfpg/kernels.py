@@ -37,7 +37,9 @@ import torch as th
 from torch.autograd.function import once_differentiable
 
 SOURCE = Path(__file__).with_name("kernels.c")
-FLAGS = ("-O3", "-march=native", "-mprefer-vector-width=512", "-fno-math-errno", "-fopenmp", "-fPIC", "-shared")
+FLAGS = ("-O3", "-march=native", "-fno-math-errno", "-fopenmp", "-fPIC", "-shared") + (
+    ("-mprefer-vector-width=512",) if platform.machine() in ("x86_64", "AMD64") else ()  # x86's option only
+)
 BIAS_BLOCKS = 8  # the GRU's bias gradients are summed over this many fixed blocks of rows (kernels.c)
 _FLOAT = ctypes.sizeof(ctypes.c_float)
 _P, _L, _I = ctypes.c_void_p, ctypes.c_long, ctypes.c_int
