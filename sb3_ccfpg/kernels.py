@@ -231,15 +231,16 @@ def _gru_forward(
     gh, saved = x.new_empty(rows, 3 * width), x.new_empty(steps if keep else 1, rows, 4 * width)
     w_hh_t, threads = w_hh.t(), _threads()
     gx_stride, saved_stride, h_stride = (rows * c * width * _FLOAT for c in (3, 4, 1))
+    gx_at, gh_at, b_hh_at, hs_at, saved_at = (_ptr(t) for t in (gx, gh, b_hh, hs, saved))  # step 0's rows
     for t in range(steps):
         th.mm(hs[t], w_hh_t, out=gh)  # b_hh is added in the kernel: no copy of it into gh first
         lib.gru_step_forward(
-            _ptr(gx) + t * gx_stride,
-            _ptr(gh),
-            _ptr(b_hh),
-            _ptr(hs) + t * h_stride,
-            _ptr(hs) + (t + 1) * h_stride,
-            _ptr(saved) + (t if keep else 0) * saved_stride,
+            gx_at + t * gx_stride,
+            gh_at,
+            b_hh_at,
+            hs_at + t * h_stride,
+            hs_at + (t + 1) * h_stride,
+            saved_at + (t if keep else 0) * saved_stride,
             rows,
             width,
             threads,
@@ -272,18 +273,18 @@ class _GRUSequence(th.autograd.Function):
         direct, scratch = th.empty_like(carry), x.new_empty(BIAS_BLOCKS, 4 * width)
         grad_out = None if grad_out is None else grad_out.contiguous()
         gx_stride, saved_stride, h_stride = (rows * c * width * _FLOAT for c in (3, 4, 1))
+        fixed = [_ptr(t) for t in (direct, db_ih, db_hh, scratch)]  # the same buffers at every step
+        saved_at, hs_at, dgx_at, dgh_at = (_ptr(t) for t in (saved, hs, dgx, dgh))  # step 0's rows
+        out_at = None if grad_out is None else _ptr(grad_out)
         for t in range(steps - 1, -1, -1):  # carry: dL/dh_{t+1} from later steps, then dL/dh_t
             lib.gru_step_backward(
-                _ptr(carry),
-                None if grad_out is None else _ptr(grad_out) + t * h_stride,
-                _ptr(saved) + t * saved_stride,
-                _ptr(hs) + t * h_stride,
-                _ptr(dgx) + t * gx_stride,
-                _ptr(dgh) + t * gx_stride,
-                _ptr(direct),
-                _ptr(db_ih),
-                _ptr(db_hh),
-                _ptr(scratch),
+                _ptr(carry),  # read every step: nothing relies on addmm(out=carry) keeping its storage
+                None if out_at is None else out_at + t * h_stride,
+                saved_at + t * saved_stride,
+                hs_at + t * h_stride,
+                dgx_at + t * gx_stride,
+                dgh_at + t * gx_stride,
+                *fixed,
                 BIAS_BLOCKS,
                 rows,
                 width,
