@@ -204,17 +204,43 @@ def gru(
     """``nn.GRU`` (one layer, PyTorch's gate order and parameters) over time-major ``x`` ``(T, B, I)``
     from ``h0`` ``(B, H)`` (zeros when None): ``h`` for every step ``(T, B, H)`` and the last ``(B, H)``.
     Differentiable once in every argument; all of them float32 CPU tensors (:func:`applies`)."""
-    h0 = x.new_zeros(x.shape[1], weight_hh.shape[1]) if h0 is None else h0
-    tensors = (x, h0, weight_ih, weight_hh, bias_ih, bias_hh.contiguous())  # the kernel reads b_hh by pointer
-    if not applies(*tensors):
+    if x.dim() != 3 or weight_hh.dim() != 2 or x.shape[0] == 0:
         raise ValueError(
-            "kernels.gru takes float32 CPU tensors, with the kernels built (kernels.applies); got "
-            + ", ".join(f"{t.dtype} on {t.device}" for t in tensors)
+            "kernels.gru takes time-major x (T, B, I) with T >= 1 and weight_hh (3H, H); "
+            f"got x {tuple(x.shape)} and weight_hh {tuple(weight_hh.shape)}"
         )
+    (_, rows, features), width = x.shape, weight_hh.shape[1]
+    h0 = x.new_zeros(rows, width) if h0 is None else h0
+    _check_shapes(
+        "gru",
+        h0=(h0, (rows, width)),
+        weight_ih=(weight_ih, (3 * width, features)),
+        weight_hh=(weight_hh, (3 * width, width)),
+        bias_ih=(bias_ih, (3 * width,)),
+        bias_hh=(bias_hh, (3 * width,)),
+    )
+    tensors = (x, h0, weight_ih, weight_hh, bias_ih, bias_hh.contiguous())  # the kernel reads b_hh by pointer
+    _check_applies("gru", *tensors)
     if th.is_grad_enabled() and any(t.requires_grad for t in tensors):
         return _GRUSequence.apply(*tensors)
     hs, _ = _gru_forward(*tensors, keep=False)
-    return hs[1:], hs[-1]
+    return hs[1:], hs[-1].clone()  # two tensors, as nn.GRU returns: an edit of one leaves the other
+
+
+def _check_shapes(caller: str, **expected: tuple[th.Tensor, tuple[int, ...]]) -> None:
+    """The kernels read their arguments by pointer: a wrong shape would read past a buffer, so it
+    is an error here, naming the shape wanted."""
+    for name, (tensor, shape) in expected.items():
+        if tuple(tensor.shape) != shape:
+            raise ValueError(f"kernels.{caller}: {name} must have shape {shape}, got {tuple(tensor.shape)}")
+
+
+def _check_applies(caller: str, *tensors: th.Tensor) -> None:
+    if not applies(*tensors):
+        raise ValueError(
+            f"kernels.{caller} takes float32 CPU tensors, with the kernels built (kernels.applies); got "
+            + ", ".join(f"{t.dtype} on {t.device}" for t in tensors)
+        )
 
 
 def _gru_forward(
@@ -225,7 +251,7 @@ def _gru_forward(
     lib = _library()
     steps, rows, _ = x.shape
     width = w_hh.shape[1]
-    gx = th.addmm(b_ih, x.reshape(steps * rows, -1), w_ih.t()).view(steps, rows, 3 * width)  # batched over time
+    gx = th.addmm(b_ih, x.reshape(steps * rows, x.shape[2]), w_ih.t()).view(steps, rows, 3 * width)  # batched over time
     hs = x.new_empty(steps + 1, rows, width)
     hs[0] = h0
     gh, saved = x.new_empty(rows, 3 * width), x.new_empty(steps if keep else 1, rows, 4 * width)
@@ -296,7 +322,7 @@ class _GRUSequence(th.autograd.Function):
         return (
             (dgx @ w_ih).view_as(x) if need[0] else None,
             carry if need[1] else None,
-            dgx.t() @ x.view(steps * rows, -1) if need[2] else None,
+            dgx.t() @ x.view(steps * rows, x.shape[2]) if need[2] else None,
             dgh.t() @ hs[:-1].view(steps * rows, width) if need[3] else None,
             db_ih if need[4] else None,
             db_hh if need[5] else None,
@@ -308,8 +334,12 @@ class _GRUSequence(th.autograd.Function):
 
 def attention_forward(q: th.Tensor, k: th.Tensor, v: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
     """``u`` ``(B, N, D')`` and ``alpha`` ``(B, N, N, D')`` of ``_SenderAttention`` (aggregator.py)."""
-    q, k, v = q.contiguous(), k.contiguous(), v.contiguous()
+    if q.dim() != 3:
+        raise ValueError(f"kernels.attention_forward: q must be (B, N, D'), got {tuple(q.shape)}")
     b, n, d = q.shape
+    _check_shapes("attention_forward", k=(k, (b, n, d)), v=(v, (b, n, d)))
+    _check_applies("attention_forward", q, k, v)
+    q, k, v = q.contiguous(), k.contiguous(), v.contiguous()
     if n < 2:
         raise ValueError(f"the attention needs at least 2 agents, so that every receiver has a sender; got {n}")
     u, alpha = q.new_empty(b, n, d), q.new_empty(b, n, n, d)
@@ -319,8 +349,13 @@ def attention_forward(q: th.Tensor, k: th.Tensor, v: th.Tensor) -> tuple[th.Tens
 
 def attention_backward(q, k, v, u, alpha, grad_u) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
     """Gradients with respect to ``q``, ``k`` and ``v`` given ``grad_u``."""
-    q, k, v, u, alpha, grad_u = (t.contiguous() for t in (q, k, v, u, alpha, grad_u))
+    if q.dim() != 3:
+        raise ValueError(f"kernels.attention_backward: q must be (B, N, D'), got {tuple(q.shape)}")
     b, n, d = q.shape
+    vectors = {name: (t, (b, n, d)) for name, t in (("k", k), ("v", v), ("u", u), ("grad_u", grad_u))}
+    _check_shapes("attention_backward", **vectors, alpha=(alpha, (b, n, n, d)))
+    _check_applies("attention_backward", q, k, v, u, alpha, grad_u)
+    q, k, v, u, alpha, grad_u = (t.contiguous() for t in (q, k, v, u, alpha, grad_u))
     grad_q, grad_k, grad_v = th.empty_like(q), th.empty_like(k), th.empty_like(v)
     pointers = [_ptr(t) for t in (q, k, v, u, alpha, grad_u, grad_q, grad_k, grad_v)]
     _library().attention_backward(*pointers, b, n, d, _threads())
@@ -329,6 +364,9 @@ def attention_backward(q, k, v, u, alpha, grad_u) -> tuple[th.Tensor, th.Tensor,
 
 def sender_entropy(alpha: th.Tensor) -> th.Tensor:
     """``-sum_j alpha_ij log alpha_ij`` over senders: ``alpha`` ``(..., N, N, D')`` -> ``(..., N, D')``."""
+    if alpha.dim() < 3 or alpha.shape[-3] != alpha.shape[-2]:
+        raise ValueError(f"kernels.sender_entropy: alpha must be (..., N, N, D'), got {tuple(alpha.shape)}")
+    _check_applies("sender_entropy", alpha)
     alpha = alpha.contiguous()
     *lead, n, _, d = alpha.shape
     entropy = alpha.new_empty(*lead, n, d)

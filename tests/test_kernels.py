@@ -90,6 +90,45 @@ def test_the_fused_gru_refuses_what_it_cannot_read_and_copes_with_a_strided_bias
     th.testing.assert_close(out, gru(x)[0], rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.parametrize(
+    ("argument", "bad", "wanted"), [("weight_hh", (16, 4), (12, 4)), ("bias_hh", (8,), (12,)), ("h0", (1, 4), (2, 4))]
+)
+def test_the_fused_gru_names_the_shape_it_needs_instead_of_reading_past_a_buffer(argument, bad, wanted):
+    gru, x = th.nn.GRU(4, 4), th.randn(3, 2, 4)
+    arguments = {"x": x, "h0": None, "weight_ih": gru.weight_ih_l0, "weight_hh": gru.weight_hh_l0}
+    arguments |= {"bias_ih": gru.bias_ih_l0, "bias_hh": gru.bias_hh_l0, argument: th.zeros(bad)}
+    with pytest.raises(ValueError, match=re.escape(f"kernels.gru: {argument} must have shape {wanted}, got {bad}")):
+        kernels.gru(**arguments)
+
+
+@needs_kernels
+def test_the_attention_entry_points_refuse_shapes_and_dtypes_they_cannot_read():
+    q = th.randn(2, 3, 4)
+    with pytest.raises(ValueError, match=r"attention_forward: k must have shape \(2, 3, 4\), got \(2, 3, 2\)"):
+        kernels.attention_forward(q, th.randn(2, 3, 2), q)
+    with pytest.raises(ValueError, match="attention_forward takes float32 CPU tensors"):
+        kernels.attention_forward(q.double(), q.double(), q.double())
+    u, alpha = kernels.attention_forward(q, q, q)
+    with pytest.raises(ValueError, match=r"attention_backward: alpha must have shape \(2, 3, 3, 4\)"):
+        kernels.attention_backward(q, q, q, u, alpha[:, :2], u)
+    with pytest.raises(ValueError, match=r"sender_entropy: alpha must be \(\.\.\., N, N, D'\)"):
+        kernels.sender_entropy(th.rand(2, 3, 4, 5))
+    with pytest.raises(ValueError, match="sender_entropy takes float32 CPU tensors"):
+        kernels.sender_entropy(alpha.double())
+
+
+@needs_kernels
+def test_an_empty_batch_goes_through_the_fused_gru_as_through_nn_gru(monkeypatch):
+    encoder = TrajectoryEncoder(in_features=5, hidden_dim=8)
+    x = th.randn(0, 6, 3, 5, requires_grad=True)
+    h, h_last = encoder(x)
+    with kernels.switched_off():
+        h_torch, h_last_torch = encoder(x)
+    assert h.shape == h_torch.shape == (0, 6, 3, 8) and h_last.shape == h_last_torch.shape
+    h.sum().backward()
+    assert x.grad.shape == x.shape
+
+
 @pytest.fixture
 def two_threads():
     before = th.get_num_threads()
@@ -101,7 +140,7 @@ def two_threads():
 @needs_kernels
 def test_the_kernels_split_over_threads_compute_the_same(monkeypatch, two_threads):
     """Shapes past the kernels' PARALLEL_MIN (4,096 elements), where rows go to both threads and
-    the bias gradients are summed per thread."""
+    the bias gradients are summed over fixed blocks of rows."""
     th.manual_seed(1)
     encoder = TrajectoryEncoder(in_features=9, hidden_dim=64)
     inputs = (th.randn(32, 5, 3, 9), th.randn(32, 3, 64))  # 96 rows x 64
@@ -128,6 +167,8 @@ def test_the_fused_gru_without_gradients_equals_the_one_with():
     with th.no_grad():
         h_no_grad, h_last_no_grad = encoder(inputs, h0)
     assert th.equal(h.detach(), h_no_grad) and th.equal(h_last.detach(), h_last_no_grad)
+    h_no_grad[:, -1] += 1  # the last step's h and h_last are two tensors, as nn.GRU returns them
+    assert th.equal(h_last_no_grad, h_last.detach())
 
 
 @needs_kernels
