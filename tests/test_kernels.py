@@ -251,9 +251,12 @@ def test_only_float32_cpu_tensors_take_the_kernels_outside_switched_off():
 
 
 def _python(code: str, **env: str) -> subprocess.CompletedProcess:
+    """``code`` in a fresh interpreter; the kernels on unless ``env`` says otherwise, whatever the
+    suite itself runs with."""
+    inherited = {k: v for k, v in os.environ.items() if k != "SB3_CCFPG_KERNELS"}
     return subprocess.run(
         [sys.executable, "-W", "always::RuntimeWarning", "-c", code],
-        env={**os.environ, **env},
+        env={**inherited, **env},
         capture_output=True,
         text=True,
         timeout=300,
