@@ -16,7 +16,7 @@ from sb3_ccfpg.trajectory import TrajectoryEncoder
 
 needs_kernels = pytest.mark.skipif(
     not kernels.available() and os.environ.get("CCFPG_REQUIRE_KERNELS") != "1",
-    reason="no C compiler here: the fused kernels cannot be built",
+    reason="the fused kernels are not available here (no C compiler, or SB3_CCFPG_KERNELS=0)",
 )
 
 
