@@ -9,6 +9,7 @@ from pathlib import Path
 
 import optuna
 import pytest
+import torch as th
 import yaml
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -87,7 +88,9 @@ def test_workers_share_the_grid(tmp_path):
     assert sorted(claimed) == ["PredatorPrey-6/ccfpg/seed0", "PredatorPrey-6/facmac/seed0"]
     started = [line for out, _ in outputs for line in out.splitlines() if "steps)" in line and "trial" in line]
     assert len(started) == 2  # each cell trained by one worker only
-    assert (tmp_path / "runs/reproduce-smoke/commands.log").read_text().count("reproduce.py") == 3  # 3 workers
+    log = (tmp_path / "runs/reproduce-smoke/commands.log").read_text()
+    assert log.count("reproduce.py") == 3  # 3 workers, each with the code and versions it ran
+    assert log.count(f"commit {reproduce.code_version().split()[1]}") == 3 and log.count(f"torch {th.__version__}") == 3
     for algo in ("ccfpg", "facmac"):
         run = tmp_path / f"runs/reproduce-smoke/main/PredatorPrey-6__{algo}__seed0"
         assert (run / "model.zip").exists() and (run / "timing.csv").exists()
