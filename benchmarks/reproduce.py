@@ -575,8 +575,8 @@ def versions() -> str:
 
 
 def code_version() -> str:
-    """The project's git commit, marked when tracked files differ from it; workers on other
-    machines may run other commits, so each one records its own."""
+    """The project's git commit, marked when tracked files other than the published data differ
+    from it; workers on other machines may run other commits, so each one records its own."""
     root = Path(__file__).resolve().parents[1]
 
     def git(*args: str) -> str:
@@ -584,7 +584,7 @@ def code_version() -> str:
 
     try:
         commit = git("rev-parse", "--short=10", "HEAD")
-        changed = git("status", "--porcelain", "--untracked-files=no")
+        changed = git("status", "--porcelain", "--untracked-files=no", "--", ".", ":(exclude)results*")  # data
     except (OSError, subprocess.SubprocessError):
         return "commit unknown (no git)"
     if not commit:
