@@ -5,6 +5,7 @@ timesteps: 300000
 eval_every: null
 eval_episodes: 10
 checkpoint_every: 10000
+n_envs: 1
 settings:
   message_dim: 1
 hyperparameters:

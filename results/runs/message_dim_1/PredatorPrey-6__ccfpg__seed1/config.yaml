@@ -1,10 +1,11 @@
 env: PredatorPrey-6
 algo: ccfpg
-seed: 0
+seed: 1
 timesteps: 300000
 eval_every: null
 eval_episodes: 10
 checkpoint_every: 10000
+n_envs: 1
 settings:
   message_dim: 1
 hyperparameters:
