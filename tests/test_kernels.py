@@ -118,7 +118,7 @@ def test_the_attention_entry_points_refuse_shapes_and_dtypes_they_cannot_read():
 
 
 @needs_kernels
-def test_an_empty_batch_goes_through_the_fused_gru_as_through_nn_gru(monkeypatch):
+def test_an_empty_batch_goes_through_the_fused_gru_as_through_nn_gru():
     encoder = TrajectoryEncoder(in_features=5, hidden_dim=8)
     x = th.randn(0, 6, 3, 5, requires_grad=True)
     h, h_last = encoder(x)
