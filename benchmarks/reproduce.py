@@ -33,6 +33,7 @@ import sys
 import threading
 import time
 import warnings
+from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -443,9 +444,23 @@ def publish(runs: Path, results: Path) -> None:
         counts[part] += 1
     print(f"published {counts['runs']} finished runs to {results / 'runs'}, {counts['in_progress']} in progress")
     if (runs / "commands.log").exists():
-        shutil.copy2(runs / "commands.log", results / "commands.log")
+        merge_commands_log(runs / "commands.log", results / "commands.log")
     (results / "environment.md").write_text(environment())
     report(results)
+
+
+def merge_commands_log(log: Path, published: Path) -> None:
+    """Add the workers of ``log`` to the ``published`` log, keeping every worker already there.
+
+    A fresh clone's runs folder logs only its own workers, so copying it over would drop the
+    workers of every earlier machine and session. A line is kept as often as either log holds it
+    (two workers started in the same second log the same line), in the order of its timestamp.
+    """
+    old = published.read_text().splitlines() if published.exists() else []
+    new = log.read_text().splitlines()
+    counts = Counter(old) | Counter(new)  # the larger count of each line
+    lines = [line for line in sorted(counts, key=lambda line: (line[:19], line)) for _ in range(counts[line])]
+    published.write_text("".join(f"{line}\n" for line in lines))
 
 
 def report(results: Path) -> None:

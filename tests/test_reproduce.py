@@ -346,3 +346,19 @@ def test_a_terminated_worker_queues_its_cell_again_and_keeps_its_time(tmp_path):
     assert [t.system_attrs["fixed_params"]["cell"] for t in waiting] == ["PredatorPrey-6/facmac/seed0"]
     (row,) = (run / "timing.csv").read_text().splitlines()[1:]
     assert row.startswith("0,") and float(row.split(",")[2]) > 0
+
+
+def test_publishing_from_a_fresh_runs_folder_keeps_the_workers_already_logged(tmp_path):
+    published = tmp_path / "results/commands.log"
+    published.parent.mkdir()
+    earlier = "2026-12-15 20:19:10 vm (x86_64, 2 cores): python benchmarks/reproduce.py --workers 1\n"
+    published.write_text(earlier * 2)  # two workers started in the same second
+    fresh = tmp_path / "runs/commands.log"  # a new clone's runs folder logs only its own workers
+    fresh.parent.mkdir()
+    later = "2026-12-16 13:46:31 vm (x86_64, 2 cores) [commit 81f910b26b]: python benchmarks/reproduce.py --workers 1\n"
+    fresh.write_text(later)
+    reproduce.publish(fresh.parent, published.parent)
+    assert published.read_text() == earlier * 2 + later
+    fresh.write_text(later + later.replace("13:46:31", "13:47:13"))  # the same folder, one more worker
+    reproduce.publish(fresh.parent, published.parent)
+    assert published.read_text() == earlier * 2 + later + later.replace("13:46:31", "13:47:13")
