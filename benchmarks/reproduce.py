@@ -297,7 +297,8 @@ def _write_rows(path: Path, rows: list[list]) -> None:
 def machine() -> str:
     import os
 
-    return f"{platform.node()} ({platform.processor() or platform.machine()}, {os.cpu_count()} cores)"
+    # The CPU model too: two sessions' "vm" can be different hardware, twice as fast per run.
+    return f"{platform.node()} ({platform.processor() or platform.machine()}, {os.cpu_count()} cores, {_cpu_model()})"
 
 
 def open_queue(url: str, name: str, cells: list[Cell], heartbeat: int) -> optuna.Study:

@@ -94,6 +94,7 @@ def test_workers_share_the_grid(tmp_path):
     for algo in ("ccfpg", "facmac"):
         run = tmp_path / f"runs/reproduce-smoke/main/PredatorPrey-6__{algo}__seed0"
         assert (run / "model.zip").exists() and (run / "timing.csv").exists()
+        assert reproduce._cpu_model() in (run / "timing.csv").read_text()  # which hardware timed it
 
 
 def test_a_stopped_cell_continues_from_its_checkpoint(tmp_path):
