@@ -481,6 +481,7 @@ def report(results: Path) -> None:
         main_runs = [p for a in sorted(algos) for p in (results / "runs" / "main").glob(f"{env}__{a}__seed*")]
         if swept:  # with the comparison's runs, which have the preset's D
             ccfpg(["compare", *map(str, swept + main_runs), "--out", str(results / "message_dim" / env)])
+            write_verdicts(results, swept + main_runs, SWEEP_CLAIMS, results / "message_dim" / env, env)
 
 
 #: the paper's claims (section 5) that this grid can test; who learns faster is the mean over a run's curve
@@ -495,6 +496,21 @@ CLAIMS = [
     ("CCFPG > FACMAC (Table 3)", "MultiAgentHalfCheetah-2x3", "ccfpg", "facmac", "final"),
     ("CCFPG > FACMAC, 486 vs 72 (Table 3)", "MultiAgentHalfCheetah-6x1", "ccfpg", "facmac", "final"),
     ("CCFPG > CCFPG w/o attention (Table 3)", "MultiAgentHalfCheetah-6x1", "ccfpg", "ccfpg-concat", "final"),
+]  # fmt: skip
+
+
+#: section 5.3 on CCFPG's message dimension D (the sweep's runs are labelled by D). Figure 8: on
+#: HalfCheetah a large D gives lower, unstable returns. Figure 7: on predator-prey CCFPG does as well
+#: with a low D as with a high one, so there the paper expects "D = 6 > D = 1" not to be supported.
+SWEEP_CLAIMS = [
+    ("a large D does worse (Figure 8): D = 1 > D = 6", "MultiAgentHalfCheetah-2x3", "ccfpg (D=1)", "ccfpg (D=6)"),
+    ("a large D does worse (Figure 8): D = 2 > D = 6", "MultiAgentHalfCheetah-2x3", "ccfpg (D=2)", "ccfpg (D=6)"),
+    ("a large D does worse (Figure 8): D = 3 (preset) > D = 6", "MultiAgentHalfCheetah-2x3", "ccfpg (D=3)",
+     "ccfpg (D=6)"),
+    ("D = 6 > D = 1 (Figure 7: similar, the paper expects no support)", "PredatorPrey-6", "ccfpg (D=6)",
+     "ccfpg (D=1)"),
+    ("D = 6 > D = 2 (preset; Figure 7: similar, the paper expects no support)", "PredatorPrey-6", "ccfpg (D=6)",
+     "ccfpg (D=2)"),
 ]  # fmt: skip
 
 
@@ -669,14 +685,18 @@ def _covers(starts: list[int], ends: list[int], budget: int) -> bool:
     return reached >= budget
 
 
-def write_verdicts(results: Path) -> None:
-    """``results/main/verdicts.md`` and ``.csv``: each claim judged on the published runs."""
+def write_verdicts(results: Path, runs: list[Path] | None = None, claims: list[tuple] = CLAIMS,
+                   out: Path | None = None, env: str | None = None) -> None:  # fmt: skip
+    """``verdicts.md`` and ``.csv`` in ``out``: each claim (on ``env`` only, if given) judged on the
+    published ``runs`` (by default the comparison's, into ``results/main``)."""
     from sb3_ccfpg import analysis
 
-    runs = analysis.find_runs([results / "runs" / "main"])
-    table = analysis.judge(runs, [analysis.Claim(*claim) for claim in CLAIMS], last=LAST)
-    table.to_csv(results / "main" / "verdicts.csv", index=False)
-    (results / "main" / "verdicts.md").write_text(analysis.verdicts_markdown(table, last=LAST))
+    out = out or results / "main"
+    found = analysis.find_runs(runs or [results / "runs" / "main"])
+    chosen = [analysis.Claim(*claim) for claim in claims if env is None or claim[1] == env]
+    table = analysis.judge(found, chosen, last=LAST)
+    table.to_csv(out / "verdicts.csv", index=False)
+    (out / "verdicts.md").write_text(analysis.verdicts_markdown(table, last=LAST))
     print(analysis.verdicts_markdown(table, last=LAST))
 
 

@@ -208,6 +208,17 @@ def synthetic(algo: str, finals: list[float], early: float = 0.0, env: str = "Pr
             for seed, final in enumerate(finals)]  # fmt: skip
 
 
+def test_the_sweeps_claims_compare_ccfpg_by_its_message_dimension():
+    env = "MultiAgentHalfCheetah-2x3"
+    runs = synthetic("ccfpg", [10, 11, 12], env=env) + synthetic("ccfpg", [1, 2, 3], env=env)
+    for i, run in enumerate(runs):  # the first three with D = 1, the others with D = 6
+        run.config = {"hyperparameters": {"message_dim": 1 if i < 3 else 6}}
+    claims = [analysis.Claim(*claim) for claim in reproduce.SWEEP_CLAIMS if claim[1] == env]
+    table = analysis.judge(runs, claims).set_index("claim")
+    assert table.verdict.tolist() == ["supports", "not run", "not run"]  # only D = 1 and 6 were run
+    assert table.iloc[0].better_mean == pytest.approx(11.0) and table.iloc[0].worse_mean == pytest.approx(2.0)
+
+
 def test_claims_are_judged_by_the_bounds_of_the_difference_over_seeds():
     runs = synthetic("ccfpg", [10, 11, 12], early=9) + synthetic("facmac", [1, 2, 3], early=0)
     runs += synthetic("ccfpg-concat", [0, 12, 30], early=0) + synthetic("ccfpg", [5], env="MultiAgentHalfCheetah-6x1")
@@ -255,8 +266,11 @@ def test_the_committed_results_are_what_the_committed_csvs_make(tmp_path):
     results = tmp_path / "results"
     shutil.copytree(committed, results)
     shutil.rmtree(results / "main")
+    shutil.rmtree(results / "message_dim", ignore_errors=True)
     reproduce.report(results)
-    for name in ("main/final_returns.csv", "main/bootstrap.csv", "main/verdicts.csv", "summary.md"):
+    names = ["main/final_returns.csv", "main/bootstrap.csv", "main/verdicts.csv", "summary.md"]
+    names += [str(p.relative_to(committed)) for p in sorted(committed.glob("message_dim/*/*.csv"))]
+    for name in names:
         assert (results / name).read_text() == (committed / name).read_text(), name
 
 
