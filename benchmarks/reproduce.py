@@ -773,8 +773,9 @@ def main(argv: list[str] | None = None) -> None:
         try:
             work(study, cells, runs, results, poll_seconds=min(args.heartbeat, 30), current=current)
         except KeyboardInterrupt:  # Optuna marks this worker's trial failed: queue its cell again, checkpoints kept
+            held = "its cell is queued again" if current[0] is not None else "it held no cell"
             requeue_trial(study, current[0])
-            print("\nstopped; the cell is queued again, and the same command continues the grid", file=sys.stderr)
+            print(f"\nworker stopped ({held}); the same command continues the grid", file=sys.stderr)
             raise SystemExit(130) from None
     print(f"queue {name}: {status(study)}")
 

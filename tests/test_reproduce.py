@@ -354,7 +354,7 @@ def test_a_terminated_worker_queues_its_cell_again_and_keeps_its_time(tmp_path):
     worker.send_signal(signal.SIGTERM)  # what kill sends, mid-training
     _, err = worker.communicate(timeout=120)
     assert worker.returncode == 130, err
-    assert "the cell is queued again" in err
+    assert "(its cell is queued again)" in err
     db = tmp_path / "runs/reproduce-smoke/optuna.db"
     study = optuna.load_study(study_name="reproduce-smoke", storage=f"sqlite:///{db}")
     waiting = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.WAITING,))
