@@ -295,8 +295,6 @@ def _write_rows(path: Path, rows: list[list]) -> None:
 
 
 def machine() -> str:
-    import os
-
     # The CPU model too: two sessions' "vm" can be different hardware, twice as fast per run.
     return f"{platform.node()} ({platform.processor() or platform.machine()}, {os.cpu_count()} cores, {_cpu_model()})"
 
@@ -472,7 +470,7 @@ def report(results: Path) -> None:
         print("no finished run of the comparison yet: no report")
         return
     ccfpg(["compare", str(results / "runs" / "main"), "--out", str(results / "main")])
-    write_verdicts(results)
+    write_verdicts([results / "runs" / "main"], CLAIMS, results / "main")
     write_summary(results)
     sweeps = sorted((results / "runs").glob("message_dim_*"))
     for env in SWEEP:
@@ -481,7 +479,8 @@ def report(results: Path) -> None:
         main_runs = [p for a in sorted(algos) for p in (results / "runs" / "main").glob(f"{env}__{a}__seed*")]
         if swept:  # with the comparison's runs, which have the preset's D
             ccfpg(["compare", *map(str, swept + main_runs), "--out", str(results / "message_dim" / env)])
-            write_verdicts(results, swept + main_runs, SWEEP_CLAIMS, results / "message_dim" / env, env)
+            claims = [claim for claim in SWEEP_CLAIMS if claim[1] == env]
+            write_verdicts(swept + main_runs, claims, results / "message_dim" / env)
 
 
 #: the paper's claims (section 5) that this grid can test; who learns faster is the mean over a run's curve
@@ -685,16 +684,11 @@ def _covers(starts: list[int], ends: list[int], budget: int) -> bool:
     return reached >= budget
 
 
-def write_verdicts(results: Path, runs: list[Path] | None = None, claims: list[tuple] = CLAIMS,
-                   out: Path | None = None, env: str | None = None) -> None:  # fmt: skip
-    """``verdicts.md`` and ``.csv`` in ``out``: each claim (on ``env`` only, if given) judged on the
-    published ``runs`` (by default the comparison's, into ``results/main``)."""
+def write_verdicts(runs: list[Path], claims: list[tuple], out: Path) -> None:
+    """``verdicts.md`` and ``.csv`` in ``out``: each claim judged on the published ``runs``."""
     from sb3_ccfpg import analysis
 
-    out = out or results / "main"
-    found = analysis.find_runs(runs or [results / "runs" / "main"])
-    chosen = [analysis.Claim(*claim) for claim in claims if env is None or claim[1] == env]
-    table = analysis.judge(found, chosen, last=LAST)
+    table = analysis.judge(analysis.find_runs(runs), [analysis.Claim(*claim) for claim in claims], last=LAST)
     table.to_csv(out / "verdicts.csv", index=False)
     (out / "verdicts.md").write_text(analysis.verdicts_markdown(table, last=LAST))
     print(analysis.verdicts_markdown(table, last=LAST))
