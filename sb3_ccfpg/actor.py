@@ -25,4 +25,9 @@ class Actor(nn.Module):
 
     def forward(self, inputs: th.Tensor) -> th.Tensor:
         """:param inputs: ``(B, N, in)``; :return: actions ``(B, N, a_max)`` in [-1, 1]."""
-        return self.mlp(inputs) * self.action_mask
+        return self.act_and_pre_tanh(inputs)[0]
+
+    def act_and_pre_tanh(self, inputs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """Actions and the pre-tanh outputs ``x`` they come from, ``a = tanh(x)``, both zero on padding."""
+        pre_tanh = self.mlp.net[:-1](inputs) * self.action_mask  # the MLP without its final Tanh
+        return th.tanh(pre_tanh), pre_tanh

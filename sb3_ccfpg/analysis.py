@@ -84,7 +84,7 @@ def find_runs(paths: list[str | Path]) -> list[Run]:
 def learning_curves(runs: list[Run]) -> pd.DataFrame:
     """Columns: env, algo, timesteps, mean, min, max (across seeds), seeds."""
     rows = []
-    for (env, algo), group in _groups(runs).items():
+    for (env, algo), group in grouped_runs(runs).items():
         steps = sorted(set.intersection(*(set(r.timesteps.tolist()) for r in group)))
         for t in steps:
             values = np.array([r.curve[list(r.timesteps).index(t)] for r in group])
@@ -98,8 +98,8 @@ def final_returns(runs: list[Run], last: int = 10) -> pd.DataFrame:
     ``timesteps`` is where the group's runs end (``low-high`` when they end at different steps).
     """
     rows = []
-    for (env, algo), group in _groups(runs).items():
-        finals = _finals(group, last)
+    for (env, algo), group in grouped_runs(runs).items():
+        finals = final_return_per_run(group, last)
         se = finals.std(ddof=1) / np.sqrt(len(finals)) if len(finals) > 1 else float("nan")
         ends = sorted({int(r.timesteps[-1]) for r in group})
         steps = str(ends[0]) if len(ends) == 1 else f"{ends[0]}-{ends[-1]}"
@@ -107,7 +107,8 @@ def final_returns(runs: list[Run], last: int = 10) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=["env", "algo", "mean", "standard_error", "seeds", "timesteps"])
 
 
-def _finals(group: list[Run], last: int) -> np.ndarray:
+def final_return_per_run(group: list[Run], last: int) -> np.ndarray:
+    """Each run's final return: the mean of its last ``last`` evaluations, in the group's order."""
     if last < 1:
         raise ValueError(f"last must be >= 1, got {last}")
     return np.array([r.curve[-last:].mean() for r in group])
@@ -117,8 +118,8 @@ def bootstrap(runs: list[Run], last: int = 10, confidence: float = 0.95, samples
     """Per (env, algo): bootstrap mean over seeds of the final returns, with its bounds."""
     rng = np.random.default_rng(seed)
     rows = []
-    for (env, algo), group in _groups(runs).items():
-        finals = _finals(group, last)
+    for (env, algo), group in grouped_runs(runs).items():
+        finals = final_return_per_run(group, last)
         means = rng.choice(finals, size=(samples, len(finals)), replace=True).mean(axis=1)
         tail = (1 - confidence) / 2 * 100
         rows.append(
@@ -171,14 +172,30 @@ def _message_dim(run: Run) -> int | None:
     return None if run.algo == "facmac" or d is None else int(d)
 
 
-def _groups(runs: list[Run]) -> dict[tuple[str, str], list[Run]]:
-    """Runs by (env, algorithm); an algorithm run with several message dimensions is split by D."""
+def _variant(run: Run) -> str:
+    """The settings a run was given beyond its preset (``--set``, ``--config``), but D, as text."""
+    settings = {k: v for k, v in (run.config.get("settings") or {}).items() if k != "message_dim"}
+    return ", ".join(f"{k}={v}" for k, v in sorted(settings.items()))
+
+
+def _label(run: Run, dims: set, variants: set) -> str:
+    """The algorithm's name, with D and the run's own settings where its (env, algorithm)'s runs differ in them."""
+    parts = [f"D={_message_dim(run)}"] if len(dims) > 1 else []
+    parts += [_variant(run)] if len(variants) > 1 and _variant(run) else []
+    return f"{run.algo} ({', '.join(parts)})" if parts else run.algo
+
+
+def grouped_runs(runs: list[Run]) -> dict[tuple[str, str], list[Run]]:
+    """Runs by (env, algorithm); an algorithm run with several message dimensions is split by D, and
+    one run with different settings (``--set``) by those."""
     dims: dict[tuple[str, str], set] = {}
+    variants: dict[tuple[str, str], set] = {}
     for run in runs:
         dims.setdefault((run.env, run.algo), set()).add(_message_dim(run))
+        variants.setdefault((run.env, run.algo), set()).add(_variant(run))
     groups: dict[tuple[str, str], list[Run]] = {}
-    for run in sorted(runs, key=lambda r: (r.env, r.algo, _message_dim(r) or 0, r.seed)):
-        label = run.algo if len(dims[(run.env, run.algo)]) == 1 else f"{run.algo} (D={_message_dim(run)})"
+    for run in sorted(runs, key=lambda r: (r.env, r.algo, _message_dim(r) or 0, _variant(r), r.seed)):
+        label = _label(run, dims[(run.env, run.algo)], variants[(run.env, run.algo)])
         group = groups.setdefault((run.env, label), [])
         if any(other.seed == run.seed for other in group):
             raise ValueError(
@@ -308,7 +325,7 @@ def judge(runs: list[Run], claims: list[Claim], last: int = 10, confidence: floa
     ``not run``: a side has no runs; ``mixed lengths``: the two sides' runs end at different steps. Runs of a
     message-dimension sweep are left out (their labels carry D)."""
     rng = np.random.default_rng(seed)
-    groups = _groups(runs)
+    groups = grouped_runs(runs)
     rows = []
     for claim in claims:
         a, b = groups.get((claim.env, claim.better)), groups.get((claim.env, claim.worse))
@@ -342,7 +359,7 @@ def _verdict(a: list[Run], b: list[Run], x: np.ndarray, y: np.ndarray, rng: np.r
 
 def _metric(group: list[Run], metric: str, last: int, until: int | None = None) -> np.ndarray:
     if metric == "final":
-        return _finals(group, last)
+        return final_return_per_run(group, last)
     if metric == "auc":
         return np.array([r.curve[r.timesteps <= (until or r.timesteps[-1])].mean() for r in group])
     raise ValueError(f"metric must be 'final' or 'auc', got {metric!r}")

@@ -67,8 +67,20 @@ class CCFPG(OffPolicyAlgorithm):
         ``None`` none
     :param action_noise_std: std of the default action noise
     :param message_noise_std: std of the Gaussian noise on messages while collecting
-    :param action_l2: weight of the mean squared action in the actor loss (FACMAC's 1e-3)
+    :param recipe: a named set of the training settings below (``presets.yml``, ``recipes``):
+        ``"paper"`` (the paper's and FACMAC's settings, unchanged) or ``"trainable"`` (a departure
+        that keeps the actors off tanh's flat ends); default: the task's own
+    :param action_l2: weight of ``mean(a^2)``, ``a`` the tanh output, in the actor loss (FACMAC's 1e-3)
+    :param pre_tanh_l2: weight of ``mean(x^2)``, ``x`` the actors' pre-tanh output, in the actor loss
+        (MADDPG's code; 0 in the paper). Its gradient does not vanish where tanh saturates
+    :param adam_eps: Adam's eps for every component (FACMAC's 0.01)
     :param max_grad_norm: gradient-norm clip of every component (FACMAC's 0.5)
+    :param critic_layer_norm: a LayerNorm after every hidden layer of the critics
+    :param policy_delay: critic updates per update of actors and encoders (TD3's delay; 1 in the
+        paper); the target networks move on those updates only
+    :param target_noise: std of the Gaussian noise on the target actions of Eq. 1, clipped to
+        ``target_noise_clip`` (TD3's target smoothing; 0 in the paper)
+    :param target_noise_clip: the clip of that noise
     :param n_threads: torch threads (``torch.set_num_threads``, process-wide) or ``None`` to
         leave torch's setting; 1 is fastest for these network sizes on few cores, and stays fast
         beside other busy processes
@@ -106,8 +118,15 @@ class CCFPG(OffPolicyAlgorithm):
         action_noise: ActionNoise | str | None = _DEFAULT_NOISE,
         action_noise_std: float | None = None,
         message_noise_std: float | None = None,
-        action_l2: float = 1e-3,
-        max_grad_norm: float = 0.5,
+        recipe: str | None = None,
+        action_l2: float | None = None,
+        pre_tanh_l2: float | None = None,
+        adam_eps: float | None = None,
+        max_grad_norm: float | None = None,
+        critic_layer_norm: bool | None = None,
+        policy_delay: int | None = None,
+        target_noise: float | None = None,
+        target_noise_clip: float | None = None,
         n_threads: int | None = 1,
         policy_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
@@ -127,6 +146,9 @@ class CCFPG(OffPolicyAlgorithm):
             comm_lr=comm_lr, buffer_size=buffer_size, learning_starts=learning_starts, warmup_steps=warmup_steps,
             batch_size=batch_size, tau=tau, gamma=gamma, train_freq=train_freq, gradient_steps=gradient_steps,
             action_noise_std=action_noise_std, message_noise_std=message_noise_std, policy=policy,
+            recipe=recipe, action_l2=action_l2, pre_tanh_l2=pre_tanh_l2, adam_eps=adam_eps,
+            max_grad_norm=max_grad_norm, critic_layer_norm=critic_layer_norm, policy_delay=policy_delay,
+            target_noise=target_noise, target_noise_clip=target_noise_clip,
         )  # fmt: skip
         hp = presets.resolve(env_id, explicit)
         policy = self.policy_aliases.get(hp["policy"], hp["policy"])
@@ -141,7 +163,10 @@ class CCFPG(OffPolicyAlgorithm):
         self.algorithm = type(self).__name__  # saved with the model: load() checks it
         self.hyperparameters = json.loads(json.dumps(hp, default=repr))  # as resolved, JSON-shaped as saved
         self.aggregator, self.mixer = aggregator, mixer
-        self.warmup_steps, self.action_l2, self.max_grad_norm = hp["warmup_steps"], action_l2, max_grad_norm
+        self.recipe, self.warmup_steps = hp["recipe"], hp["warmup_steps"]
+        self.action_l2, self.pre_tanh_l2, self.max_grad_norm = hp["action_l2"], hp["pre_tanh_l2"], hp["max_grad_norm"]
+        self.policy_delay = hp["policy_delay"]
+        self.target_noise, self.target_noise_clip = hp["target_noise"], hp["target_noise_clip"]
         self.actor_lr_schedule = FloatSchedule(hp["actor_lr"]) if not callable(hp["actor_lr"]) else hp["actor_lr"]
         self.comm_lr_schedule = FloatSchedule(hp["comm_lr"]) if not callable(hp["comm_lr"]) else hp["comm_lr"]
         if action_noise == _DEFAULT_NOISE:
@@ -174,6 +199,10 @@ class CCFPG(OffPolicyAlgorithm):
         self._last_aggregated: np.ndarray | None = None
         self._recurrent_state: tuple[np.ndarray, np.ndarray] | None = None
         self._episode_start: np.ndarray | None = None
+        #: the encoders' and aggregator's weights before the first update (saved with the model)
+        self.communication_start: dict[str, np.ndarray] | None = None
+        #: what the last ``train()`` logged under ``train/`` (means over its updates)
+        self.last_diagnostics: dict[str, float] = {}
         if _init_setup_model:
             self._setup_model()
 
@@ -219,6 +248,8 @@ class CCFPG(OffPolicyAlgorithm):
             actor_lr=self.actor_lr_schedule(1.0),
             comm_lr=self.comm_lr_schedule(1.0),
             action_dims=_action_dims(env),
+            critic_layer_norm=hp["critic_layer_norm"],
+            optimizer_kwargs={"eps": hp["adam_eps"], "foreach": True},  # foreach: one kernel per group
         )
         if self.recurrent:
             kwargs["rnn_hidden_dim"] = hp["rnn_hidden_dim"]
@@ -333,6 +364,8 @@ class CCFPG(OffPolicyAlgorithm):
         update_learning_rate(self.policy.actor_optimizer, self.actor_lr_schedule(progress))
         if self.policy.comm_optimizer is not None:
             update_learning_rate(self.policy.comm_optimizer, self.comm_lr_schedule(progress))
+        if self.communication_start is None:  # before the first update: the weights diagnostics compare with
+            self.communication_start = self._communication_weights()
         stats: dict[str, list[th.Tensor]] = {}
         for _ in range(gradient_steps):
             self._n_updates += 1
@@ -341,8 +374,15 @@ class CCFPG(OffPolicyAlgorithm):
             for key, value in update(batch).items():
                 stats.setdefault(key, []).append(value)
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        for key, values in stats.items():
-            self.logger.record(f"train/{key}", th.stack(values).mean().item())
+        diagnostics = {key: th.stack(values).mean().item() for key, values in stats.items()}
+        diagnostics.update({f"{name}_moved": moved for name, moved in self.communication_moved().items()})
+        for key, value in diagnostics.items():
+            self.logger.record(f"train/{key}", value)
+        self.last_diagnostics.update(diagnostics)  # with policy_delay, the actors' from their last update
+
+    def _actors_turn(self) -> bool:
+        """Whether this update trains actors and encoders (every ``policy_delay``-th, TD3's delay)."""
+        return self._n_updates % self.policy_delay == 0
 
     @th.no_grad()
     def _td_target(self, batch: Any) -> th.Tensor:
@@ -350,9 +390,18 @@ class CCFPG(OffPolicyAlgorithm):
         p = self.policy
         o_next, s_next = p.split(batch.next_observations)
         comm_next = p.communicate(batch.next_observations, target=True)
-        a_next = p.act(o_next, comm_next.aggregated, target=True)
+        a_next = self._target_actions(o_next, comm_next.aggregated)
         q_next = p.q_values(o_next, a_next, comm_next.aggregated, target=True)
         return batch.rewards + (1.0 - batch.dones) * self.gamma * p.mix(q_next, s_next, target=True)
+
+    def _target_actions(self, features: th.Tensor, m_agg: th.Tensor) -> th.Tensor:
+        """``mu_i^-(features_i, m_i^agg)`` for y; with ``target_noise``, TD3's clipped smoothing noise."""
+        p = self.policy
+        a = p.act(features, m_agg, target=True)
+        if self.target_noise > 0:
+            noise = (th.randn_like(a) * self.target_noise).clamp_(-self.target_noise_clip, self.target_noise_clip)
+            a = (a + noise).clamp_(-1.0, 1.0) * p.actor.action_mask
+        return a
 
     def _update(self, batch: Any) -> dict[str, th.Tensor]:
         p = self.policy
@@ -368,6 +417,9 @@ class CCFPG(OffPolicyAlgorithm):
         q_tot = p.mix(q, s)
         critic_loss = F.mse_loss(q_tot, y)  # Eq. 1
         self._step(critic_loss, "critic_loss", p.critic_optimizer)
+        stats = self._critic_diagnostics(critic_loss, q, q_tot)
+        if not self._actors_turn():
+            return stats
 
         # Actors and communication: messages recomputed with the current encoders; all agents'
         # actions from the current policy; -Q_tot's gradient reaches pi_i through Q_i and f_s
@@ -375,26 +427,31 @@ class CCFPG(OffPolicyAlgorithm):
         # critic sees the messages detached: encoders learn only through what the actors do.
         with self._critics_frozen():
             comm = p.communicate(batch.observations)
-            a_pi = p.act(o, comm.aggregated)
+            a_pi, pre_tanh = p.act_and_pre_tanh(o, comm.aggregated)
             q_pi = p.q_values(o, a_pi, comm.aggregated.detach())
             actor_loss = -p.mix(q_pi, s).mean() + self.action_l2 * self._action_sq(a_pi).mean()  # Eq. 2-3, 5
+            if self.pre_tanh_l2 > 0:
+                actor_loss = actor_loss + self.pre_tanh_l2 * self._action_sq(pre_tanh).mean()
             self._step(actor_loss, "actor_loss", *self._actor_optimizers())
 
         with th.no_grad():  # line 27, every component: target <- (1 - tau) target + tau online
             th._foreach_lerp_(self._targets, self._online, self.tau)
-        return self._diagnostics(critic_loss, actor_loss, q, q_tot, comm)
+        return {**stats, **self._actor_diagnostics(actor_loss, comm, a_pi, pre_tanh)}
 
     def _update_episodes(self, batch: EpisodeBatch) -> dict[str, th.Tensor]:
         """The same update on whole episodes: GRUs unrolled over time, every loss masked."""
         p = self.policy
-        critic_loss, stats = self._episode_critic_loss(batch)
+        critic_loss, q, q_tot = self._episode_critic_loss(batch)
         self._step(critic_loss, "critic_loss", p.critic_optimizer)
+        stats = self._critic_diagnostics(critic_loss, q, q_tot, batch.mask)
+        if not self._actors_turn():
+            return stats
         with self._critics_frozen():
-            actor_loss, comm = self._episode_actor_loss(batch)
+            actor_loss, comm, a_pi, pre_tanh = self._episode_actor_loss(batch)
             self._step(actor_loss, "actor_loss", *self._actor_optimizers())
         with th.no_grad():
             th._foreach_lerp_(self._targets, self._online, self.tau)
-        return self._diagnostics(critic_loss, actor_loss, stats["q"], stats["q_tot"], comm, batch.mask)
+        return {**stats, **self._actor_diagnostics(actor_loss, comm, a_pi, pre_tanh, batch.mask)}
 
     def _episode_tensors(self, batch: EpisodeBatch) -> dict[str, th.Tensor]:
         p = self.policy
@@ -414,35 +471,42 @@ class CCFPG(OffPolicyAlgorithm):
         p = self.policy
         return p.mix(q.reshape(-1, p.n_agents), state.reshape(-1, p.state_dim), target).view(q.shape[:2])
 
-    def _episode_critic_loss(self, batch: EpisodeBatch) -> tuple[th.Tensor, dict[str, th.Tensor]]:
-        """Eq. 1 over the real steps of whole episodes (padding masked out)."""
+    def _episode_critic_loss(self, batch: EpisodeBatch) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """Eq. 1 over the real steps of whole episodes (padding masked out); the loss, Q and Q_tot."""
         p, x = self.policy, self._episode_tensors(batch)
         o, s = x["o"], x["s"]
         with th.no_grad():  # y for every step, from the target networks' view of tau_{t+1}
             h_target, _ = p.unroll(o, x["prev"], target=True)
             comm_next = p.communicate_from(h_target[:, 1:], target=True)
-            a_next = p.act(h_target[:, 1:], comm_next.aggregated, target=True)
+            a_next = self._target_actions(h_target[:, 1:], comm_next.aggregated)
             q_next = p.q_values(o[:, 1:], a_next, comm_next.aggregated, target=True)
             y = batch.rewards + (1.0 - batch.terminated) * self.gamma * self._mix_steps(q_next, s[:, 1:], True)
         q = p.q_values(o[:, :-1], x["a"], x["m_agg"])
         q_tot = self._mix_steps(q, s[:, :-1])
         loss = (((q_tot - y) ** 2) * batch.mask).sum() / batch.mask.sum()  # Eq. 1
-        return loss, {"q": q, "q_tot": q_tot}
+        return loss, q, q_tot
 
-    def _episode_actor_loss(self, batch: EpisodeBatch) -> tuple[th.Tensor, Communication]:
-        """Eq. 3 and 5 over the real steps: actors and encoders see tau_i through the GRU."""
+    def _episode_actor_loss(self, batch: EpisodeBatch) -> tuple[th.Tensor, Communication, th.Tensor, th.Tensor]:
+        """Eq. 3 and 5 over the real steps: actors and encoders see tau_i through the GRU. The loss,
+        the communication, the actions and their pre-tanh values."""
         p, x = self.policy, self._episode_tensors(batch)
         o, s = x["o"], x["s"]
         h, _ = p.unroll(o[:, :-1], x["prev"][:, :-1])
         comm = p.communicate_from(h)
-        a_pi = p.act(h, comm.aggregated)
+        a_pi, pre_tanh = p.act_and_pre_tanh(h, comm.aggregated)
         q_pi = p.q_values(o[:, :-1], a_pi, comm.aggregated.detach())
         per_step = -self._mix_steps(q_pi, s[:, :-1]) + self.action_l2 * self._action_sq(a_pi)
-        return (per_step * batch.mask).sum() / batch.mask.sum(), comm
+        if self.pre_tanh_l2 > 0:
+            per_step = per_step + self.pre_tanh_l2 * self._action_sq(pre_tanh)
+        return (per_step * batch.mask).sum() / batch.mask.sum(), comm, a_pi, pre_tanh
 
     def _action_sq(self, actions: th.Tensor) -> th.Tensor:
-        """Mean squared action over the agents' real action entries (padding excluded)."""
-        return (actions**2).sum(dim=(-2, -1)) / self.policy.actor.action_mask.sum()
+        """Mean squared action (or pre-tanh value) over the agents' real entries (padding excluded)."""
+        return self._real_mean(actions**2)
+
+    def _real_mean(self, x: th.Tensor) -> th.Tensor:
+        """Mean over the agents' real action entries of ``x`` ``(..., N, a_max)``, zero on padding."""
+        return x.sum(dim=(-2, -1)) / self.policy.actor.action_mask.sum()
 
     def _step(self, loss: th.Tensor, name: str, *optimizers: th.optim.Optimizer) -> None:
         if not th.isfinite(loss):
@@ -475,29 +539,59 @@ class CCFPG(OffPolicyAlgorithm):
             for module in frozen:
                 module.requires_grad_(True)
 
+    # ------------------------------------------------------------------ diagnostics (logged under train/)
+
     @staticmethod
-    def _diagnostics(critic_loss, actor_loss, q, q_tot, comm, mask=None) -> dict[str, th.Tensor]:
-        """Means of Q, Q_tot, message norms and attention entropies; with whole episodes, over the
-        real steps only (``mask`` ``(E, T)``: weighted means, cheaper than gathering those steps)."""
+    def _masked_mean(x: th.Tensor, mask: th.Tensor | None) -> th.Tensor:
+        """The mean of ``x``; with whole episodes (``x`` ``(E, T, ...)``, ``mask`` ``(E, T)``) over
+        the real steps only: a weighted mean, cheaper than gathering those steps."""
+        x = x.detach()
+        if mask is None:
+            return x.mean()
+        per_step = x.reshape(*mask.shape, -1).mean(dim=-1)
+        return (per_step * mask).sum() / mask.sum()
 
-        def mean(x: th.Tensor) -> th.Tensor:  # x: (E, T, ...) with a mask, else any shape
-            x = x.detach()
-            if mask is None:
-                return x.mean()
-            per_step = x.reshape(*mask.shape, -1).mean(dim=-1)
-            return (per_step * mask).sum() / mask.sum()
-
-        stats = {
+    def _critic_diagnostics(self, critic_loss, q, q_tot, mask=None) -> dict[str, th.Tensor]:
+        return {
             "critic_loss": critic_loss.detach(),
+            "q_abs_mean": self._masked_mean(q.abs(), mask),
+            "q_tot_mean": self._masked_mean(q_tot, mask),
+        }
+
+    def _actor_diagnostics(self, actor_loss, comm, a_pi, pre_tanh, mask=None) -> dict[str, th.Tensor]:
+        """The actor loss, and what says whether actors and messages still learn: the share of the
+        greedy actions' real entries at the bounds (``|a| > 0.99``, where tanh passes under 2% of
+        the gradient), the mean ``|x|`` before tanh, message norms and attention entropies."""
+        real = self.policy.actor.action_mask.bool()
+        at_bounds = self._real_mean(((a_pi.detach().abs() > 0.99) & real).float())
+        stats = {
             "actor_loss": actor_loss.detach(),
-            "q_abs_mean": mean(q.abs()),
-            "q_tot_mean": mean(q_tot),
+            "actions_at_bounds": self._masked_mean(at_bounds, mask),
+            "pre_tanh_abs": self._masked_mean(self._real_mean(pre_tanh.detach().abs()), mask),
         }
         if comm.messages.shape[-1] > 0:
-            stats["message_norm"] = mean(comm.messages.norm(dim=-1))
+            stats["message_norm"] = self._masked_mean(comm.messages.norm(dim=-1), mask)
         if comm.alpha is not None:
-            stats["attention_entropy"] = mean(sender_entropy(comm.alpha.detach()))
+            stats["attention_entropy"] = self._masked_mean(sender_entropy(comm.alpha.detach()), mask)
         return stats
+
+    def _communication_weights(self) -> dict[str, np.ndarray] | None:
+        p = self.policy
+        if p.encoder is None:
+            return None
+        modules = {"encoder": p.encoder, "aggregator": p.aggregator}
+        return {name: _flat(module) for name, module in modules.items() if list(module.parameters())}
+
+    def communication_moved(self) -> dict[str, float]:
+        """``||theta - theta_0|| / ||theta_0||`` of the encoders and the aggregator since the first
+        update (empty without communication; the concat aggregator has no weights)."""
+        if not self.communication_start:
+            return {}
+        now = self._communication_weights()
+        moved = {}
+        for name, start in self.communication_start.items():
+            moved[name] = float(np.linalg.norm(now[name] - start) / max(np.linalg.norm(start), 1e-12))
+        return moved
 
     # ------------------------------------------------------------------ SB3 plumbing
 
@@ -610,6 +704,10 @@ def _action_dims(env: Any) -> list[int] | None:
     except AttributeError:
         return None
     return list(dims)
+
+
+def _flat(module: th.nn.Module) -> np.ndarray:
+    return th.nn.utils.parameters_to_vector(module.parameters()).detach().cpu().numpy().copy()
 
 
 def _saved_algorithm(path: Any) -> str | None:

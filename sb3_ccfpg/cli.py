@@ -219,9 +219,12 @@ def callbacks(model, config: dict[str, Any], run_dir: Path):
 
     eval_env = Monitor(ccfpg_envs.make(config["env"]))
     eval_env.reset(seed=config["seed"] + 10_000)
+    zeroed_env = Monitor(ccfpg_envs.make(config["env"]))  # its own episodes: eval_env's stay the paper's
+    zeroed_env.reset(seed=config["seed"] + 20_000)
     evaluation = PaperEvaluation(
-        eval_env, run_dir, every_steps=config["eval_every"], n_episodes=config["eval_episodes"], env_id=config["env"]
-    )
+        eval_env, run_dir, every_steps=config["eval_every"], n_episodes=config["eval_episodes"], env_id=config["env"],
+        zeroed_env=zeroed_env,
+    )  # fmt: skip
     every = max(config["checkpoint_every"] // model.n_envs, 1)
     checkpoint = LatestBufferCheckpoint(every, str(run_dir / CHECKPOINTS), save_replay_buffer=True)
     extra = [ProgressBarCallback()] if sys.stderr.isatty() else []
@@ -415,9 +418,12 @@ def evaluate(args: argparse.Namespace) -> None:
         raise UsageError(f"{model_path} was not trained on {env_id}: its spaces differ") from None
     env = Monitor(ccfpg_envs.make(env_id))
     env.reset(seed=args.seed)
-    returns = greedy_returns(model, env, args.episodes)
+    if args.messages_zeroed and not getattr(model.policy, "communicates", False):
+        raise UsageError(f"{model_path} is a {type(model).__name__} model: it sends no messages to set to zero")
+    returns = greedy_returns(model, env, args.episodes, messages_zeroed=args.messages_zeroed)
     se = returns.std(ddof=1) / np.sqrt(len(returns)) if len(returns) > 1 else float("nan")
-    summary = f"{returns.mean():.2f} ± {se:.2f} (mean ± standard error, {len(returns)} greedy episodes)"
+    zeroed = ", every m_agg set to 0" if args.messages_zeroed else ""
+    summary = f"{returns.mean():.2f} ± {se:.2f} (mean ± standard error, {len(returns)} greedy episodes{zeroed})"
     print(f"{model_path} on {env_id}: {summary}")
     if args.render:
         _render_gif(model, env_id, args.seed, Path(args.render))
@@ -527,6 +533,9 @@ def parser() -> argparse.ArgumentParser:
     e.add_argument("--env", help="the env id (needed for a bare model file)")
     e.add_argument("--seed", type=int, default=0, help="seed of the evaluation episodes")
     e.add_argument("--render", metavar="OUT.gif", help="also write a GIF of one greedy episode")
+    e.add_argument(
+        "--messages-zeroed", action="store_true", help="every receiver gets m_agg = 0: what the messages are worth"
+    )
     c = commands.add_parser("compare", help="curves and tables across runs (the paper's Figure 2, Tables 2-4)")
     c.add_argument("paths", nargs="+", metavar="RUNS")
     c.add_argument("--out", default="report")

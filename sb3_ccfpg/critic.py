@@ -16,11 +16,12 @@ class FactorizedCritic(nn.Module):
     :param in_features: width of the input
     :param hidden: hidden widths (the paper: 64 predator-prey, 400 MuJoCo)
     :param shared: one network for every agent (else one per agent)
+    :param layer_norm: a LayerNorm after every hidden layer
     """
 
-    def __init__(self, n_agents: int, in_features: int, hidden: list[int], shared: bool):
+    def __init__(self, n_agents: int, in_features: int, hidden: list[int], shared: bool, layer_norm: bool = False):
         super().__init__()
-        self.mlp = AgentMLP(n_agents, in_features, hidden, 1, shared)
+        self.mlp = AgentMLP(n_agents, in_features, hidden, 1, shared, layer_norm=layer_norm)
 
     def forward(self, inputs: th.Tensor) -> th.Tensor:
         """:param inputs: ``(B, N, in)``; :return: ``Q_i`` ``(B, N)``."""

@@ -20,6 +20,12 @@ from stable_baselines3.common.monitor import Monitor
 #: env steps between evaluations, by task family (the paper's protocol)
 EVAL_INTERVALS = {"PredatorPrey": 2000, "MultiAgentHalfCheetah": 4000}
 CSV_FIELDS = ["timesteps", "mean", "std", "min", "max", "episodes"]
+#: ``diagnostics.csv``: at each evaluation, the greedy return with m_agg = 0 and what the last
+#: update logged under ``train/`` (empty where it does not apply, e.g. no attention)
+DIAGNOSTIC_FIELDS = [
+    "timesteps", "return", "return_messages_zeroed", "actions_at_bounds", "pre_tanh_abs", "attention_entropy",
+    "message_norm", "encoder_moved", "aggregator_moved",
+]  # fmt: skip
 
 
 def eval_interval(env_id: str | None) -> int:
@@ -35,17 +41,31 @@ def _monitored(eval_env: Any) -> Any:
     return eval_env
 
 
-def greedy_returns(model: Any, eval_env: Any, n_episodes: int = 10) -> np.ndarray:
+def greedy_returns(model: Any, eval_env: Any, n_episodes: int = 10, messages_zeroed: bool = False) -> np.ndarray:
     """The returns of ``n_episodes`` greedy episodes of ``model`` in ``eval_env``: one evaluation
     of the paper's protocol, as :class:`PaperEvaluation` makes it, for callers that drive training
-    themselves (the tuner)."""
+    themselves (the tuner).
+
+    :param messages_zeroed: every receiver gets ``m_agg = 0`` (what the messages are worth is the
+        difference); needs a model that communicates
+    """
     from stable_baselines3.common.evaluation import evaluate_policy
 
+    if messages_zeroed:
+        if not communicates(model):
+            raise ValueError(f"{type(model).__name__} sends no messages: there are none to set to zero")
+        with model.policy.zeroed_messages():
+            return greedy_returns(model, eval_env, n_episodes)
     returns, _ = evaluate_policy(
         model, _monitored(eval_env), n_eval_episodes=n_episodes, deterministic=True, return_episode_rewards=True,
         warn=False,
     )  # fmt: skip
     return np.asarray(returns, dtype=float)
+
+
+def communicates(model: Any) -> bool:
+    """Whether ``model`` sends messages (CCFPG, CCFPG w/o attention; not FACMAC)."""
+    return bool(getattr(model.policy, "communicates", False))
 
 
 class PaperEvaluation(EvalCallback):
@@ -61,6 +81,10 @@ class PaperEvaluation(EvalCallback):
     :param every_steps: env steps between evaluations (default: the paper's for ``env_id``)
     :param n_episodes: greedy episodes per evaluation
     :param env_id: the task, for the default interval
+    :param zeroed_env: a second evaluation env: with it, each evaluation also runs the greedy
+        episodes with every ``m_agg`` set to 0 there, and ``diagnostics.csv`` records that return
+        beside the training diagnostics (a separate env, so the paper's evaluation episodes stay
+        those it would be without)
     """
 
     def __init__(
@@ -71,6 +95,7 @@ class PaperEvaluation(EvalCallback):
         n_episodes: int = 10,
         env_id: str | None = None,
         verbose: int = 0,
+        zeroed_env: Any = None,
     ):
         super().__init__(
             _monitored(eval_env), n_eval_episodes=n_episodes, eval_freq=0, log_path=str(run_dir), verbose=verbose
@@ -80,6 +105,8 @@ class PaperEvaluation(EvalCallback):
             raise ValueError(f"every_steps must be >= 1, got {self.every_steps}")
         self.run_dir = Path(run_dir)
         self.csv_path = self.run_dir / "evaluations.csv"
+        self.diagnostics_path = self.run_dir / "diagnostics.csv"
+        self.zeroed_env = zeroed_env
         self._next_eval = self.every_steps
         self._load_previous()
 
@@ -108,7 +135,24 @@ class PaperEvaluation(EvalCallback):
         finally:
             self.eval_freq = 0
         self._append_csv(self.evaluations_timesteps[-1], self.evaluations_results[-1])
+        if self.zeroed_env is not None:
+            self._append_diagnostics(self.evaluations_timesteps[-1], self.evaluations_results[-1])
         return continue_training
+
+    def _append_diagnostics(self, timestep: int, returns: list[float]) -> None:
+        zeroed = (
+            greedy_returns(self.model, self.zeroed_env, self.n_eval_episodes, messages_zeroed=True).mean()
+            if communicates(self.model)
+            else None
+        )
+        logged = getattr(self.model, "last_diagnostics", {})
+        row = {"timesteps": timestep, "return": float(np.mean(returns)), "return_messages_zeroed": zeroed, **logged}
+        new = not self.diagnostics_path.exists()
+        with self.diagnostics_path.open("a", newline="") as f:
+            writer = csv.DictWriter(f, DIAGNOSTIC_FIELDS, extrasaction="ignore")
+            if new:
+                writer.writeheader()
+            writer.writerow(row)
 
     def _append_csv(self, timestep: int, returns: list[float]) -> None:
         new = not self.csv_path.exists()

@@ -56,6 +56,7 @@ class AgentMLP(nn.Module):
     :param out_features: output width
     :param shared: one set of parameters for every agent (else one per agent)
     :param output_activation: applied to the output (``None``: linear)
+    :param layer_norm: a LayerNorm (one for all agents) after every hidden layer, before its ReLU
     """
 
     def __init__(
@@ -66,6 +67,7 @@ class AgentMLP(nn.Module):
         out_features: int,
         shared: bool = True,
         output_activation: type[nn.Module] | None = None,
+        layer_norm: bool = False,
     ):
         super().__init__()
         widths = [in_features, *hidden, out_features]
@@ -73,7 +75,7 @@ class AgentMLP(nn.Module):
         for i, (a, b) in enumerate(itertools.pairwise(widths)):
             layers.append(AgentLinear(n_agents, a, b, shared))
             if i < len(widths) - 2:
-                layers.append(nn.ReLU())
+                layers += [nn.LayerNorm(b), nn.ReLU()] if layer_norm else [nn.ReLU()]
         if output_activation is not None:
             layers.append(output_activation())
         self.net = nn.Sequential(*layers)

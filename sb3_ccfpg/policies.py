@@ -7,7 +7,9 @@ observations, zero-padded to one width ``d``, flattened) and ``state``, and ever
 
 from __future__ import annotations
 
+import contextlib
 import copy
+from collections.abc import Iterator
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -82,6 +84,7 @@ class CCFPGPolicy(BasePolicy):
     :param action_dims: each agent's real action width (the rest of ``a_max`` is padding)
     :param actor_lr: initial learning rate of the actors
     :param comm_lr: initial learning rate of the encoders and the aggregator
+    :param critic_layer_norm: a LayerNorm after every hidden layer of the critics
     :param optimizer_class: optimiser of every component
     :param optimizer_kwargs: its keyword arguments (default: FACMAC's ``eps=0.01``, ``foreach``)
     """
@@ -104,6 +107,7 @@ class CCFPGPolicy(BasePolicy):
         action_dims: list[int] | None = None,
         actor_lr: float = 1e-3,
         comm_lr: float = 1e-3,
+        critic_layer_norm: bool = False,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
     ):
@@ -132,6 +136,9 @@ class CCFPGPolicy(BasePolicy):
         self.message_noise_std = message_noise_std
         self.action_dims = list(action_dims) if action_dims is not None else [self.action_width] * self.n_agents
         self.actor_lr, self.comm_lr = actor_lr, comm_lr
+        self.critic_layer_norm = critic_layer_norm
+        #: while True (see :meth:`zeroed_messages`) every receiver gets m_agg = 0
+        self.messages_zeroed = False
         self._build(lr_schedule)
 
     # ------------------------------------------------------------------ construction
@@ -162,7 +169,8 @@ class CCFPGPolicy(BasePolicy):
             m_agg = self.aggregator.output_dim
         self.aggregated_dim = m_agg
         self.actor = Actor(n, features + m_agg + ids, arch["actor"], mask, shared)
-        self.critic = FactorizedCritic(n, self.obs_dim + a + m_agg + ids, arch["critic"], shared)
+        critic_in = self.obs_dim + a + m_agg + ids
+        self.critic = FactorizedCritic(n, critic_in, arch["critic"], shared, self.critic_layer_norm)
         if self.mixer_name == "qmix":
             self.mixer: nn.Module = QMixer(n, self.state_dim, self.mixer_embed_dim, self.hypernet_layers)
         else:
@@ -207,6 +215,7 @@ class CCFPGPolicy(BasePolicy):
             action_dims=self.action_dims,
             actor_lr=self.actor_lr,
             comm_lr=self.comm_lr,
+            critic_layer_norm=self.critic_layer_norm,
         )
         data.pop("squash_output", None)
         return data
@@ -248,6 +257,8 @@ class CCFPGPolicy(BasePolicy):
         if noise_std > 0:
             m = m + noise_std * th.randn_like(m)  # Algorithm 1, line 5
         m_agg, alpha = aggregator(m)  # line 6
+        if self.messages_zeroed:
+            m_agg = th.zeros_like(m_agg)
         if len(lead) > 1:
             return Communication(*(None if x is None else x.reshape(*lead, *x.shape[1:]) for x in (m, m_agg, alpha)))
         return Communication(m, m_agg, alpha)
@@ -256,6 +267,10 @@ class CCFPGPolicy(BasePolicy):
         """``a_i = pi_i(o_i, m_i^agg)`` ``(..., N, a_max)``, zero on padded entries (Figure 1b)."""
         return (self.target["actor"] if target else self.actor)(self._with_id(features, m_agg))
 
+    def act_and_pre_tanh(self, features: th.Tensor, m_agg: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """As :meth:`act` (online actors), with the pre-tanh outputs ``x``, ``a = tanh(x)``."""
+        return self.actor.act_and_pre_tanh(self._with_id(features, m_agg))
+
     def q_values(self, o: th.Tensor, a: th.Tensor, m_agg: th.Tensor, target: bool = False) -> th.Tensor:
         """``Q_i(o_i, a_i, m_i^agg)`` ``(B, N)`` (Figure 1c)."""
         return (self.target["critic"] if target else self.critic)(self._with_id(o, a, m_agg))
@@ -263,6 +278,16 @@ class CCFPGPolicy(BasePolicy):
     def mix(self, q: th.Tensor, state: th.Tensor, target: bool = False) -> th.Tensor:
         """``Q_tot = f_s(Q_1, ..., Q_N)`` ``(B, 1)`` (Figure 1d)."""
         return (self.target["mixer"] if target else self.mixer)(q, state)
+
+    @contextlib.contextmanager
+    def zeroed_messages(self) -> Iterator[None]:
+        """Within the block every receiver gets ``m_i^agg = 0``: what the actors do without the
+        messages, for measuring what the messages are worth (training is not affected outside)."""
+        self.messages_zeroed = True
+        try:
+            yield
+        finally:
+            self.messages_zeroed = False
 
     # ------------------------------------------------------------------ SB3 hooks
 

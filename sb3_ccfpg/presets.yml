@@ -2,6 +2,7 @@
 # silent (shared/reference/facmac-training.md). CCFPG and FACMAC apply the entry of a known env id
 # to every argument the user did not pass; explicit arguments always win. Any other env gets
 # `default`. Keys are the algorithm's own argument names, so a tuned YAML has the same shape.
+# A task's entry names its default recipe (`recipe`); the recipes are at the end of this file.
 
 default: &mujoco
   policy: CCFPGPolicy         # MLP actors
@@ -24,6 +25,17 @@ default: &mujoco
   rnn_hidden_dim: 64          # used by RecurrentPolicy only
   mixer_embed_dim: 64
   hypernet_layers: 2
+  # How the networks are trained. These are FACMAC's stabilisers as the paper inherits them; the
+  # `paper` recipe keeps them, other recipes (below) change them.
+  action_l2: 0.001            # weight of mean(a^2), a the tanh output, in the actor loss
+  pre_tanh_l2: 0.0            # weight of mean(x^2), x the actor's pre-tanh output (MADDPG's code)
+  adam_eps: 0.01              # Adam's eps, every component
+  max_grad_norm: 0.5          # gradient-norm clip, every component
+  critic_layer_norm: false    # LayerNorm after every hidden layer of the critics
+  policy_delay: 1             # critic updates per actor update (TD3: 2); targets move with the actors
+  target_noise: 0.0           # std of the clipped noise on the target actions (TD3: 0.2)
+  target_noise_clip: 0.5      # its clip
+  recipe: paper
 
 MultiAgentHalfCheetah-2x3: *mujoco
 MultiAgentHalfCheetah-6x1: *mujoco
@@ -58,3 +70,15 @@ PredatorPrey-9: *predator_prey
 PredatorPrey-12:
   <<: *predator_prey
   message_dim: 6
+
+# Recipes: named sets of the training settings above, applied over a task's entry and under the
+# arguments a user passes. `paper` changes nothing: the paper's Table 1 and FACMAC's stabilisers,
+# bit for bit. A recipe other than `paper` is a departure from the paper's settings (README,
+# "Recipes"); it applies to every algorithm alike, so comparisons stay fair.
+recipes:
+  paper: {}
+  trainable:
+    # MADDPG's penalty on the pre-tanh output instead of FACMAC's on the tanh output: its gradient
+    # does not vanish where tanh saturates, so actors pushed to +-1 come back.
+    action_l2: 0.0
+    pre_tanh_l2: 0.01
