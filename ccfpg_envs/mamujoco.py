@@ -5,10 +5,21 @@ returns float64, keeps stepping after the time limit (with ``agents == []``), an
 ``agents`` list object with ``possible_agents``. This adapter fixes those, defaults to the paper's
 observation setting (each agent sees only the positions of its own joints), and validates
 actions before they reach the physics. Any other MaMuJoCo scenario and partition passes through.
+
+Rendering offscreen (``"rgb_array"``, ``"depth_array"``) picks an OpenGL backend that needs no
+display (:func:`ccfpg_envs.rendering.choose_offscreen_gl`). What the libraries would print on every
+env (gymnasium-robotics' Adroit notice, MuJoCo's ``settotalmass`` deprecation) is kept quiet, and
+MuJoCo's log file goes to a cache folder instead of the working directory.
 """
 
 from __future__ import annotations
 
+import contextlib
+import functools
+import logging
+import os
+from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -17,6 +28,7 @@ from pettingzoo import ParallelEnv
 
 from ccfpg_envs._actions import check_stacked, concat_actions, stack_actions
 from ccfpg_envs._spaces import unbounded_box
+from ccfpg_envs.rendering import choose_offscreen_gl, display_available, offscreen_gl_failure
 
 OBSERVATION_SETTINGS = {
     # The paper, sections 5.2-5.3: "each agent can observe only the positions of its own body parts".
@@ -25,7 +37,11 @@ OBSERVATION_SETTINGS = {
     "library": {"agent_obsk": 1, "local_categories": None, "global_categories": None},
 }
 KNOWN_PARTITIONS = {"HalfCheetah": ("2x3", "6x1")}
+OFFSCREEN_RENDER_MODES = ("rgb_array", "depth_array")
 _UNSET: Any = object()
+# The start of the deprecation MuJoCo 4 warns of when it compiles Gymnasium's HalfCheetah XML.
+_SETTOTALMASS_DEPRECATION = "compiler attribute 'settotalmass' is deprecated"
+logger = logging.getLogger(__name__)
 
 
 class MaMuJoCoEnv(ParallelEnv):
@@ -40,7 +56,8 @@ class MaMuJoCoEnv(ParallelEnv):
     :param local_categories: per distance, the observed quantities (``[["qpos"]]``, ...)
     :param global_categories: quantities of the global (root) nodes every agent observes
     :param max_cycles: steps before truncation (the underlying env's time limit)
-    :param render_mode: as the underlying Gymnasium MuJoCo env
+    :param render_mode: as the underlying Gymnasium MuJoCo env; ``"rgb_array"`` and
+        ``"depth_array"`` work without a display (EGL or OSMesa), ``"human"`` needs one
     :param gym_kwargs: passed to the underlying Gymnasium MuJoCo env
     """
 
@@ -62,6 +79,11 @@ class MaMuJoCoEnv(ParallelEnv):
             raise ValueError(f"observation must be one of {list(OBSERVATION_SETTINGS)}, got {observation!r}")
         if isinstance(max_cycles, bool) or not isinstance(max_cycles, (int, np.integer)) or max_cycles < 1:
             raise ValueError(f"max_cycles must be an integer >= 1, got {max_cycles!r}")
+        if render_mode == "human" and not display_available():
+            raise ValueError('render_mode="human" needs a display and none is set (DISPLAY); use "rgb_array"')
+        # Before the library env exists, so that the first `import mujoco` already sees the backend.
+        self._offscreen_gl = choose_offscreen_gl() if render_mode in OFFSCREEN_RENDER_MODES else None
+        self._rendered = False
         setting = dict(OBSERVATION_SETTINGS[observation])
         for key, value in [
             ("agent_obsk", agent_obsk),
@@ -76,6 +98,8 @@ class MaMuJoCoEnv(ParallelEnv):
         self._env = _make_library_env(scenario, agent_conf, setting, max_cycles, render_mode, gym_kwargs)
         self.scenario, self.agent_conf, self.max_cycles = scenario, agent_conf, max_cycles
         self.render_mode = render_mode
+        # the physics' frame rate (1 / dt), for video writers and GIFs
+        self.metadata = {**type(self).metadata, "render_fps": self.single_agent_env.metadata.get("render_fps")}
         self.possible_agents = list(self._env.possible_agents)
         self.agents: list[str] = []
         self.observation_spaces = {
@@ -173,7 +197,16 @@ class MaMuJoCoEnv(ParallelEnv):
         return self._state.copy()
 
     def render(self) -> np.ndarray | None:
-        return self._env.render()
+        if self._offscreen_gl is None or self._rendered:
+            return self._env.render()
+        # The first frame creates the GL context: where the backend chosen for the user lacks a
+        # piece (Mesa's driver, say), say which packages provide it rather than only what broke.
+        try:
+            frame = self._env.render()
+        except Exception as error:
+            raise RuntimeError(offscreen_gl_failure(self._offscreen_gl, error)) from error
+        self._rendered = True
+        return frame
 
     def close(self) -> None:
         self._env.close()
@@ -228,10 +261,10 @@ def _make_library_env(
     render_mode: str | None,
     gym_kwargs: dict[str, Any],
 ) -> Any:
-    # Imported here: gymnasium_robotics is slow to import and prints notices that predator-prey
-    # users never need to see.
-    from gymnasium_robotics.envs.multiagent_mujoco import mujoco_multi
-    from gymnasium_robotics.envs.multiagent_mujoco.obsk import get_parts_and_edges
+    # Imported here: gymnasium_robotics is slow to import, and predator-prey users never need it.
+    with _adroit_notice_hidden():
+        from gymnasium_robotics.envs.multiagent_mujoco import mujoco_multi
+        from gymnasium_robotics.envs.multiagent_mujoco.obsk import get_parts_and_edges
 
     scenarios = [*mujoco_multi._MUJOCO_GYM_ENVIROMENTS, "ManySegmentAnt", "ManySegmentSwimmer", "CoupledHalfCheetah"]
     if scenario not in scenarios:
@@ -242,6 +275,94 @@ def _make_library_env(
         known = KNOWN_PARTITIONS.get(scenario)
         allowed = f"one of {list(known)}" if known else "a partition gymnasium-robotics defines for it"
         raise ValueError(f"agent_conf for {scenario} must be {allowed}, got {agent_conf!r} ({error})") from None
-    return mujoco_multi.MultiAgentMujocoEnv(
-        scenario, agent_conf, render_mode=render_mode, max_episode_steps=max_cycles, **setting, **gym_kwargs
-    )
+    _keep_mujoco_log_out_of_the_working_directory()
+    with _mujoco_warnings_logged():
+        return mujoco_multi.MultiAgentMujocoEnv(
+            scenario, agent_conf, render_mode=render_mode, max_episode_steps=max_cycles, **setting, **gym_kwargs
+        )
+
+
+@contextlib.contextmanager
+def _adroit_notice_hidden() -> Iterator[None]:
+    """Keep gymnasium-robotics from printing its Adroit notice while it is first imported.
+
+    gymnasium-robotics (1.2.1 to 1.4.2) prints, not warns, to stderr at import that the dense
+    AdroitHand rewards changed, reading the text from farama-notifications' table: the notice
+    concerns envs this project never makes. Only the Adroit entries leave the table, and only for
+    the import; anything else the import prints still shows.
+    """
+    try:
+        from farama_notifications import notifications
+
+        table = notifications.get("gymnasium_robotics")
+    except Exception:  # no table, or another shape of it: nothing to hide
+        table = None
+    if not isinstance(table, dict):
+        yield
+        return
+    hidden = {version: text for version, text in table.items() if isinstance(text, str) and "AdroitHand" in text}
+    for version in hidden:
+        del table[version]
+    try:
+        yield
+    finally:
+        table.update(hidden)
+
+
+@contextlib.contextmanager
+def _mujoco_warnings_logged() -> Iterator[None]:
+    """Route MuJoCo's warnings to this module's logger while the library env compiles its model.
+
+    Gymnasium's HalfCheetah XML sets ``settotalmass``, which MuJoCo 4 deprecates, so by default
+    every env prints the deprecation and appends it to ``MUJOCO_LOG.TXT``. A copy of the XML
+    without the attribute, its masses rescaled after compiling (``mj_setTotalmass``, which gives
+    the same model), would avoid it, but would fork an asset that is Gymnasium's to update. The
+    deprecation is logged at debug level; any other warning at warning level, or handed to a
+    warning handler installed before.
+    """
+    import mujoco
+
+    previous = mujoco.get_mju_user_warning()
+
+    def handle(message: str) -> None:
+        if message.startswith(_SETTOTALMASS_DEPRECATION):
+            logger.debug("MuJoCo: %s", message)
+        elif previous is not None:
+            previous(message)
+        else:
+            logger.warning("MuJoCo: %s", message)
+
+    mujoco.set_mju_user_warning(handle)
+    try:
+        yield
+    finally:
+        mujoco.set_mju_user_warning(previous)
+
+
+@functools.cache
+def _keep_mujoco_log_out_of_the_working_directory() -> None:
+    """Point MuJoCo's log file into a cache folder, where it is still the default ``MUJOCO_LOG.TXT``.
+
+    MuJoCo appends each warning and error to that file in whatever the working directory is,
+    which would leave it in the user's folders; the console messages stay as they are. The
+    folder is ``$XDG_CACHE_HOME/ccfpg_envs``, else ``~/.cache/ccfpg_envs``; where it cannot be
+    made, MuJoCo writes no log file.
+    """
+    import mujoco
+
+    if not hasattr(mujoco, "MjLogConfig"):  # MuJoCo before the configurable log: nothing to point
+        return
+    config = mujoco.MjLogConfig.get()
+    if config.logfile != "MUJOCO_LOG.TXT":  # a path the user chose
+        return
+    try:
+        folder = Path(os.environ.get("XDG_CACHE_HOME") or "~/.cache").expanduser() / "ccfpg_envs"
+        folder.mkdir(parents=True, exist_ok=True)
+        logfile = str(folder.resolve() / "MUJOCO_LOG.TXT")
+    except (OSError, RuntimeError):  # RuntimeError: no home directory to expand
+        logfile = ""
+    if logfile and len(logfile.encode()) < 1024:  # MuJoCo keeps the path in a char[1024]
+        config.logfile = logfile
+    else:
+        config.logto_file = False
+    config.set()

@@ -1,11 +1,25 @@
-"""Multi-Agent HalfCheetah over gymnasium-robotics' MaMuJoCo: partitions, observations, state."""
+"""Multi-Agent HalfCheetah over gymnasium-robotics' MaMuJoCo: partitions, observations, state,
+frames on a headless machine, and no noise from the libraries under it."""
 
 from __future__ import annotations
+
+import json
+import logging
+import os
+import subprocess
+import sys
+from pathlib import Path
+from unittest import mock
 
 import numpy as np
 import pytest
 
-from ccfpg_envs import mamujoco_v0
+from ccfpg_envs import mamujoco_v0, rendering
+
+# What decides MuJoCo's OpenGL backend: the fresh interpreters below start with none of them set,
+# so that the automatic choice is what gets tested.
+GL_VARIABLES = ("MUJOCO_GL", "PYOPENGL_PLATFORM", "DISPLAY", "WAYLAND_DISPLAY")
+EGL_PACKAGES = "libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0"
 
 
 @pytest.fixture(scope="module")
@@ -153,3 +167,160 @@ def test_bad_actions_never_reach_the_physics(actions, message):
         env.step(actions)
     np.testing.assert_array_equal(env.state(), before)
     env.close()
+
+
+def _run_fresh(code: str, tmp_path: Path) -> tuple[subprocess.CompletedProcess, dict]:
+    """Run ``code`` in a fresh, headless interpreter in an empty folder; its JSON result and output."""
+    cwd, cache, result = tmp_path / "cwd", tmp_path / "cache", tmp_path / "result.json"
+    cwd.mkdir()
+    env = {k: v for k, v in os.environ.items() if k not in GL_VARIABLES and k != "PYTHONWARNINGS"}
+    env["XDG_CACHE_HOME"] = str(cache)
+    done = subprocess.run(
+        [sys.executable, "-c", code, str(result)], cwd=cwd, env=env, capture_output=True, text=True, timeout=300
+    )
+    assert done.returncode == 0, done.stderr
+    return done, json.loads(result.read_text())
+
+
+def _offscreen_gl_or_skip() -> None:
+    if sys.platform.startswith("linux") and not any(map(rendering.offscreen_gl_available, ("egl", "osmesa"))):
+        if os.environ.get("CCFPG_REQUIRE_OFFSCREEN_GL") == "1":
+            pytest.fail(f"neither EGL nor OSMesa loads; {rendering.offscreen_gl_install_hint()}")
+        pytest.skip(f"no offscreen OpenGL here; {rendering.offscreen_gl_install_hint()}")
+
+
+RENDER = """
+import json, os, sys
+import numpy as np
+import ccfpg_envs
+
+view = ccfpg_envs.make("MultiAgentHalfCheetah-2x3", render_mode="rgb_array")
+view.reset(seed=0)
+view.step(view.action_space.sample())
+parallel = ccfpg_envs.make_parallel("MultiAgentHalfCheetah-2x3", render_mode="rgb_array")
+parallel.reset(seed=0)
+frames = {"joint view": view.render(), "parallel env": parallel.render()}
+result = {
+    name: {"shape": frame.shape, "dtype": str(frame.dtype), "std": float(frame.std()),
+           "colours": len(np.unique(frame.reshape(-1, frame.shape[-1]), axis=0))}
+    for name, frame in frames.items()
+}
+result["MUJOCO_GL"] = os.environ.get("MUJOCO_GL")
+view.close(), parallel.close()
+open(sys.argv[1], "w").write(json.dumps(result))
+"""
+
+
+@pytest.mark.slow
+def test_renders_the_cheetah_headless_choosing_the_backend_itself(tmp_path):
+    _offscreen_gl_or_skip()
+    done, result = _run_fresh(RENDER, tmp_path)
+    expected_backend = ("egl", "osmesa") if sys.platform.startswith("linux") else (None,)
+    assert result.pop("MUJOCO_GL") in expected_backend
+    for name, frame in result.items():
+        assert frame["shape"] == [480, 480, 3] and frame["dtype"] == "uint8", name
+        # a frame of the cheetah over the chequered floor, not a blank (black or one-colour) buffer
+        assert frame["std"] > 20 and frame["colours"] > 16, (name, frame)
+    assert done.stdout == done.stderr == ""  # no GLFW errors: GLFW is never tried without a display
+    assert not (tmp_path / "cwd" / "MUJOCO_LOG.TXT").exists()
+
+
+QUIET = """
+import os, sys
+import mujoco
+import ccfpg_envs
+from ccfpg_envs import mamujoco_v0
+
+for env in (mamujoco_v0.parallel_env(agent_conf="2x3"), ccfpg_envs.make("MultiAgentHalfCheetah-6x1")):
+    env.reset(seed=0)
+    for _ in range(10):
+        if isinstance(env, ccfpg_envs.JointView):
+            env.step(env.action_space.sample())
+        else:
+            env.step({a: env.action_space(a).sample() for a in env.agents})
+    env.close()
+# A warning MuJoCo prints by design, to see where its log file goes; its console copy is muted.
+sys.stdout.flush(), sys.stderr.flush()
+devnull = os.open(os.devnull, os.O_WRONLY)
+os.dup2(devnull, 1), os.dup2(devnull, 2)
+env = mamujoco_v0.parallel_env(agent_conf="2x3")
+unwrapped = env.single_agent_env.unwrapped
+unwrapped.data.qpos[0] = float("nan")
+mujoco.mj_checkPos(unwrapped.model, unwrapped.data)
+open(sys.argv[1], "w").write("{}")
+"""
+
+
+@pytest.mark.slow
+def test_making_and_stepping_the_env_is_quiet_and_leaves_no_log_in_the_working_directory(tmp_path):
+    done, _ = _run_fresh(QUIET, tmp_path)
+    # neither gymnasium-robotics' AdroitHand notice nor MuJoCo's settotalmass deprecation
+    assert done.stdout == done.stderr == ""
+    assert list((tmp_path / "cwd").iterdir()) == []
+    log = tmp_path / "cache" / "ccfpg_envs" / "MUJOCO_LOG.TXT"
+    assert "QPOS" in log.read_text()
+
+
+def test_the_settotalmass_deprecation_is_logged_at_debug_level(caplog):
+    caplog.set_level(logging.DEBUG, logger="ccfpg_envs.mamujoco")
+    mamujoco_v0.parallel_env(agent_conf="2x3").close()
+    deprecations = [r for r in caplog.records if "settotalmass" in r.getMessage()]
+    assert deprecations and all(r.levelno == logging.DEBUG for r in deprecations)
+
+
+@pytest.fixture
+def headless(monkeypatch):
+    """A Linux machine with no display and no GL variables; the environment comes back afterwards."""
+    if not sys.platform.startswith("linux"):
+        pytest.skip("the backend is only chosen on Linux")
+    monkeypatch.setattr(rendering, "_chosen_backend", None)
+    with mock.patch.dict(os.environ):
+        for name in GL_VARIABLES:
+            os.environ.pop(name, None)
+        yield
+
+
+def test_without_egl_or_osmesa_the_message_names_the_debian_packages(headless, monkeypatch):
+    monkeypatch.setattr(rendering, "offscreen_gl_available", lambda backend: False)
+    with pytest.raises(RuntimeError, match="no display is set") as raised:
+        mamujoco_v0.parallel_env(agent_conf="2x3", render_mode="rgb_array")
+    assert EGL_PACKAGES in str(raised.value) and "libosmesa6" in str(raised.value)
+    assert "MUJOCO_GL" not in os.environ
+
+
+def test_egl_first_then_osmesa(headless, monkeypatch):
+    monkeypatch.setattr(rendering, "offscreen_gl_available", lambda backend: backend == "osmesa")
+    assert rendering.choose_offscreen_gl() == "osmesa" and os.environ["MUJOCO_GL"] == "osmesa"
+    assert rendering.choose_offscreen_gl() == "osmesa"  # the earlier choice, still in force
+    monkeypatch.setattr(rendering, "_chosen_backend", None)
+    del os.environ["MUJOCO_GL"]
+    monkeypatch.setattr(rendering, "offscreen_gl_available", lambda backend: True)
+    assert rendering.choose_offscreen_gl() == "egl"
+
+
+USER_CHOICES = [
+    {"MUJOCO_GL": "osmesa"},
+    {"DISPLAY": ":0"},
+    {"WAYLAND_DISPLAY": "wayland-0"},
+    {"PYOPENGL_PLATFORM": "x11"},
+]
+
+
+@pytest.mark.parametrize("variables", USER_CHOICES)
+def test_a_backend_display_or_platform_the_user_set_is_left_alone(headless, monkeypatch, variables):
+    monkeypatch.setattr(rendering, "offscreen_gl_available", lambda backend: pytest.fail("probed"))
+    os.environ.update(variables)
+    assert rendering.choose_offscreen_gl() is None
+    assert {k: os.environ.get(k) for k in GL_VARIABLES if k in os.environ} == variables
+
+
+def test_a_pyopengl_platform_restricts_the_choice_to_it(headless, monkeypatch):
+    monkeypatch.setattr(rendering, "offscreen_gl_available", lambda backend: backend == "egl")
+    os.environ["PYOPENGL_PLATFORM"] = "osmesa"
+    with pytest.raises(RuntimeError, match=r"PYOPENGL_PLATFORM=osmesa .*libosmesa6"):
+        rendering.choose_offscreen_gl()
+
+
+def test_human_rendering_without_a_display_says_so(headless):
+    with pytest.raises(ValueError, match='render_mode="human" needs a display'):
+        mamujoco_v0.parallel_env(agent_conf="2x3", render_mode="human")
