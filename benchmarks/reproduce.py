@@ -61,27 +61,48 @@ BUDGETS = {  # env steps per family, seeds, and the sweep's algorithms (the pape
     ),
 }
 LAST = 10  # evaluations that make a run's final return, as ``ccfpg compare``
+#: the ablation: CCFPG with each ingredient of the ``trainable`` recipe (``sb3_ccfpg/presets.yml``)
+#: alone over the paper's settings, and the recipe whole; each arm's ``--set`` overrides
+ABLATION = {
+    "paper": {},
+    "pre_tanh": {"pre_tanh_l2": 0.01, "action_l2": 0.0},
+    "adam_eps": {"adam_eps": 1e-08},
+    "layer_norm": {"critic_layer_norm": True},
+    "td3": {"policy_delay": 2, "target_noise": 0.2},
+    "trainable": {"recipe": "trainable"},
+}
+ABLATION_ENVS = ("PredatorPrey-6", "MultiAgentHalfCheetah-2x3")
+ABLATION_BUDGETS = {  # long enough to see the saturation and the messages, 2 seeds
+    "smoke": ({"PredatorPrey": 2_000, "MultiAgentHalfCheetah": 8_000}, (0,)),
+    "machine": ({"PredatorPrey": 100_000, "MultiAgentHalfCheetah": 50_000}, (0, 1)),
+    "paper": ({"PredatorPrey": 1_000_000, "MultiAgentHalfCheetah": 500_000}, (0, 1, 2)),
+}
 
 
 @dataclass(frozen=True)
 class Cell:
-    """One run of the grid. ``message_dim`` is set for the sweep's runs only."""
+    """One run of the grid. ``message_dim`` is set for the sweep's runs only; ``part`` names the
+    grid a run belongs to (``main``: the comparison with the paper's settings; ``recipe_<name>``:
+    the comparison with a recipe; ``ablation_<arm>``) and ``settings`` are its ``--set`` overrides."""
 
     env: str
     algo: str
     seed: int
     timesteps: int
     message_dim: int | None = None
+    part: str = "main"
+    settings: tuple[tuple[str, object], ...] = ()
 
     @property
     def key(self) -> str:
         d = f"/D{self.message_dim}" if self.message_dim is not None else ""
-        return f"{self.env}/{self.algo}{d}/seed{self.seed}"
+        part = f"/{self.part}" if self.part != "main" else ""
+        return f"{self.env}/{self.algo}{d}{part}/seed{self.seed}"
 
     @property
     def group(self) -> str:
-        """Runs folder of its part of the grid: the comparison, or one D of the sweep."""
-        return "main" if self.message_dim is None else f"message_dim_{self.message_dim}"
+        """Runs folder of its part of the grid: the comparison, one D of the sweep, a recipe or an arm."""
+        return self.part if self.message_dim is None else f"message_dim_{self.message_dim}"
 
     def run_dir(self, runs: Path) -> Path:
         from sb3_ccfpg.cli import run_name
@@ -149,6 +170,27 @@ def grid(budget: str, envs=ENVS, algos=ALGOS, seeds=None, sweep: bool = True) ->
     return cells
 
 
+def recipe_grid(budget: str, recipe: str, envs=ENVS, algos=ALGOS, seeds=None) -> list[Cell]:
+    """The comparison with a named recipe instead of the paper's settings, every algorithm alike."""
+    return [
+        Cell(c.env, c.algo, c.seed, c.timesteps, part=f"recipe_{recipe}", settings=(("recipe", recipe),))
+        for c in grid(budget, envs, algos, seeds, sweep=False)
+    ]
+
+
+def ablation_grid(budget: str, envs=ABLATION_ENVS, seeds=None) -> list[Cell]:
+    """CCFPG with each arm of :data:`ABLATION`, seed by seed, HalfCheetah first (its runs are the longest)."""
+    steps, default_seeds = ABLATION_BUDGETS[budget]
+    seeds = default_seeds if seeds is None else seeds
+    ordered = sorted(envs, key=lambda e: not e.startswith("MultiAgentHalfCheetah"))
+    return [
+        Cell(env, "ccfpg", seed, steps[env.split("-")[0]], part=f"ablation_{arm}", settings=tuple(overrides.items()))
+        for env in ordered
+        for seed in seeds
+        for arm, overrides in ABLATION.items()
+    ]
+
+
 def train_cell(cell: Cell, runs: Path, published: Path | None = None) -> float:
     """Train (or continue) the cell's run; its final return.
 
@@ -195,6 +237,8 @@ def _train_command(cell: Cell, run: Path) -> tuple[list[str], int]:
     argv = ["train", "--env", cell.env, "--algo", cell.algo, "--seed", str(cell.seed)]
     argv += ["--timesteps", str(cell.timesteps), "--log-dir", str(run.parent)]
     argv += ["--set", f"message_dim={cell.message_dim}"] if cell.message_dim is not None else []
+    for name, value in cell.settings:
+        argv += ["--set", f"{name}={str(value).lower() if isinstance(value, bool) else value}"]
     return argv, 0
 
 
@@ -437,7 +481,7 @@ def publish(runs: Path, results: Path) -> None:
             shutil.rmtree(results / "runs" / run.parent.name / run.name, ignore_errors=True)
         target = results / part / run.parent.name / run.name
         target.mkdir(parents=True, exist_ok=True)
-        for name in ("config.yaml", "evaluations.csv", "timing.csv"):
+        for name in ("config.yaml", "evaluations.csv", "timing.csv", "diagnostics.csv"):
             if (run / name).exists():
                 shutil.copy2(run / name, target / name)
         counts[part] += 1
@@ -481,6 +525,45 @@ def report(results: Path) -> None:
             ccfpg(["compare", *map(str, swept + main_runs), "--out", str(results / "message_dim" / env)])
             claims = [claim for claim in SWEEP_CLAIMS if claim[1] == env]
             write_verdicts(swept + main_runs, claims, results / "message_dim" / env)
+    for recipe_runs in sorted((results / "runs").glob("recipe_*")):
+        out = results / recipe_runs.name
+        ccfpg(["compare", str(recipe_runs), "--out", str(out)])
+        write_verdicts([recipe_runs], CLAIMS, out)
+    report_ablation(results)
+
+
+#: the ablation's saturation counts from this step on (the issue's: none above half after 20k steps)
+ABLATION_AFTER = 20_000
+
+
+def report_ablation(results: Path) -> None:
+    """``results/ablation/``: the arms' curves (``ccfpg compare``) and the table of final returns
+    beside the diagnostics, from ``results/runs/ablation_<arm>``."""
+    from sb3_ccfpg import ablation, analysis
+    from sb3_ccfpg.cli import main as ccfpg
+
+    folders = {arm: results / "runs" / f"ablation_{arm}" for arm in ABLATION}
+    arms = {arm: analysis.find_runs([folder]) for arm, folder in folders.items() if list(folder.glob("*/config.yaml"))}
+    if not arms:
+        return
+    out = results / "ablation"
+    ccfpg(["compare", *(str(folders[arm]) for arm in arms), "--out", str(out)])
+    table = ablation.ablation_table(arms, last=LAST, after=ABLATION_AFTER)
+    table.to_csv(out / "ablation.csv", index=False)
+    summary = ablation.ablation_summary(table)
+    text = ablation.ablation_markdown(summary, last=LAST, after=ABLATION_AFTER)
+    (out / "ablation.md").write_text(
+        "Generated by `python benchmarks/reproduce.py --publish` from `results/runs/ablation_*`; do not edit.\n\n"
+        + "Arms (`ABLATION` in `benchmarks/reproduce.py`): "
+        + "; ".join(f"`{arm}` {_settings_text(ABLATION[arm])}" for arm in arms)
+        + ".\n\n"
+        + text
+    )
+    print(text)
+
+
+def _settings_text(settings: dict) -> str:
+    return ", ".join(f"{k}={v}" for k, v in settings.items()) or "(the paper's settings)"
 
 
 #: the paper's claims (section 5) that this grid can test; who learns faster is the mean over a run's curve
@@ -701,6 +784,14 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--algos", default=",".join(ALGOS), help="comma-separated subset of the algorithms")
     p.add_argument("--seeds", help="override the budget's seeds: 0-2 or 0,3,5")
     p.add_argument("--no-sweep", action="store_true", help="leave out the message-dimension sweep")
+    p.add_argument(
+        "--recipe",
+        default="paper",
+        help="the comparison with this recipe of sb3_ccfpg/presets.yml "
+        "(default paper: the paper's settings, with the sweep; another recipe: no sweep)",
+    )
+    p.add_argument("--ablation", action="store_true", help="the ablation grid instead of the comparison: CCFPG "
+                   "with each ingredient of the trainable recipe alone, and all of them (ABLATION)")  # fmt: skip
     p.add_argument("--runs-dir", help="where runs train (default runs/reproduce[-<budget>]; share it between machines)")
     p.add_argument("--storage", help="an Optuna RDB URL shared by workers (default: SQLite in --runs-dir)")
     p.add_argument("--study-name", help="default: reproduce-<budget>")
@@ -735,8 +826,7 @@ def main(argv: list[str] | None = None) -> None:
             raise UsageError(f"--workers must be >= 1, got {args.workers}")
         envs, algos = _subset(args.envs, ENVS, "--envs"), _subset(args.algos, ALGOS, "--algos")
         seeds = tuple(parse_seeds(args.seeds)) if args.seeds else None
-        cells = grid(args.budget, envs, algos, seeds, sweep=not args.no_sweep)
-        name = args.study_name or f"reproduce-{args.budget}"
+        cells, name = _cells_and_study(args, envs, algos, seeds)
         if args.list:
             for cell in cells:
                 print(cell.key, f"{cell.timesteps:,} steps", cell.run_dir(runs))
@@ -772,6 +862,25 @@ def main(argv: list[str] | None = None) -> None:
             print(f"\nworker stopped ({held}); the same command continues the grid", file=sys.stderr)
             raise SystemExit(130) from None
     print(f"queue {name}: {status(study)}")
+
+
+def _cells_and_study(args: argparse.Namespace, envs, algos, seeds) -> tuple[list[Cell], str]:
+    """The grid the arguments choose and its queue's study name (each part of the grid has its own)."""
+    from sb3_ccfpg.cli import UsageError
+    from sb3_ccfpg.presets import recipe_names
+
+    if args.ablation:
+        if args.recipe != "paper":
+            raise UsageError("--ablation has arms of its own (ABLATION in benchmarks/reproduce.py); drop --recipe")
+        chosen = tuple(e for e in envs if e in ABLATION_ENVS) if args.envs != ",".join(ENVS) else ABLATION_ENVS
+        return ablation_grid(args.budget, chosen, seeds), args.study_name or f"ablation-{args.budget}"
+    if args.recipe not in recipe_names():
+        raise UsageError(f"--recipe must be one of {recipe_names()}, got {args.recipe!r}")
+    if args.recipe == "paper":
+        cells = grid(args.budget, envs, algos, seeds, sweep=not args.no_sweep)
+        return cells, args.study_name or f"reproduce-{args.budget}"
+    cells = recipe_grid(args.budget, args.recipe, envs, algos, seeds)
+    return cells, args.study_name or f"reproduce-{args.budget}-{args.recipe}"
 
 
 @contextlib.contextmanager
