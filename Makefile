@@ -1,7 +1,7 @@
 # The two commands a newcomer needs; both set up .venv themselves (scripts/setup.sh, idempotent).
 PY := .venv/bin/python
 
-.PHONY: demo test lint bench setup
+.PHONY: demo test lint bench setup notebook
 
 setup:
 	@scripts/setup.sh
@@ -18,3 +18,12 @@ bench: setup  ## the performance tables of the README
 	$(PY) benchmarks/env_throughput.py
 	$(PY) benchmarks/train_throughput.py
 	$(PY) benchmarks/train_throughput.py --predator-prey
+
+# The runs the notebook reads (`make notebook CCFPG_RUNS=path`, or CCFPG_RUNS=path in the environment): made
+# absolute here, against the folder make runs in, since Jupyter starts the kernel in notebooks/.
+# JUPYTER_ARGS go to JupyterLab: "--no-browser --port 8889", say.
+CCFPG_RUNS ?= runs
+
+notebook: setup  ## install the notebooks extra (JupyterLab), then open notebooks/evaluate.ipynb on $(CCFPG_RUNS)
+	@$(PY) -c "import jupyterlab" 2>/dev/null || $(PY) -m pip install --disable-pip-version-check -q -e ".[notebooks]"
+	CCFPG_RUNS="$(abspath $(CCFPG_RUNS))" $(PY) -m jupyterlab notebooks/evaluate.ipynb $(JUPYTER_ARGS)

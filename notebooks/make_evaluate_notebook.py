@@ -4,12 +4,15 @@ from pathlib import Path
 
 import nbformat as nbf
 
+#: the cells that draw: tests/test_notebooks.py checks that each shows its figure inline
+FIGURE = {"tags": ["figure"]}
+
 cells = [
     nbf.v4.new_markdown_cell(
         "# Evaluating CCFPG runs\n\n"
         "Point `RUNS` at a folder of runs made by `ccfpg train` (or set the `CCFPG_RUNS` environment "
-        "variable). Everything below uses the functions of `sb3_ccfpg.analysis`, the same ones as "
-        "`ccfpg compare`."
+        "variable; a relative path there counts from the folder Jupyter was started in, as in the shell). "
+        "Everything below uses the functions of `sb3_ccfpg.analysis`, the same ones as `ccfpg compare`."
     ),
     nbf.v4.new_code_cell(
         "import os\n"
@@ -17,17 +20,24 @@ cells = [
         "import matplotlib.pyplot as plt\n"
         "from IPython.display import Image, display\n\n"
         "from sb3_ccfpg import CCFPG, FACMAC, analysis\n\n"
-        'RUNS = Path(os.environ.get("CCFPG_RUNS", "../runs"))\n'
-        'OUT = Path(os.environ.get("CCFPG_REPORT", "../report"))\n'
+        "# Jupyter runs this kernel in the notebook's folder, but a relative path in the environment was\n"
+        "# meant from the folder Jupyter was started in, which the shell left in $PWD.\n"
+        'LAUNCHED_IN = Path(os.environ.get("PWD", "."))\n\n\n'
+        "def from_env(name: str, default: str) -> Path:\n"
+        "    value = os.environ.get(name)\n"
+        "    return LAUNCHED_IN / value if value else Path(default)  # the default: from this notebook's folder\n\n\n"
+        'RUNS = from_env("CCFPG_RUNS", "../runs")\n'
+        'OUT = from_env("CCFPG_REPORT", "../report")\n'
         "runs = analysis.find_runs([RUNS])\n"
-        'print(f"{len(runs)} runs:", sorted({(r.env, r.algo) for r in runs}))'
+        'print(f"{len(runs)} runs in {RUNS.resolve()}:", sorted({(r.env, r.algo) for r in runs}))'
     ),
     nbf.v4.new_markdown_cell("## Learning curves (mean over seeds, min-max band; the paper's Figure 2)"),
     nbf.v4.new_code_cell(
         "OUT.mkdir(parents=True, exist_ok=True)\n"
         "curves = analysis.learning_curves(runs)\n"
         "for path in analysis.plot_learning_curves(curves, OUT):\n"
-        "    display(Image(filename=str(path)))"
+        "    display(Image(filename=str(path)))",
+        metadata=FIGURE,
     ),
     nbf.v4.new_markdown_cell("## Final returns (Tables 2/3) and bootstrap means with 95% bounds (Table 4)"),
     nbf.v4.new_code_cell("analysis.final_returns(runs)"),
@@ -38,7 +48,8 @@ cells = [
         "if dims['message_dim'].nunique() > 1:\n"
         "    analysis.plot_message_dims(dims)\n"
         "    plt.show()\n"
-        "dims"
+        "dims",
+        metadata=FIGURE,
     ),
     nbf.v4.new_markdown_cell(
         "## Who listens to whom: attention weights of a trained predator-prey model over one episode"
@@ -52,7 +63,8 @@ cells = [
         "    print(f'{run.path.name}: greedy episode return {episode_return}')\n"
         "    analysis.plot_attention(alpha, [0, len(alpha) // 2, len(alpha) - 1]); plt.show()\n"
         "else:\n"
-        "    print('no CCFPG predator-prey run with attention here')"
+        "    print('no CCFPG predator-prey run with attention here')",
+        metadata=FIGURE,
     ),
     nbf.v4.new_markdown_cell("## Frames of that episode"),
     nbf.v4.new_code_cell(
@@ -60,8 +72,11 @@ cells = [
         "    plt.figure(figsize=(15, 3))\n"
         "    plt.imshow(analysis.frame_strip(frames))\n"
         "    plt.axis('off')\n"
-        "    plt.show()"
+        "    plt.show()",
+        metadata=FIGURE,
     ),
 ]
+for number, cell in enumerate(cells):  # fixed ids: regenerating changes only what the script changed
+    cell.id = f"cell-{number:02d}"
 notebook = nbf.v4.new_notebook(cells=cells, metadata={"kernelspec": {"name": "python3", "display_name": "Python 3"}})
 nbf.write(notebook, Path(__file__).with_name("evaluate.ipynb"))

@@ -130,14 +130,14 @@ def bootstrap(runs: list[Run], last: int = 10, confidence: float = 0.95, samples
 
 def plot_learning_curves(curves: pd.DataFrame, out_dir: str | Path) -> list[Path]:
     """One PNG per env: each algorithm's mean curve with its min-max band across seeds."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    # A Figure of its own, not pyplot's: it renders to a file under any backend (and without a display),
+    # is never shown by a notebook twice, and leaves the caller's backend as the caller chose it.
+    from matplotlib.figure import Figure
 
     written = []
     for env, frame in curves.groupby("env"):
-        fig, ax = plt.subplots(figsize=(6, 4))
+        fig = Figure(figsize=(6, 4))
+        ax = fig.subplots()
         for algo, part in frame.groupby("algo"):
             seeds = int(part["seeds"].iloc[0])
             ax.plot(part["timesteps"], part["mean"], label=f"{algo} ({seeds} seed{'s' if seeds != 1 else ''})")
@@ -147,7 +147,6 @@ def plot_learning_curves(curves: pd.DataFrame, out_dir: str | Path) -> list[Path
         fig.tight_layout()
         path = Path(out_dir) / f"curves_{env}.png"
         fig.savefig(path, dpi=120)
-        plt.close(fig)
         written.append(path)
     return written
 

@@ -8,6 +8,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import textwrap
 import time
 from pathlib import Path
 
@@ -189,6 +190,31 @@ def test_study_settings_must_match_to_join(sweep, tmp_path):
     assert len(load(tmp_path).trials) == 2
 
 
+def test_the_report_leaves_the_matplotlib_backend_to_its_importer(tmp_path):
+    # A notebook importing it keeps its inline backend; the plots are files, drawn under any backend.
+    code = textwrap.dedent("""
+        import sys
+        from pathlib import Path
+
+        import matplotlib
+        import optuna
+
+        from tuning.report import write_outputs
+
+        study = optuna.create_study(direction="maximize")
+        study.optimize(lambda trial: trial.suggest_float("actor_lr", 1e-4, 1.0), n_trials=3)
+        write_outputs(study, {}, Path(sys.argv[1]), "PredatorPrey-3", "ccfpg")
+        print(matplotlib.get_backend())
+    """)
+    env = {**os.environ, "MPLBACKEND": "svg"}
+    done = subprocess.run([sys.executable, "-c", code, str(tmp_path)], cwd=REPO_ROOT, env=env, capture_output=True,
+                          text=True, timeout=300)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split()[-1].lower() == "svg"
+    for name in ("history.png", "importances.png"):
+        assert Image.open(tmp_path / name).format == "PNG"
+
+
 @pytest.mark.parametrize(("algo", "build"), [("ccfpg-concat", 'CCFPG(env, aggregator="concat", **params)'),
                                              ("facmac", "FACMAC(env, **params)")])  # fmt: skip
 def test_best_yaml_says_how_to_build_each_algorithm(algo, build):
@@ -228,6 +254,15 @@ def test_a_trial_reports_every_evaluation_and_is_pruned_at_the_first_one_the_pru
     trial = study.trials[0]
     assert trial.state == optuna.trial.TrialState.PRUNED and list(trial.intermediate_values) == [100]
     assert trial.user_attrs["curve"] == [[100, trial.intermediate_values[100]]]
+
+
+def test_a_trial_that_trained_its_whole_budget_completes_whatever_the_pruner_says():
+    task = make_task(timesteps=100, last=1)  # one evaluation: the first report is also the last
+    study = optuna.create_study(direction="maximize", pruner=AlwaysPrune())
+    study.optimize(lambda trial: search.train_and_score(trial, task), n_trials=1)
+    trial = study.trials[0]
+    assert trial.state == optuna.trial.TrialState.COMPLETE and trial.value == trial.intermediate_values[100]
+    assert best_trial(study).number == trial.number
 
 
 def test_seeds_are_averaged_in_lockstep(monkeypatch):

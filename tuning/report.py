@@ -1,4 +1,8 @@
-"""What a search leaves behind: the best parameters as YAML, the trials as CSV, and three plots."""
+"""What a search leaves behind: the best parameters as YAML, the trials as CSV, and three plots.
+
+The plots are matplotlib ``Figure`` objects outside pyplot: they render to PNG with or without a
+display, and importing this module leaves its importer's backend (a notebook's inline one) alone.
+"""
 
 from __future__ import annotations
 
@@ -9,13 +13,11 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import optuna
 import pandas as pd
 import yaml
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
 from optuna.trial import TrialState
 
 
@@ -92,9 +94,10 @@ def param_importances(study: optuna.Study) -> dict[str, float] | str:
             return f"importances not computable yet: {str(error).splitlines()[0]}"
 
 
-def _trials_scatter(table: pd.DataFrame, x: str, title: str) -> tuple[plt.Figure, plt.Axes, pd.DataFrame]:
+def _trials_scatter(table: pd.DataFrame, x: str, title: str) -> tuple[Figure, Axes, pd.DataFrame]:
     """Completed trials by value, pruned ones (hollow) by the last return they reported."""
-    fig, ax = plt.subplots(figsize=(6, 3.5))
+    fig = Figure(figsize=(6, 3.5))
+    ax = fig.subplots()
     done, pruned = table[table.state == "COMPLETE"], table[table.state == "PRUNED"]
     ax.scatter(done[x], done.value, color="C0", label="completed (value)")
     if len(pruned):
@@ -117,12 +120,14 @@ def plot_history(table: pd.DataFrame, path: Path) -> None:
 def plot_importances(importances: dict[str, float] | str, path: Path) -> None:
     """Bars per parameter; while there are none to draw, the figure says why."""
     if isinstance(importances, str):
-        fig, ax = plt.subplots(figsize=(6, 1.5))
+        fig = Figure(figsize=(6, 1.5))
+        ax = fig.subplots()
         ax.text(0.5, 0.5, importances, ha="center", va="center", wrap=True)
         ax.set_axis_off()
         _save(fig, path)
         return
-    fig, ax = plt.subplots(figsize=(6, 0.5 + 0.5 * len(importances)))
+    fig = Figure(figsize=(6, 0.5 + 0.5 * len(importances)))
+    ax = fig.subplots()
     names = list(importances)[::-1]
     ax.barh(names, [importances[n] for n in names], color="C0")
     ax.set_xlabel("importance (PED-ANOVA)")
@@ -141,10 +146,9 @@ def plot_message_dim(table: pd.DataFrame, path: Path) -> None:
     _save(fig, path)
 
 
-def _save(fig: plt.Figure, path: Path) -> None:
+def _save(fig: Figure, path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=100, format="png")
-    plt.close(fig)
 
 
 def _atomic(path: Path, write: Callable[[Path], Any]) -> Path:

@@ -5,7 +5,7 @@
 
 Each trial trains its seeds side by side under the paper's protocol: every ``--eval-every`` env
 steps, ``--eval-episodes`` greedy episodes in a separate env; the mean over seeds is reported to
-Optuna (and may prune the trial), and the trial's value is the mean of its last ``--last``
+Optuna (any report but the last may prune the trial), and the trial's value is the mean of its last ``--last``
 evaluations. ``--n-trials`` is the study's total: a worker joining a study (another machine, or
 the same command run again after a stop) runs trials until the study has that many finished,
 waiting out the others' last trials when none is left to start. Without ``--storage`` the study
@@ -93,14 +93,16 @@ def train_and_score(trial: optuna.Trial, task: Task) -> float:
         env.reset(seed=seed + 10_000)  # the seeding of ``ccfpg train``'s evaluation env
     curve: list[list[float]] = []
     trial.set_user_attr("curve", curve)  # a retried trial starts with its predecessor's
-    for step in range(task.eval_every, task.timesteps + 1, task.eval_every):
+    steps = range(task.eval_every, task.timesteps + 1, task.eval_every)
+    for step in steps:
         for model in models:
             model.learn(step - model.num_timesteps, reset_num_timesteps=False)
         value = float(np.mean([greedy_returns(m, e, task.eval_episodes).mean() for m, e in zip(models, eval_envs)]))
         curve.append([step, value])
         trial.set_user_attr("curve", curve)
         trial.report(value, step)
-        if trial.should_prune():
+        # After the last evaluation there is no budget left to save: the trial has its value and completes.
+        if step < steps[-1] and trial.should_prune():
             raise optuna.TrialPruned(f"pruned at step {step} (mean greedy return {value:.2f})")
     return float(np.mean([v for _, v in curve[-task.last :]]))
 
