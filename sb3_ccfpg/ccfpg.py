@@ -76,6 +76,8 @@ class CCFPG(OffPolicyAlgorithm):
     :param adam_eps: Adam's eps for every component (FACMAC's 0.01)
     :param max_grad_norm: gradient-norm clip of every component (FACMAC's 0.5)
     :param critic_layer_norm: a LayerNorm after every hidden layer of the critics
+    :param n_critics: 1 (the paper), or 2: twin critics, each with its own mixer, and y of Eq. 1
+        from the smaller of their target Q_tot (TD3's clipped double Q); the actors follow the first
     :param policy_delay: critic updates per update of actors and encoders (TD3's delay; 1 in the
         paper); the target networks move on those updates only
     :param target_noise: std of the Gaussian noise on the target actions of Eq. 1, clipped to
@@ -124,6 +126,7 @@ class CCFPG(OffPolicyAlgorithm):
         adam_eps: float | None = None,
         max_grad_norm: float | None = None,
         critic_layer_norm: bool | None = None,
+        n_critics: int | None = None,
         policy_delay: int | None = None,
         target_noise: float | None = None,
         target_noise_clip: float | None = None,
@@ -147,7 +150,8 @@ class CCFPG(OffPolicyAlgorithm):
             batch_size=batch_size, tau=tau, gamma=gamma, train_freq=train_freq, gradient_steps=gradient_steps,
             action_noise_std=action_noise_std, message_noise_std=message_noise_std, policy=policy,
             recipe=recipe, action_l2=action_l2, pre_tanh_l2=pre_tanh_l2, adam_eps=adam_eps,
-            max_grad_norm=max_grad_norm, critic_layer_norm=critic_layer_norm, policy_delay=policy_delay,
+            max_grad_norm=max_grad_norm, critic_layer_norm=critic_layer_norm, n_critics=n_critics,
+            policy_delay=policy_delay,
             target_noise=target_noise, target_noise_clip=target_noise_clip,
         )  # fmt: skip
         hp = presets.resolve(env_id, explicit)
@@ -249,6 +253,7 @@ class CCFPG(OffPolicyAlgorithm):
             comm_lr=self.comm_lr_schedule(1.0),
             action_dims=_action_dims(env),
             critic_layer_norm=hp["critic_layer_norm"],
+            n_critics=hp["n_critics"],
             optimizer_kwargs={"eps": hp["adam_eps"], "foreach": True},  # foreach: one kernel per group
         )
         if self.recurrent:
@@ -391,8 +396,16 @@ class CCFPG(OffPolicyAlgorithm):
         o_next, s_next = p.split(batch.next_observations)
         comm_next = p.communicate(batch.next_observations, target=True)
         a_next = self._target_actions(o_next, comm_next.aggregated)
-        q_next = p.q_values(o_next, a_next, comm_next.aggregated, target=True)
-        return batch.rewards + (1.0 - batch.dones) * self.gamma * p.mix(q_next, s_next, target=True)
+        q_tot_next = self._target_q_tot(
+            lambda twin: p.mix(p.q_values(o_next, a_next, comm_next.aggregated, True, twin), s_next, True, twin)
+        )
+        return batch.rewards + (1.0 - batch.dones) * self.gamma * q_tot_next
+
+    def _target_q_tot(self, q_tot_of: Any) -> th.Tensor:
+        """The target Q_tot of y: the first critic's, or with twin critics the smaller of the two."""
+        q_tot = q_tot_of(False)
+        return th.minimum(q_tot, q_tot_of(True)) if self.policy.n_critics == 2 else q_tot
+
 
     def _target_actions(self, features: th.Tensor, m_agg: th.Tensor) -> th.Tensor:
         """``mu_i^-(features_i, m_i^agg)`` for y; with ``target_noise``, TD3's clipped smoothing noise."""
@@ -416,6 +429,8 @@ class CCFPG(OffPolicyAlgorithm):
         q = p.q_values(o, a, m_agg_stored)
         q_tot = p.mix(q, s)
         critic_loss = F.mse_loss(q_tot, y)  # Eq. 1
+        if p.n_critics == 2:
+            critic_loss = critic_loss + F.mse_loss(p.mix(p.q_values(o, a, m_agg_stored, twin=True), s, twin=True), y)
         self._step(critic_loss, "critic_loss", p.critic_optimizer)
         stats = self._critic_diagnostics(critic_loss, q, q_tot)
         if not self._actors_turn():
@@ -466,10 +481,10 @@ class CCFPG(OffPolicyAlgorithm):
             "m_agg": batch.aggregated_messages.view(n_eps, steps, n, -1),
         }
 
-    def _mix_steps(self, q: th.Tensor, state: th.Tensor, target: bool = False) -> th.Tensor:
+    def _mix_steps(self, q: th.Tensor, state: th.Tensor, target: bool = False, twin: bool = False) -> th.Tensor:
         """Q_tot for every (episode, step): ``q`` ``(E, T, N)``, ``state`` ``(E, T, S)`` -> ``(E, T)``."""
         p = self.policy
-        return p.mix(q.reshape(-1, p.n_agents), state.reshape(-1, p.state_dim), target).view(q.shape[:2])
+        return p.mix(q.reshape(-1, p.n_agents), state.reshape(-1, p.state_dim), target, twin).view(q.shape[:2])
 
     def _episode_critic_loss(self, batch: EpisodeBatch) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         """Eq. 1 over the real steps of whole episodes (padding masked out); the loss, Q and Q_tot."""
@@ -479,11 +494,17 @@ class CCFPG(OffPolicyAlgorithm):
             h_target, _ = p.unroll(o, x["prev"], target=True)
             comm_next = p.communicate_from(h_target[:, 1:], target=True)
             a_next = self._target_actions(h_target[:, 1:], comm_next.aggregated)
-            q_next = p.q_values(o[:, 1:], a_next, comm_next.aggregated, target=True)
-            y = batch.rewards + (1.0 - batch.terminated) * self.gamma * self._mix_steps(q_next, s[:, 1:], True)
+            m_next = comm_next.aggregated
+            q_tot_next = self._target_q_tot(
+                lambda twin: self._mix_steps(p.q_values(o[:, 1:], a_next, m_next, True, twin), s[:, 1:], True, twin)
+            )
+            y = batch.rewards + (1.0 - batch.terminated) * self.gamma * q_tot_next
         q = p.q_values(o[:, :-1], x["a"], x["m_agg"])
         q_tot = self._mix_steps(q, s[:, :-1])
         loss = (((q_tot - y) ** 2) * batch.mask).sum() / batch.mask.sum()  # Eq. 1
+        if p.n_critics == 2:
+            q_tot_2 = self._mix_steps(p.q_values(o[:, :-1], x["a"], x["m_agg"], twin=True), s[:, :-1], twin=True)
+            loss = loss + (((q_tot_2 - y) ** 2) * batch.mask).sum() / batch.mask.sum()
         return loss, q, q_tot
 
     def _episode_actor_loss(self, batch: EpisodeBatch) -> tuple[th.Tensor, Communication, th.Tensor, th.Tensor]:
@@ -530,7 +551,7 @@ class CCFPG(OffPolicyAlgorithm):
     def _critics_frozen(self) -> Iterator[None]:
         """The actor loss trains actors and encoders only (Eq. 3, 5): with the critics and the mixer
         out of its graph, its backward pass skips their weight gradients, which no one would use."""
-        frozen = (self.policy.critic, self.policy.mixer)
+        frozen = self.policy.critics_and_mixers()
         for module in frozen:
             module.requires_grad_(False)
         try:

@@ -85,6 +85,7 @@ class CCFPGPolicy(BasePolicy):
     :param actor_lr: initial learning rate of the actors
     :param comm_lr: initial learning rate of the encoders and the aggregator
     :param critic_layer_norm: a LayerNorm after every hidden layer of the critics
+    :param n_critics: 1, or 2 for twin critics and mixers (TD3's clipped double Q on Q_tot)
     :param optimizer_class: optimiser of every component
     :param optimizer_kwargs: its keyword arguments (default: FACMAC's ``eps=0.01``, ``foreach``)
     """
@@ -108,6 +109,7 @@ class CCFPGPolicy(BasePolicy):
         actor_lr: float = 1e-3,
         comm_lr: float = 1e-3,
         critic_layer_norm: bool = False,
+        n_critics: int = 1,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
     ):
@@ -137,6 +139,9 @@ class CCFPGPolicy(BasePolicy):
         self.action_dims = list(action_dims) if action_dims is not None else [self.action_width] * self.n_agents
         self.actor_lr, self.comm_lr = actor_lr, comm_lr
         self.critic_layer_norm = critic_layer_norm
+        if n_critics not in (1, 2):
+            raise ValueError(f"n_critics must be 1 or 2 (twin critics), got {n_critics!r}")
+        self.n_critics = n_critics
         #: while True (see :meth:`zeroed_messages`) every receiver gets m_agg = 0
         self.messages_zeroed = False
         self._build(lr_schedule)
@@ -171,11 +176,14 @@ class CCFPGPolicy(BasePolicy):
         self.actor = Actor(n, features + m_agg + ids, arch["actor"], mask, shared)
         critic_in = self.obs_dim + a + m_agg + ids
         self.critic = FactorizedCritic(n, critic_in, arch["critic"], shared, self.critic_layer_norm)
-        if self.mixer_name == "qmix":
-            self.mixer: nn.Module = QMixer(n, self.state_dim, self.mixer_embed_dim, self.hypernet_layers)
-        else:
-            self.mixer = VDNMixer()
+        self.mixer = self._make_mixer()
         online = {**representation, "actor": self.actor, "critic": self.critic, "mixer": self.mixer}
+        self.critic_2: FactorizedCritic | None = None
+        self.mixer_2: nn.Module | None = None
+        if self.n_critics == 2:  # TD3's clipped double Q, here on Q_tot: a second critic and mixer
+            self.critic_2 = FactorizedCritic(n, critic_in, arch["critic"], shared, self.critic_layer_norm)
+            self.mixer_2 = self._make_mixer()
+            online.update(critic_2=self.critic_2, mixer_2=self.mixer_2)
         if self.communicates:
             online.update(encoder=self.encoder, aggregator=self.aggregator)
         self.target = nn.ModuleDict({name: copy.deepcopy(module) for name, module in online.items()})
@@ -186,12 +194,21 @@ class CCFPGPolicy(BasePolicy):
         opt = self.optimizer_class
         actor_params = [q for module in (*representation.values(), self.actor) for q in module.parameters()]
         self.actor_optimizer = opt(actor_params, lr=self.actor_lr, **self.optimizer_kwargs)
-        critic_params = [*self.critic.parameters(), *self.mixer.parameters()]
+        critic_params = [q for module in self.critics_and_mixers() for q in module.parameters()]
         self.critic_optimizer = opt(critic_params, lr=lr_schedule(1), **self.optimizer_kwargs)
         self.comm_optimizer = None
         if self.communicates:
             comm_params = [*self.encoder.parameters(), *self.aggregator.parameters()]
             self.comm_optimizer = opt(comm_params, lr=self.comm_lr, **self.optimizer_kwargs)
+
+    def _make_mixer(self) -> nn.Module:
+        if self.mixer_name == "qmix":
+            return QMixer(self.n_agents, self.state_dim, self.mixer_embed_dim, self.hypernet_layers)
+        return VDNMixer()
+
+    def critics_and_mixers(self) -> list[nn.Module]:
+        """Every module the TD loss trains: the critics and their mixers (two of each with twin critics)."""
+        return [m for m in (self.critic, self.mixer, self.critic_2, self.mixer_2) if m is not None]
 
     def _build_representation(self) -> dict[str, nn.Module]:
         """Modules between an agent's observation and its encoder and actor, trained with the
@@ -216,6 +233,7 @@ class CCFPGPolicy(BasePolicy):
             actor_lr=self.actor_lr,
             comm_lr=self.comm_lr,
             critic_layer_norm=self.critic_layer_norm,
+            n_critics=self.n_critics,
         )
         data.pop("squash_output", None)
         return data
@@ -271,13 +289,17 @@ class CCFPGPolicy(BasePolicy):
         """As :meth:`act` (online actors), with the pre-tanh outputs ``x``, ``a = tanh(x)``."""
         return self.actor.act_and_pre_tanh(self._with_id(features, m_agg))
 
-    def q_values(self, o: th.Tensor, a: th.Tensor, m_agg: th.Tensor, target: bool = False) -> th.Tensor:
-        """``Q_i(o_i, a_i, m_i^agg)`` ``(B, N)`` (Figure 1c)."""
-        return (self.target["critic"] if target else self.critic)(self._with_id(o, a, m_agg))
+    def q_values(
+        self, o: th.Tensor, a: th.Tensor, m_agg: th.Tensor, target: bool = False, twin: bool = False
+    ) -> th.Tensor:
+        """``Q_i(o_i, a_i, m_i^agg)`` ``(B, N)`` (Figure 1c); ``twin``: the second critic's."""
+        name = "critic_2" if twin else "critic"
+        return (self.target[name] if target else getattr(self, name))(self._with_id(o, a, m_agg))
 
-    def mix(self, q: th.Tensor, state: th.Tensor, target: bool = False) -> th.Tensor:
-        """``Q_tot = f_s(Q_1, ..., Q_N)`` ``(B, 1)`` (Figure 1d)."""
-        return (self.target["mixer"] if target else self.mixer)(q, state)
+    def mix(self, q: th.Tensor, state: th.Tensor, target: bool = False, twin: bool = False) -> th.Tensor:
+        """``Q_tot = f_s(Q_1, ..., Q_N)`` ``(B, 1)`` (Figure 1d); ``twin``: the second mixer."""
+        name = "mixer_2" if twin else "mixer"
+        return (self.target[name] if target else getattr(self, name))(q, state)
 
     @contextlib.contextmanager
     def zeroed_messages(self) -> Iterator[None]:
@@ -351,6 +373,15 @@ class RecurrentCCFPGPolicy(CCFPGPolicy):
                 "the recurrent policy shares one GRU across agents (with their ids); drop share_parameters"
             )
         super().__init__(*args, **kwargs)
+
+    def _make_mixer(self) -> nn.Module:
+        if self.mixer_name == "qmix":
+            return QMixer(self.n_agents, self.state_dim, self.mixer_embed_dim, self.hypernet_layers)
+        return VDNMixer()
+
+    def critics_and_mixers(self) -> list[nn.Module]:
+        """Every module the TD loss trains: the critics and their mixers (two of each with twin critics)."""
+        return [m for m in (self.critic, self.mixer, self.critic_2, self.mixer_2) if m is not None]
 
     def _build_representation(self) -> dict[str, nn.Module]:
         ids = self.n_agents if self.agent_id else 0
