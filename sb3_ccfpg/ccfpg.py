@@ -27,7 +27,7 @@ from stable_baselines3.common.utils import FloatSchedule, update_learning_rate
 from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
 
-from sb3_ccfpg import presets
+from sb3_ccfpg import hyperparameters, presets
 from sb3_ccfpg.aggregator import sender_entropy
 from sb3_ccfpg.buffers import CommReplayBuffer, EpisodeBatch, EpisodeReplayBuffer
 from sb3_ccfpg.policies import CCFPGPolicy, Communication, RecurrentCCFPGPolicy, check_choice, joint_view_dims
@@ -141,6 +141,9 @@ class CCFPG(OffPolicyAlgorithm):
     ):
         check_choice("aggregator", aggregator, self._aggregators())
         check_choice("mixer", mixer, ("qmix", "vdn"))
+        hyperparameters.check_all(
+            {"n_threads": n_threads, "stats_window_size": stats_window_size, "verbose": verbose, "seed": seed}
+        )
         if n_threads is not None:
             th.set_num_threads(n_threads)
         env, env_id = _as_joint_env(env)
@@ -155,6 +158,7 @@ class CCFPG(OffPolicyAlgorithm):
             target_noise=target_noise, target_noise_clip=target_noise_clip,
         )  # fmt: skip
         hp = presets.resolve(env_id, explicit)
+        hyperparameters.check_all({k: v for k, v in hp.items() if k != "mlp_policy"})
         policy = self.policy_aliases.get(hp["policy"], hp["policy"])
         self.recurrent = isinstance(policy, type) and issubclass(policy, RecurrentCCFPGPolicy)
         mlp_overrides = hp.pop("mlp_policy", {})
@@ -162,9 +166,8 @@ class CCFPG(OffPolicyAlgorithm):
             hp.update({k: v for k, v in presets.normalized(mlp_overrides).items() if explicit.get(k) is None})
         if self.recurrent:
             self._fit_episodes_to_envs(env, hp, verbose)
-        if isinstance(hp["message_dim"], bool) or not isinstance(hp["message_dim"], int) or hp["message_dim"] < 1:
-            raise ValueError(f"message_dim (D) must be an integer >= 1, got {hp['message_dim']!r}")
         self.algorithm = type(self).__name__  # saved with the model: load() checks it
+        self.env_id = env_id  # saved too: `ccfpg evaluate model.zip` needs no --env for a registered task
         self.hyperparameters = json.loads(json.dumps(hp, default=repr))  # as resolved, JSON-shaped as saved
         self.aggregator, self.mixer = aggregator, mixer
         self.recipe, self.warmup_steps = hp["recipe"], hp["warmup_steps"]
@@ -406,7 +409,6 @@ class CCFPG(OffPolicyAlgorithm):
         q_tot = q_tot_of(False)
         return th.minimum(q_tot, q_tot_of(True)) if self.policy.n_critics == 2 else q_tot
 
-
     def _target_actions(self, features: th.Tensor, m_agg: th.Tensor) -> th.Tensor:
         """``mu_i^-(features_i, m_i^agg)`` for y; with ``target_noise``, TD3's clipped smoothing noise."""
         p = self.policy
@@ -625,6 +627,9 @@ class CCFPG(OffPolicyAlgorithm):
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfCCFPG:
+        steps = total_timesteps
+        if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 0:
+            raise ValueError(f"total_timesteps must be an integer >= 0 (env steps to train), got {total_timesteps!r}")
         return super().learn(
             total_timesteps=total_timesteps,
             callback=callback,
@@ -633,6 +638,16 @@ class CCFPG(OffPolicyAlgorithm):
             reset_num_timesteps=reset_num_timesteps,
             progress_bar=progress_bar,
         )
+
+    def predict(
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        _check_observation(observation, self.observation_space)
+        return super().predict(observation, state, episode_start, deterministic)
 
     @staticmethod
     def _wrap_env(env: GymEnv, verbose: int = 0, monitor_wrapper: bool = True) -> VecEnv:
@@ -677,6 +692,22 @@ def _as_joint_env(env: Any) -> tuple[Any, str | None]:
         env = JointView(env)
     joint_view_dims(env.observation_space, env.action_space)
     return env, env_id
+
+
+def _check_observation(observation: Any, space: gymnasium.spaces.Dict) -> None:
+    """A joint-view observation, one or a batch, or an error saying what ``predict`` expects."""
+    expected = (
+        f"predict expects a joint-view observation: a dict with 'obs' of shape {space['obs'].shape} and 'state' of "
+        f"shape {space['state'].shape}, or a batch of them (a leading n_envs axis), as the env's reset and step give"
+    )
+    if not isinstance(observation, dict) or set(observation) != {"obs", "state"}:
+        got = f"a dict with keys {sorted(observation)}" if isinstance(observation, dict) else type(observation).__name__
+        shape = getattr(observation, "shape", None)
+        raise ValueError(f"{expected}; got {got}" + (f" of shape {shape}" if shape is not None else ""))
+    for key in ("obs", "state"):
+        shape, want = np.shape(observation[key]), space[key].shape
+        if tuple(shape[-len(want) :]) != want or len(shape) not in (len(want), len(want) + 1):
+            raise ValueError(f"{expected}; got '{key}' of shape {shape}")
 
 
 def _registered_id(env: Any) -> str | None:

@@ -34,6 +34,7 @@ ALGOS = {
 CONFIG = "config.yaml"
 DEFAULT_TIMESTEPS = 300_000
 CHECKPOINTS = "checkpoints"
+GIF_FPS = 10  # frames per second of ``evaluate --render``: every step on predator-prey, every 2nd on HalfCheetah
 
 
 class UsageError(Exception):
@@ -95,7 +96,19 @@ def settings_of(args: argparse.Namespace) -> dict[str, Any]:
     settings = read_yaml(Path(args.config), "--config") if args.config else {}
     settings.update(parse_overrides(args.set))
     algorithm_kwargs(args.algo, settings)  # refuses unknown names now, not in a child process
+    check_values(settings)
     return settings
+
+
+def check_values(settings: dict[str, Any]) -> None:
+    """Every value's type and range, as the algorithm's constructor checks them: before a run
+    folder exists, in one line."""
+    from sb3_ccfpg import hyperparameters
+
+    try:
+        hyperparameters.check_all(settings)
+    except ValueError as error:
+        raise UsageError(str(error)) from None
 
 
 def check_train_args(args: argparse.Namespace) -> None:
@@ -430,19 +443,33 @@ def evaluate(args: argparse.Namespace) -> None:
 
 
 def _model_and_env(target: Path, env_id: str | None) -> tuple[Path, str]:
-    if (target / CONFIG).exists():
-        config = read_yaml(target / CONFIG, "run config")
-        model = target / "model.zip"
-        if not model.exists():
-            model = latest_checkpoint(target)
+    """The model to evaluate and its env: a run folder's (``config.yaml``), a folder's ``model.zip``
+    (e.g. ``make demo``'s), or a model file; the env from ``--env``, the run's config, or the task
+    the model was saved with."""
+    if not target.exists():
+        raise UsageError(f"{target} is neither a folder with a model nor a model file")
+    config = read_yaml(target / CONFIG, "run config") if (target / CONFIG).exists() else {}
+    model: Path | None = target
+    if target.is_dir():
+        model = target / "model.zip" if (target / "model.zip").exists() else latest_checkpoint(target)
         if model is None:
             raise UsageError(f"{target} has no model yet (no model.zip, no checkpoint)")
-        return model, env_id or config["env"]
-    if not target.exists():
-        raise UsageError(f"{target} is neither a run folder nor a model file")
+    env_id = env_id or config.get("env") or _saved_env_id(model)
     if env_id is None:
-        raise UsageError(f"{target} is a model file: pass --env with the id it was trained on")
-    return target, env_id
+        raise UsageError(f"{model} does not say which env it was trained on: add --env with that env's id")
+    return model, env_id
+
+
+def _saved_env_id(model: Path) -> str | None:
+    """The registered task a model was trained on, as CCFPG saves it (older saves: none)."""
+    import json
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(model) as archive:
+            return json.loads(archive.read("data")).get("env_id")
+    except (OSError, KeyError, zipfile.BadZipFile, json.JSONDecodeError):
+        return None
 
 
 def _load_any(path: Path):
@@ -464,27 +491,29 @@ def _render_gif(model, env_id: str, seed: int, out: Path) -> None:
 
     import ccfpg_envs
 
+    view = ccfpg_envs.make(env_id, render_mode="rgb_array")
     try:
-        view = ccfpg_envs.make(env_id, render_mode="rgb_array")
         obs, _ = view.reset(seed=seed)
-        frames = [view.render()]
-    except Exception as error:  # MuJoCo needs an offscreen GL context (MUJOCO_GL=egl or osmesa)
-        reason = str(error).splitlines()[0] if str(error) else type(error).__name__
-        print(
-            f"no GIF: {env_id} cannot render offscreen here ({reason}); MuJoCo needs MUJOCO_GL=egl or osmesa "
-            "with that library installed",
-            file=sys.stderr,
-        )
-        return
-    state, start, done = None, True, False
-    while not done:
-        action, state = model.predict(obs, state=state, episode_start=[start], deterministic=True)
-        obs, _, terminated, truncated, _ = view.step(action)
-        frames.append(view.render())
-        start, done = False, terminated or truncated
+        try:
+            frames = [view.render()]
+        except Exception as error:  # the env's own message says what is missing (MuJoCo: the GL packages)
+            reason = str(error).splitlines()[0] if str(error) else type(error).__name__
+            print(f"no GIF: {env_id} cannot render here ({reason})", file=sys.stderr)
+            return
+        every = max(1, round(view.metadata.get("render_fps", GIF_FPS) / GIF_FPS))  # MuJoCo: every k-th frame
+        state, start, done, t = None, True, False, 0
+        while not done:
+            action, state = model.predict(obs, state=state, episode_start=[start], deterministic=True)
+            obs, _, terminated, truncated, _ = view.step(action)
+            t += 1
+            if t % every == 0:
+                frames.append(view.render())
+            start, done = False, terminated or truncated
+    finally:
+        view.close()
     images = [Image.fromarray(f) for f in frames]
     out.parent.mkdir(parents=True, exist_ok=True)
-    images[0].save(out, save_all=True, append_images=images[1:], duration=100, loop=0)
+    images[0].save(out, save_all=True, append_images=images[1:], duration=1000 // GIF_FPS, loop=0)
     print(f"wrote {out} ({len(frames)} frames)")
 
 

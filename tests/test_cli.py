@@ -162,13 +162,19 @@ def test_seeds_run_in_parallel_processes(tmp_path):
     (["--n-envs", "3", "--timesteps", "6000"], "--eval-every 2000 is not a multiple of --n-envs 3"),
     (["--set", "policy=CCFPGPolicy", "--n-envs", "2"], "add --set gradient_steps=2 to keep the preset's ratio"),
     (["--config", "/nonexistent.yaml"], "cannot read --config"),
+    (["--set", "gamma=abc"], "gamma must be a number in [0, 1], got 'abc'"),
+    (["--set", "batch_size=-4"], "batch_size must be an integer >= 1, got -4"),
+    (["--set", "train_freq=[1, epsiode]"], "train_freq must be an integer >= 1 or a pair"),
+    (["--set", "recipe=fast"], "recipe must be one of ['paper', 'trainable'"),
+    (["--seeds", "0-1", "--set", "tau=0"], "tau must be a number in (0, 1], got 0"),
 ])  # fmt: skip
 def test_bad_input_is_one_line_and_exit_code_2(tmp_path, capsys, args, message):
     with pytest.raises(SystemExit) as exit_info:
-        main(["train", "--log-dir", str(tmp_path), *args])
+        main(["train", "--log-dir", str(tmp_path / "runs"), *args])
     assert exit_info.value.code == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and message.split(r"\[")[0] in err.replace("\\", "")
+    assert not (tmp_path / "runs").exists()  # nothing written
 
 
 def test_numbers_in_exponent_form_are_numbers(tmp_path):
@@ -237,11 +243,30 @@ def test_evaluate_a_run_prints_mean_and_standard_error_and_renders(tmp_path, cap
     assert Image.open(tmp_path / "episode.gif").n_frames == 26
 
 
+def test_evaluate_takes_any_folder_with_a_model_and_knows_the_task_it_was_trained_on(tmp_path, capsys):
+    run = train(tmp_path)
+    demo = tmp_path / "demo"  # as `make demo` writes it: a model and its curve, no config.yaml
+    demo.mkdir()
+    (run / "model.zip").rename(demo / "model.zip")
+    main(["evaluate", str(demo), "--episodes", "2"])
+    assert f"{demo / 'model.zip'} on PredatorPrey-3:" in capsys.readouterr().out
+    main(["evaluate", str(demo / "model.zip"), "--episodes", "2", "--messages-zeroed"])
+    assert "2 greedy episodes, every m_agg set to 0)" in capsys.readouterr().out
+
+
+def test_evaluate_refuses_to_zero_the_messages_of_a_model_without_any(tmp_path, capsys):
+    train(tmp_path, "--algo", "facmac")
+    with pytest.raises(SystemExit) as exit_info:
+        main(["evaluate", str(tmp_path / "PredatorPrey-3__facmac__seed0"), "--messages-zeroed"])
+    assert exit_info.value.code == 2 and "it sends no messages to set to zero" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize(("command", "message"), [
     (lambda p: ["compare", str(p / "empty")], "no runs in"),
     (lambda p: ["compare", str(fake_empty(p))], "has no evaluations yet"),
     (lambda p: ["evaluate", str(td3_model(p)), "--env", "PredatorPrey-3"], "is a TD3 save; expected a CCFPG or FACMAC"),
-    (lambda p: ["evaluate", str(p / "nothing.zip")], "neither a run folder nor a model file"),
+    (lambda p: ["evaluate", str(p / "nothing.zip")], "neither a folder with a model nor a model file"),
+    (lambda p: ["evaluate", str(p / "empty")], "has no model yet (no model.zip, no checkpoint)"),
     (lambda p: ["evaluate", str(td3_model(p)), "--env", "Pendulum-v1"], "unknown env 'Pendulum-v1'"),
     (lambda p: ["compare", str(p), "--last", "0"], "--last must be >= 1"),
 ])  # fmt: skip

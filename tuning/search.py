@@ -182,7 +182,7 @@ def make_task(args: argparse.Namespace) -> Task:
     import ccfpg_envs
     from sb3_ccfpg import eval_interval, preset_for
     from sb3_ccfpg.cli import UsageError as CliUsageError
-    from sb3_ccfpg.cli import algorithm_kwargs, parse_overrides, read_yaml
+    from sb3_ccfpg.cli import algorithm_kwargs, check_values, parse_overrides, read_yaml
 
     if args.env not in ccfpg_envs.ENV_IDS:
         raise UsageError(f"unknown env {args.env!r}; registered ids are {list(ccfpg_envs.ENV_IDS)}")
@@ -202,6 +202,7 @@ def make_task(args: argparse.Namespace) -> Task:
         if args.config:
             fixed = {**read_yaml(Path(args.config), "--config"), **fixed}
         algorithm_kwargs(args.algo, fixed)
+        check_values(fixed)
         overrides = read_yaml(Path(args.space), "--space") if args.space else {}
     except CliUsageError as error:
         raise UsageError(str(error)) from None

@@ -1,0 +1,138 @@
+"""What every hyperparameter accepts, checked in one place before anything trains.
+
+The constructor of :class:`~sb3_ccfpg.CCFPG` checks every resolved value (an explicit argument, a
+preset's or a recipe's), ``ccfpg train --set`` and ``--config`` and the tuner's ``--set`` check
+theirs before a run folder or a study exists: a bad value fails at once with a message that names
+the argument and what it accepts, instead of deep inside the first update.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+Check = Callable[[Any], bool]
+
+
+def _integer(low: int, high: float = math.inf) -> tuple[Check, str]:
+    bounds = f">= {low}" if high == math.inf else f"in [{low}, {high}]"
+    return (lambda v: isinstance(v, int) and not isinstance(v, bool) and low <= v <= high), f"an integer {bounds}"
+
+
+def _number(low: float, high: float = math.inf, low_open: bool = False) -> tuple[Check, str]:
+    def check(v: Any) -> bool:
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            return False
+        return (v > low if low_open else v >= low) and v <= high
+
+    if high == math.inf:
+        return check, f"a number {'>' if low_open else '>='} {low:g}"
+    return check, f"a number in {'(' if low_open else '['}{low:g}, {high:g}]"
+
+
+def _rate() -> tuple[Check, str]:
+    positive, _ = _number(0.0, low_open=True)
+    return (lambda v: callable(v) or positive(v)), "a number > 0 or a schedule (a callable of the progress left)"
+
+
+def _one_of(*allowed: Any) -> tuple[Check, str]:
+    return (lambda v: not isinstance(v, bool) and v in allowed), f"one of {list(allowed)}"
+
+
+def _boolean() -> tuple[Check, str]:
+    return (lambda v: isinstance(v, bool)), "true or false"
+
+
+def _train_freq() -> tuple[Check, str]:
+    steps, _ = _integer(1)
+
+    def check(v: Any) -> bool:
+        if isinstance(v, (tuple, list)):
+            return len(v) == 2 and steps(v[0]) and v[1] in ("step", "episode")
+        return steps(v)
+
+    return check, 'an integer >= 1 or a pair [n, "step" | "episode"]'
+
+
+def _net_arch() -> tuple[Check, str]:
+    def widths(v: Any) -> bool:
+        return isinstance(v, (list, tuple)) and all(isinstance(w, int) and not isinstance(w, bool) and w > 0 for w in v)
+
+    def check(v: Any) -> bool:
+        return isinstance(v, dict) and set(v) <= {"actor", "critic", "encoder"} and all(map(widths, v.values()))
+
+    return check, "a mapping of actor, critic and encoder to lists of layer widths (integers >= 1)"
+
+
+def _policy() -> tuple[Check, str]:
+    return (lambda v: isinstance(v, (str, type))), "a policy name or class"
+
+
+def _recipe() -> tuple[Check, str]:
+    from sb3_ccfpg.presets import recipe_names
+
+    names = recipe_names()
+    return (lambda v: v in names), f"one of {names}"
+
+
+#: name -> (check, what it accepts); every hyperparameter of a preset and of the constructor
+SPEC: dict[str, tuple[Check, str]] = {
+    "policy": _policy(),
+    "gamma": _number(0.0, 1.0),
+    "tau": _number(0.0, 1.0, low_open=True),
+    "actor_lr": _rate(),
+    "critic_lr": _rate(),
+    "comm_lr": _rate(),
+    "batch_size": _integer(1),
+    "buffer_size": _integer(1),
+    "learning_starts": _integer(0),
+    "warmup_steps": _integer(0),
+    "train_freq": _train_freq(),
+    "gradient_steps": _integer(1),
+    "message_dim": _integer(1),
+    "attention_dim": _integer(1),
+    "action_noise_std": _number(0.0),
+    "message_noise_std": _number(0.0),
+    "net_arch": _net_arch(),
+    "rnn_hidden_dim": _integer(1),
+    "mixer_embed_dim": _integer(1),
+    "hypernet_layers": _one_of(1, 2),
+    "action_l2": _number(0.0),
+    "pre_tanh_l2": _number(0.0),
+    "adam_eps": _number(0.0, low_open=True),
+    "max_grad_norm": _number(0.0, low_open=True),
+    "critic_layer_norm": _boolean(),
+    "n_critics": _one_of(1, 2),
+    "policy_delay": _integer(1),
+    "target_noise": _number(0.0),
+    "target_noise_clip": _number(0.0, low_open=True),
+    "n_threads": _integer(1),
+    "stats_window_size": _integer(1),
+    "verbose": _integer(0, 2),
+    "seed": _integer(0),
+}
+
+
+def check(name: str, value: Any) -> None:
+    """Raise ``ValueError`` naming ``name``, what it accepts and what it got, unless ``value`` fits.
+
+    Names without a rule (``policy_kwargs``, ``device``, ...) are left to the code that takes them.
+    """
+    if name == "recipe":
+        rule = _recipe()
+    elif name in SPEC:
+        rule = SPEC[name]
+    else:
+        return
+    accepts, accepted = rule
+    if not accepts(value):
+        raise ValueError(f"{name} must be {accepted}, got {value!r}")
+
+
+def check_all(values: dict[str, Any], skip_none: bool = True) -> None:
+    """:func:`check` every entry (``None`` means "the preset's value" and is skipped)."""
+    for name, value in values.items():
+        if value is None and skip_none:
+            continue
+        check(name, value)

@@ -1,0 +1,92 @@
+"""Every hyperparameter is checked up front, in one place, by the constructor, the CLI and the tuner."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import ccfpg_envs
+from sb3_ccfpg import CCFPG, FACMAC, hyperparameters
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+#: a value each rule must refuse, and the words of its message
+BAD = {
+    "gamma": ("abc", "gamma must be a number in [0, 1], got 'abc'"),
+    "tau": (0.0, "tau must be a number in (0, 1], got 0.0"),
+    "actor_lr": (-1e-3, "actor_lr must be a number > 0 or a schedule"),
+    "batch_size": (-4, "batch_size must be an integer >= 1, got -4"),
+    "buffer_size": (1.5, "buffer_size must be an integer >= 1, got 1.5"),
+    "learning_starts": (True, "learning_starts must be an integer >= 0, got True"),
+    "train_freq": ((1, "epoch"), "train_freq must be an integer >= 1 or a pair"),
+    "message_dim": (0, "message_dim must be an integer >= 1, got 0"),
+    "message_noise_std": (float("nan"), "message_noise_std must be a number >= 0, got nan"),
+    "adam_eps": (0, "adam_eps must be a number > 0, got 0"),
+    "critic_layer_norm": ("yes", "critic_layer_norm must be true or false, got 'yes'"),
+    "n_critics": (3, "n_critics must be one of [1, 2], got 3"),
+    "policy_delay": (0, "policy_delay must be an integer >= 1, got 0"),
+    "recipe": ("fast", "recipe must be one of ['paper', 'trainable'"),
+    "n_threads": (0, "n_threads must be an integer >= 1, got 0"),
+}
+
+
+@pytest.mark.parametrize(("name", "bad"), BAD.items())
+def test_the_constructor_refuses_a_bad_value_naming_the_argument(name, bad):
+    value, message = bad
+    with pytest.raises(ValueError) as error:
+        CCFPG("PredatorPrey-3", **{name: value})
+    assert str(error.value).startswith(message)
+
+
+@pytest.mark.parametrize(("name", "value", "message"), [
+    ("net_arch", {"actor": [64, -1]}, "net_arch must be a mapping of actor, critic and encoder"),
+    ("net_arch", {"critics": [64]}, "net_arch must be a mapping of actor, critic and encoder"),
+    ("hypernet_layers", 3, "hypernet_layers must be one of [1, 2], got 3"),
+])  # fmt: skip
+def test_the_preset_only_values_have_rules_too(name, value, message):
+    with pytest.raises(ValueError) as error:
+        hyperparameters.check(name, value)
+    assert str(error.value).startswith(message)
+
+
+def test_every_preset_value_passes_its_own_rules():
+    from sb3_ccfpg import presets
+
+    for env_id in [*presets.preset_ids(), None]:
+        for recipe in presets.recipe_names():
+            resolved = presets.resolve(env_id, {"recipe": recipe})
+            hyperparameters.check_all({k: v for k, v in resolved.items() if k != "mlp_policy"})
+    assert set(presets.preset_for(None)) - {"mlp_policy"} <= set(hyperparameters.SPEC) | {"recipe"}
+
+
+def test_facmac_checks_the_same_values():
+    with pytest.raises(ValueError, match="gamma must be a number in"):
+        FACMAC("MultiAgentHalfCheetah-2x3", gamma=2.0)
+
+
+def test_learn_refuses_a_negative_budget_and_predict_a_wrong_observation():
+    model = CCFPG("PredatorPrey-3", policy="CCFPGPolicy")
+    with pytest.raises(ValueError, match=r"total_timesteps must be an integer >= 0 \(env steps to train\), got -5"):
+        model.learn(-5)
+    with pytest.raises(ValueError, match=r"predict expects a joint-view observation: a dict with 'obs' of shape"):
+        model.predict(np.zeros(5))
+    with pytest.raises(ValueError, match=r"got 'state' of shape \(3,\)"):
+        model.predict({"obs": np.zeros(48), "state": np.zeros(3)})
+    obs, _ = ccfpg_envs.make("PredatorPrey-3").reset(seed=0)
+    batch = {k: np.stack([v, v]) for k, v in obs.items()}
+    assert model.predict(obs)[0].shape == (3, 2) and model.predict(batch)[0].shape == (2, 3, 2)
+
+
+def test_the_tuner_refuses_a_bad_value_in_one_line_and_writes_nothing(tmp_path):
+    result = subprocess.run(
+        [sys.executable, str(REPO_ROOT / "tuning" / "search.py"), "--env", "PredatorPrey-3", "--set", "gamma=abc",
+         "--out-dir", str(tmp_path / "out")],
+        capture_output=True, text=True, cwd=tmp_path,
+    )  # fmt: skip
+    assert result.returncode == 2
+    assert result.stderr.strip() == "search.py: gamma must be a number in [0, 1], got 'abc'"
+    assert not (tmp_path / "out").exists()

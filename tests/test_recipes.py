@@ -1,0 +1,252 @@
+"""Recipes and their ingredients: ``paper`` changes nothing, and each ingredient does what it says."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch as th
+
+from sb3_ccfpg import CCFPG, FACMAC, PaperEvaluation, greedy_returns, presets
+
+SMALL = {"net_arch": {"actor": [16], "critic": [16], "encoder": [8]}, "mixer_embed_dim": 8}
+
+#: the training settings every sb3_ccfpg version before recipes used, and the paper recipe keeps
+PAPER_TRAINING = {
+    "action_l2": 0.001,
+    "pre_tanh_l2": 0.0,
+    "adam_eps": 0.01,
+    "max_grad_norm": 0.5,
+    "critic_layer_norm": False,
+    "n_critics": 1,
+    "policy_delay": 1,
+    "target_noise": 0.0,
+}
+
+
+def small(cls=CCFPG, env="MultiAgentHalfCheetah-2x3", **kwargs):
+    kwargs.setdefault("policy_kwargs", SMALL)
+    kwargs.setdefault("learning_starts", 32)
+    kwargs.setdefault("warmup_steps", 0)
+    kwargs.setdefault("batch_size", 16)
+    return cls(env, seed=kwargs.pop("seed", 0), **kwargs)
+
+
+def displacement(model) -> th.Tensor:
+    return th.cat([p.detach().flatten().clone() for p in model.policy.parameters()])
+
+
+# ---------------------------------------------------------------------- the paper recipe changes nothing
+
+
+@pytest.mark.parametrize("env_id", presets.preset_ids())
+def test_every_task_defaults_to_the_paper_recipe_with_the_paper_settings(env_id):
+    resolved = presets.resolve(env_id, {})
+    assert resolved["recipe"] == "paper"
+    assert {k: resolved[k] for k in PAPER_TRAINING} == PAPER_TRAINING
+    assert presets.resolve(env_id, {"recipe": "paper"}) == resolved
+    assert presets.recipe("paper") == {}
+
+
+@pytest.mark.parametrize(
+    ("name", "cls", "env", "kwargs", "steps", "golden"),
+    [
+        # sum |theta - theta_0| and sum (theta - theta_0) after training, measured on the code before
+        # recipes existed (commit 59013ae): the paper recipe must train bit for bit as it did
+        ("hc_ccfpg", CCFPG, "MultiAgentHalfCheetah-2x3",
+         {"learning_starts": 100, "warmup_steps": 100, "batch_size": 32}, 150, (261.5554504394531, 97.10379791259766)),
+        ("hc_facmac", FACMAC, "MultiAgentHalfCheetah-2x3",
+         {"learning_starts": 100, "warmup_steps": 100, "batch_size": 32}, 150, (262.49542236328125, 96.2631607055664)),
+        ("pp_ccfpg", CCFPG, "PredatorPrey-3", {"learning_starts": 100, "batch_size": 4}, 400,
+         (87.37535095214844, -4.7633585929870605)),
+    ],
+)  # fmt: skip
+def test_the_paper_recipe_trains_as_before_recipes_existed(name, cls, env, kwargs, steps, golden):
+    model = cls(env, seed=0, recipe="paper", **kwargs)
+    start = displacement(model)
+    model.learn(steps)
+    moved = displacement(model) - start
+    # float rounding differs between CPU models: a few parts in a million, far below what any
+    # ingredient changes (the pre-tanh penalty alone changes these sums by percent)
+    assert float(moved.abs().sum()) == pytest.approx(golden[0], rel=1e-4)
+    assert float(moved.sum()) == pytest.approx(golden[1], rel=1e-3, abs=1e-3)
+
+
+def test_a_recipe_fills_what_the_user_leaves_and_explicit_arguments_win():
+    model = small(recipe="trainable")
+    for name, value in presets.recipe("trainable").items():
+        assert model.hyperparameters[name] == value
+    explicit = small(recipe="trainable", pre_tanh_l2=0.5)
+    assert explicit.pre_tanh_l2 == 0.5 and explicit.hyperparameters["recipe"] == "trainable"
+
+
+def test_an_unknown_recipe_names_the_known_ones():
+    with pytest.raises(ValueError, match=r"recipe must be one of \['paper', 'trainable'"):
+        small(recipe="fast")
+
+
+def test_the_ingredients_are_saved_with_the_model(tmp_path):
+    model = small(pre_tanh_l2=0.02, adam_eps=1e-6, n_critics=2, policy_delay=3, critic_layer_norm=True)
+    model.learn(40)
+    model.save(tmp_path / "m")
+    loaded = CCFPG.load(tmp_path / "m")
+    assert (loaded.pre_tanh_l2, loaded.policy_delay, loaded.policy.n_critics) == (0.02, 3, 2)
+    assert loaded.policy.critic_layer_norm and loaded.policy.critic_2 is not None
+    assert all(g["eps"] == 1e-6 for opt in (loaded.policy.actor_optimizer, loaded.policy.critic_optimizer)
+               for g in opt.param_groups)  # fmt: skip
+
+
+# ---------------------------------------------------------------------- each ingredient
+
+
+def _saturate(model, pre_tanh: float = 8.0) -> None:
+    """Push every actor output to tanh's flat end: pre-tanh = ``pre_tanh`` for every input."""
+    last = [m for m in model.policy.actor.mlp.net if hasattr(m, "weight")][-1]
+    with th.no_grad():
+        last.weight.zero_()
+        last.bias.fill_(pre_tanh)
+
+
+@pytest.mark.parametrize("cls", [CCFPG, FACMAC])
+def test_the_pre_tanh_penalty_pulls_saturated_actors_back_where_the_tanh_penalty_cannot(cls):
+    pulled = {}
+    for name, settings in {"tanh": {"action_l2": 1.0}, "pre_tanh": {"action_l2": 0.0, "pre_tanh_l2": 1.0}}.items():
+        model = small(cls, **settings)
+        model.learn(40)  # a replay buffer to draw observations from
+        _saturate(model)
+        batch = model.replay_buffer.sample(16)
+        o, _ = model.policy.split(batch.observations)
+        a, pre = model.policy.act_and_pre_tanh(o, model.policy.communicate(batch.observations).aggregated)
+        penalty = (model.action_l2 * model._action_sq(a) + model.pre_tanh_l2 * model._action_sq(pre)).mean()
+        last = [m for m in model.policy.actor.mlp.net if hasattr(m, "bias")][-1]
+        (grad,) = th.autograd.grad(penalty, last.bias)
+        pulled[name] = grad.abs().max().item()
+    # d/dx tanh(x)^2 = 2 tanh(x) (1 - tanh(x)^2) is ~1e-6 at x = 8; d/dx x^2 = 2x does not vanish
+    assert pulled["tanh"] < 1e-5
+    assert pulled["pre_tanh"] > 1.0
+
+
+def test_the_pre_tanh_penalty_enters_the_actor_loss_of_both_update_paths():
+    for policy, env in [("CCFPGPolicy", "MultiAgentHalfCheetah-2x3"), ("RecurrentPolicy", "PredatorPrey-3")]:
+        model = small(env=env, policy=policy, action_l2=0.0, pre_tanh_l2=1.0, batch_size=4)
+        model.learn(100)
+        _saturate(model, 5.0)
+        batch = model.replay_buffer.sample(4)
+        model._n_updates = 0
+        stats = (model._update_episodes if policy == "RecurrentPolicy" else model._update)(batch)
+        # loss = -Q_tot + 1.0 * mean(x^2) with x = 5 everywhere: the penalty alone is 25
+        assert stats["pre_tanh_abs"].item() == pytest.approx(5.0, abs=1e-4)
+        assert stats["actions_at_bounds"].item() == 1.0
+        assert stats["actor_loss"].item() > 25.0 - stats["q_tot_mean"].abs().item() - 10.0
+
+
+def test_adam_eps_reaches_every_optimizer():
+    model = small(adam_eps=1e-7)
+    optimizers = [model.policy.actor_optimizer, model.policy.critic_optimizer, model.policy.comm_optimizer]
+    assert all(group["eps"] == 1e-7 for opt in optimizers for group in opt.param_groups)
+    assert all(group["eps"] == 0.01 for group in small().policy.critic_optimizer.param_groups)
+
+
+def test_critic_layer_norm_adds_a_norm_to_every_hidden_layer_of_every_critic():
+    model = small(critic_layer_norm=True, n_critics=2, policy_kwargs={"net_arch": {"critic": [16, 8]}})
+    for critic in (model.policy.critic, model.policy.critic_2):
+        norms = [m for m in critic.modules() if isinstance(m, th.nn.LayerNorm)]
+        assert [n.normalized_shape for n in norms] == [(16,), (8,)]
+    assert not [m for m in small().policy.critic.modules() if isinstance(m, th.nn.LayerNorm)]
+
+
+def test_twin_critics_take_the_smaller_target_q_tot():
+    model = small(n_critics=2)
+    model.learn(40)
+    batch = model.replay_buffer.sample(16)
+    p = model.policy
+    with th.no_grad():
+        o, s = p.split(batch.next_observations)
+        m = p.communicate(batch.next_observations, target=True).aggregated
+        a = p.act(o, m, target=True)
+        q1 = p.mix(p.q_values(o, a, m, target=True), s, target=True)
+        q2 = p.mix(p.q_values(o, a, m, target=True, twin=True), s, target=True, twin=True)
+        y = model._td_target(batch)
+    assert not th.allclose(q1, q2)  # two critics, initialised apart
+    th.testing.assert_close(y, batch.rewards + (1 - batch.dones) * model.gamma * th.minimum(q1, q2))
+    assert set(p.target) >= {"critic_2", "mixer_2"}
+    trained = {id(q) for g in p.critic_optimizer.param_groups for q in g["params"]}
+    assert all(id(q) in trained for q in [*p.critic_2.parameters(), *p.mixer_2.parameters()])
+
+
+def test_policy_delay_trains_the_actors_and_moves_the_targets_every_kth_update_only():
+    model = small(policy_delay=3)
+    model.learn(40)
+    batch = model.replay_buffer.sample(16)
+    p = model.policy
+    for n_update in (1, 2, 3):
+        model._n_updates = n_update
+        actor, target, critic = (displacement_of(m) for m in (p.actor, p.target, p.critic))
+        stats = model._update(batch)
+        changed = [not th.equal(before, displacement_of(m)) for before, m in [(actor, p.actor), (target, p.target)]]
+        assert changed == [n_update == 3] * 2
+        assert not th.equal(critic, displacement_of(p.critic))  # the critic learns on every update
+        assert ("actor_loss" in stats) == (n_update == 3)
+
+
+def displacement_of(module) -> th.Tensor:
+    return th.cat([q.detach().flatten().clone() for q in module.parameters()])
+
+
+def test_target_noise_is_clipped_and_keeps_actions_in_bounds_and_padding_empty():
+    model = small(env="PredatorPrey-3", policy="CCFPGPolicy", target_noise=100.0, target_noise_clip=0.3)
+    for actor in (model.policy.actor, model.policy.target["actor"]):
+        actor.action_mask[1, 1] = 0.0  # as if agent 1 had a one-wide action
+    features = th.randn(64, 3, model.policy.obs_dim)
+    m_agg = th.zeros(64, 3, model.policy.aggregated_dim)
+    clean = model.policy.act(features, m_agg, target=True)
+    noisy = model._target_actions(features, m_agg)
+    assert (noisy - clean).abs().max() <= 0.3 + 1e-6 and noisy.abs().max() <= 1.0
+    assert (noisy[:, 1, 1] == 0).all()
+    assert not th.equal(noisy, clean)
+    quiet = small(env="PredatorPrey-3", policy="CCFPGPolicy")  # target_noise 0: the target actors' own actions
+    assert th.equal(quiet._target_actions(features, m_agg), quiet.policy.act(features, m_agg, target=True))
+
+
+# ---------------------------------------------------------------------- diagnostics
+
+
+def test_the_diagnostics_are_logged_and_the_messages_can_be_zeroed(tmp_path):
+    import ccfpg_envs
+
+    model = small(env="PredatorPrey-3")
+    evaluation = PaperEvaluation(
+        ccfpg_envs.make("PredatorPrey-3"), tmp_path, every_steps=100, n_episodes=2,
+        zeroed_env=ccfpg_envs.make("PredatorPrey-3"),
+    )  # fmt: skip
+    model.learn(200, callback=evaluation)
+    assert {"actions_at_bounds", "pre_tanh_abs", "attention_entropy", "encoder_moved", "aggregator_moved"} <= set(
+        model.last_diagnostics
+    )
+    assert 0 < model.last_diagnostics["encoder_moved"] < 10
+    rows = (tmp_path / "diagnostics.csv").read_text().splitlines()
+    assert rows[0].startswith("timesteps,return,return_messages_zeroed,actions_at_bounds")
+    assert [r.split(",")[0] for r in rows[1:]] == ["100", "200"]
+    with model.policy.zeroed_messages():
+        comm = model.policy.communicate({"obs": np.ones((2, 48), np.float32), "state": np.ones((2, 48), np.float32)})
+        assert th.equal(comm.aggregated, th.zeros_like(comm.aggregated))
+    assert not model.policy.messages_zeroed
+
+
+def test_zeroed_messages_change_what_a_communicating_policy_does():
+    import ccfpg_envs
+
+    model = small(env="PredatorPrey-3")
+    with th.no_grad():
+        model.policy.aggregator.w_p.weight.mul_(100.0)  # messages that matter
+    obs, _ = ccfpg_envs.make("PredatorPrey-3").reset(seed=0)
+    with_messages, _ = model.predict(obs, deterministic=True)
+    with model.policy.zeroed_messages():
+        without, _ = model.predict(obs, deterministic=True)
+    assert not np.allclose(with_messages, without)
+
+
+def test_facmac_has_no_messages_to_zero():
+    import ccfpg_envs
+
+    with pytest.raises(ValueError, match="FACMAC sends no messages"):
+        greedy_returns(small(FACMAC), ccfpg_envs.make("MultiAgentHalfCheetah-2x3"), 1, messages_zeroed=True)
