@@ -70,6 +70,15 @@ OPTIONAL = {
     "action_noise_std": Param("float", 0.05, 0.5),
     "attention_dim": Param("categorical", choices=(8, 16, 32, 64)),
     "batch_size": Param("categorical", choices=(64, 100, 256)),
+    # the recipes' ingredients (sb3_ccfpg/presets.yml): how the networks are trained
+    "recipe": Param("categorical", choices=("paper", "trainable")),
+    "pre_tanh_l2": Param("float", 1e-4, 1e-1, log=True),
+    "action_l2": Param("float", 1e-4, 1e-1, log=True),
+    "adam_eps": Param("float", 1e-8, 1e-2, log=True),
+    "critic_layer_norm": Param("categorical", choices=(False, True)),
+    "n_critics": Param("categorical", choices=(1, 2)),
+    "policy_delay": Param("categorical", choices=(1, 2, 3)),
+    "target_noise": Param("float", 0.0, 0.3),
 }
 EPISODE_BATCH_SIZES = Param("categorical", choices=(16, 32, 64))
 
