@@ -75,6 +75,24 @@ cells = [
         "    plt.show()",
         metadata=FIGURE,
     ),
+    nbf.v4.new_markdown_cell(
+        "## The cheetah running: one greedy episode of the best run of each method on Multi-Agent HalfCheetah\n\n"
+        "MuJoCo renders without a display through EGL (or OSMesa), which `ccfpg_envs` chooses when "
+        "neither a display nor `MUJOCO_GL` is set."
+    ),
+    nbf.v4.new_code_cell(
+        "best = analysis.best_runs([r for r in runs if r.env.startswith('MultiAgentHalfCheetah')])\n"
+        "for (env, label), run in sorted(best.items()):\n"
+        "    frames, episode_return = analysis.episode_frames(analysis.load_model(run), env, seed=0)\n"
+        "    plt.figure(figsize=(15, 3))\n"
+        "    plt.imshow(analysis.frame_strip(frames, count=len(frames)))\n"
+        "    plt.title(f'{env} {label} ({run.path.name}): greedy episode return {episode_return:.0f}')\n"
+        "    plt.axis('off')\n"
+        "    plt.show()\n"
+        "if not best:\n"
+        "    print('no HalfCheetah run with a model here')",
+        metadata=FIGURE,
+    ),
 ]
 for number, cell in enumerate(cells):  # fixed ids: regenerating changes only what the script changed
     cell.id = f"cell-{number:02d}"

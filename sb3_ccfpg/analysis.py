@@ -302,6 +302,51 @@ def frame_strip(frames: list[np.ndarray], count: int = 5) -> np.ndarray:
     return np.concatenate([frames[i] for i in picks], axis=1)
 
 
+def episode_frames(model, env_id: str, seed: int = 0, count: int = 6) -> tuple[list[np.ndarray], float]:
+    """``count`` frames of one greedy episode, evenly spaced over its steps, and its return.
+
+    Only those steps are rendered (a MuJoCo frame costs far more than a step), so a 1000-step
+    HalfCheetah episode takes seconds, not minutes.
+    """
+    import ccfpg_envs
+
+    view = ccfpg_envs.make(env_id, render_mode="rgb_array")
+    try:
+        obs, _ = view.reset(seed=seed)
+        length = view.get_wrapper_attr("max_episode_steps") or 1000
+        at = set(np.linspace(0, length, num=count).round().astype(int).tolist())
+        frames, total, state, start, t, done = [view.render()] if 0 in at else [], 0.0, None, True, 0, False
+        while not done:
+            action, state = model.predict(obs, state=state, episode_start=[start], deterministic=True)
+            obs, reward, terminated, truncated, _ = view.step(action)
+            t, total, start, done = t + 1, total + float(reward), False, terminated or truncated
+            if t in at or (done and len(frames) < count):
+                frames.append(view.render())
+        return frames, total
+    finally:
+        view.close()
+
+
+def best_runs(runs: list[Run], last: int = 10) -> dict[tuple[str, str], Run]:
+    """Per (env, algorithm label): the run with the highest final return among those that kept
+    their ``model.zip`` (published runs keep only their CSVs)."""
+    best: dict[tuple[str, str], Run] = {}
+    for key, group in grouped_runs(runs).items():
+        with_model = [r for r in group if (Path(r.path) / "model.zip").exists()]
+        if with_model:
+            best[key] = max(with_model, key=lambda r: float(r.curve[-last:].mean()))
+    return best
+
+
+def load_model(run: Run):
+    """The trained model of a run folder, with the class it was saved by (CCFPG or FACMAC)."""
+    from sb3_ccfpg import CCFPG, FACMAC
+    from sb3_ccfpg.ccfpg import _saved_algorithm
+
+    path = Path(run.path) / "model.zip"
+    return {"CCFPG": CCFPG, "FACMAC": FACMAC}[_saved_algorithm(path)].load(path)
+
+
 @dataclass(frozen=True)
 class Claim:
     """ "On ``env``, ``better`` beats ``worse``" by a metric of each run: ``final`` (the mean of its

@@ -50,6 +50,10 @@ def runs(tmp_path_factory) -> Path:
     for algo, seed, extra in (("ccfpg", 0, []), ("ccfpg", 1, ["--set", "message_dim=1"]), ("facmac", 0, [])):
         main(["train", "--env", "PredatorPrey-3", "--algo", algo, "--seed", str(seed), *fast,
               "--set", "learning_starts=100", *extra])  # fmt: skip
+    # and a HalfCheetah run, for the cheetah's frames (one evaluation episode: 1000 steps)
+    main(["train", "--env", "MultiAgentHalfCheetah-2x3", "--timesteps", "200", "--eval-every", "200",
+          "--eval-episodes", "1", "--log-dir", str(runs), "--set", "learning_starts=100",
+          "--set", "warmup_steps=100", "--set", "batch_size=16"])  # fmt: skip
     return runs
 
 
@@ -70,11 +74,12 @@ def test_evaluate_notebook_runs_on_fresh_runs_and_shows_every_figure(runs, tmp_p
         notebook, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(NOTEBOOKS)}}
     ).execute()
     outputs = text_outputs(notebook)
-    assert f"3 runs in {runs.resolve()}:" in outputs and "greedy episode return" in outputs
+    assert f"4 runs in {runs.resolve()}:" in outputs and "greedy episode return" in outputs
     assert (tmp_path / "report" / "curves_PredatorPrey-3.png").exists()
-    # curves, message dimensions, attention, frames: a figure drawn to a non-inline backend leaves only text
+    # curves, message dimensions, attention, frames, the cheetah's frames: a figure drawn to a
+    # non-inline backend leaves only text
     cells = figure_cells(notebook)
-    assert len(cells) == 4
+    assert len(cells) == 5
     for cell in cells:
         kinds = [kind for o in cell.outputs for kind in o.get("data", {})]
         assert "image/png" in kinds, f"no figure shown by:\n{cell.source}\n(outputs: {cell.outputs})"
@@ -92,4 +97,4 @@ def test_a_relative_ccfpg_runs_means_what_it_means_in_the_launching_shell(runs, 
                           capture_output=True, text=True, timeout=600)  # fmt: skip
     assert done.returncode == 0, done.stderr
     assert (shell / "report" / "curves_PredatorPrey-3.png").exists()
-    assert f"3 runs in {runs.resolve()}:" in text_outputs(nbformat.read(output, as_version=4))
+    assert f"4 runs in {runs.resolve()}:" in text_outputs(nbformat.read(output, as_version=4))
