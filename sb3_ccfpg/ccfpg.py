@@ -78,6 +78,8 @@ class CCFPG(OffPolicyAlgorithm):
     :param critic_layer_norm: a LayerNorm after every hidden layer of the critics
     :param n_critics: 1 (the paper), or 2: twin critics, each with its own mixer, and y of Eq. 1
         from the smaller of their target Q_tot (TD3's clipped double Q); the actors follow the first
+    :param mixer_state_norm: QMIX's hypernetworks see the state normalised by running statistics
+        of the states collected (HalfCheetah's velocities otherwise set the mixing weights' scale)
     :param policy_delay: critic updates per update of actors and encoders (TD3's delay; 1 in the
         paper); the target networks move on those updates only
     :param target_noise: std of the Gaussian noise on the target actions of Eq. 1, clipped to
@@ -127,6 +129,7 @@ class CCFPG(OffPolicyAlgorithm):
         max_grad_norm: float | None = None,
         critic_layer_norm: bool | None = None,
         n_critics: int | None = None,
+        mixer_state_norm: bool | None = None,
         policy_delay: int | None = None,
         target_noise: float | None = None,
         target_noise_clip: float | None = None,
@@ -154,7 +157,7 @@ class CCFPG(OffPolicyAlgorithm):
             action_noise_std=action_noise_std, message_noise_std=message_noise_std, policy=policy,
             recipe=recipe, action_l2=action_l2, pre_tanh_l2=pre_tanh_l2, adam_eps=adam_eps,
             max_grad_norm=max_grad_norm, critic_layer_norm=critic_layer_norm, n_critics=n_critics,
-            policy_delay=policy_delay,
+            mixer_state_norm=mixer_state_norm, policy_delay=policy_delay,
             target_noise=target_noise, target_noise_clip=target_noise_clip,
         )  # fmt: skip
         hp = presets.resolve(env_id, explicit)
@@ -257,6 +260,7 @@ class CCFPG(OffPolicyAlgorithm):
             action_dims=_action_dims(env),
             critic_layer_norm=hp["critic_layer_norm"],
             n_critics=hp["n_critics"],
+            mixer_state_norm=hp["mixer_state_norm"],
             optimizer_kwargs={"eps": hp["adam_eps"], "foreach": True},  # foreach: one kernel per group
         )
         if self.recurrent:
@@ -322,6 +326,8 @@ class CCFPG(OffPolicyAlgorithm):
     def _store_transition(self, replay_buffer, buffer_action, new_obs, reward, dones, infos) -> None:  # type: ignore[override]
         if isinstance(replay_buffer, (CommReplayBuffer, EpisodeReplayBuffer)):
             replay_buffer.stage_messages(self._last_aggregated)  # line 9: (o, m^agg, a, r, o')
+        if self.policy.state_norm is not None:  # statistics of the states stored, which the mixer sees
+            self.policy.state_norm.update(th.as_tensor(self._last_obs["state"], device=self.device))
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
         self._episode_start = np.asarray(dones, dtype=bool).copy()
 

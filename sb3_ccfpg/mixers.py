@@ -51,3 +51,36 @@ class VDNMixer(nn.Module):
 
     def forward(self, q: th.Tensor, state: th.Tensor) -> th.Tensor:
         return q.sum(dim=1, keepdim=True)
+
+
+class RunningNorm(nn.Module):
+    """``(x - mean) / std`` over running statistics of every ``x`` seen by :meth:`update`, clipped to
+    ``[-clip, clip]``: the state as the hypernetworks see it, whatever the env's units.
+
+    The statistics are buffers (saved with the policy, not trained) and follow Chan et al.'s
+    parallel update, as SB3's ``RunningMeanStd`` does in NumPy.
+
+    :param dim: width of ``x``
+    :param clip: bound of the normalised values
+    """
+
+    def __init__(self, dim: int, clip: float = 10.0):
+        super().__init__()
+        self.clip = clip
+        self.register_buffer("mean", th.zeros(dim))
+        self.register_buffer("var", th.ones(dim))
+        self.register_buffer("count", th.tensor(1e-4))
+
+    @th.no_grad()
+    def update(self, x: th.Tensor) -> None:
+        """Fold a batch ``(..., dim)`` into the statistics."""
+        x = x.reshape(-1, x.shape[-1]).float()
+        n = x.shape[0]
+        batch_mean, batch_var = x.mean(dim=0), x.var(dim=0, unbiased=False)
+        delta, total = batch_mean - self.mean, self.count + n
+        self.mean += delta * n / total
+        self.var.copy_((self.var * self.count + batch_var * n + delta**2 * self.count * n / total) / total)
+        self.count.copy_(total)
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        return ((x - self.mean) / th.sqrt(self.var + 1e-8)).clamp(-self.clip, self.clip)

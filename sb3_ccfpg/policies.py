@@ -23,7 +23,7 @@ from sb3_ccfpg.actor import Actor
 from sb3_ccfpg.aggregator import AttentionAggregator, ConcatAggregator
 from sb3_ccfpg.critic import FactorizedCritic
 from sb3_ccfpg.encoder import MessageEncoder
-from sb3_ccfpg.mixers import QMixer, VDNMixer
+from sb3_ccfpg.mixers import QMixer, RunningNorm, VDNMixer
 from sb3_ccfpg.trajectory import TrajectoryEncoder
 
 AGGREGATORS = ("attention", "concat", "none")
@@ -86,6 +86,7 @@ class CCFPGPolicy(BasePolicy):
     :param comm_lr: initial learning rate of the encoders and the aggregator
     :param critic_layer_norm: a LayerNorm after every hidden layer of the critics
     :param n_critics: 1, or 2 for twin critics and mixers (TD3's clipped double Q on Q_tot)
+    :param mixer_state_norm: the hypernetworks see the state normalised by running statistics
     :param optimizer_class: optimiser of every component
     :param optimizer_kwargs: its keyword arguments (default: FACMAC's ``eps=0.01``, ``foreach``)
     """
@@ -110,6 +111,7 @@ class CCFPGPolicy(BasePolicy):
         comm_lr: float = 1e-3,
         critic_layer_norm: bool = False,
         n_critics: int = 1,
+        mixer_state_norm: bool = False,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
     ):
@@ -142,6 +144,7 @@ class CCFPGPolicy(BasePolicy):
         if n_critics not in (1, 2):
             raise ValueError(f"n_critics must be 1 or 2 (twin critics), got {n_critics!r}")
         self.n_critics = n_critics
+        self.mixer_state_norm = mixer_state_norm
         #: while True (see :meth:`zeroed_messages`) every receiver gets m_agg = 0
         self.messages_zeroed = False
         self._build(lr_schedule)
@@ -177,6 +180,8 @@ class CCFPGPolicy(BasePolicy):
         critic_in = self.obs_dim + a + m_agg + ids
         self.critic = FactorizedCritic(n, critic_in, arch["critic"], shared, self.critic_layer_norm)
         self.mixer = self._make_mixer()
+        # one set of statistics for the online and target mixers: the targets must see the same state
+        self.state_norm = RunningNorm(self.state_dim) if self.mixer_state_norm else None
         online = {**representation, "actor": self.actor, "critic": self.critic, "mixer": self.mixer}
         self.critic_2: FactorizedCritic | None = None
         self.mixer_2: nn.Module | None = None
@@ -234,6 +239,7 @@ class CCFPGPolicy(BasePolicy):
             comm_lr=self.comm_lr,
             critic_layer_norm=self.critic_layer_norm,
             n_critics=self.n_critics,
+            mixer_state_norm=self.mixer_state_norm,
         )
         data.pop("squash_output", None)
         return data
@@ -299,6 +305,8 @@ class CCFPGPolicy(BasePolicy):
     def mix(self, q: th.Tensor, state: th.Tensor, target: bool = False, twin: bool = False) -> th.Tensor:
         """``Q_tot = f_s(Q_1, ..., Q_N)`` ``(B, 1)`` (Figure 1d); ``twin``: the second mixer."""
         name = "mixer_2" if twin else "mixer"
+        if self.state_norm is not None:
+            state = self.state_norm(state)
         return (self.target[name] if target else getattr(self, name))(q, state)
 
     @contextlib.contextmanager

@@ -33,6 +33,7 @@ default: &mujoco
   max_grad_norm: 0.5          # gradient-norm clip, every component
   critic_layer_norm: false    # LayerNorm after every hidden layer of the critics
   n_critics: 1                # 2: twin critics and mixers, y from the smaller target Q_tot (TD3)
+  mixer_state_norm: false     # the hypernetworks see the state normalised by running statistics
   policy_delay: 1             # critic updates per actor update (TD3: 2); targets move with the actors
   target_noise: 0.0           # std of the clipped noise on the target actions (TD3: 0.2)
   target_noise_clip: 0.5      # its clip

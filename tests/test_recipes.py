@@ -250,3 +250,23 @@ def test_facmac_has_no_messages_to_zero():
 
     with pytest.raises(ValueError, match="FACMAC sends no messages"):
         greedy_returns(small(FACMAC), ccfpg_envs.make("MultiAgentHalfCheetah-2x3"), 1, messages_zeroed=True)
+
+
+def test_the_mixer_state_norm_follows_the_collected_states_and_is_shared_by_the_targets():
+    from stable_baselines3.common.running_mean_std import RunningMeanStd
+
+    model = small(mixer_state_norm=True)
+    model.learn(60)
+    states = model.replay_buffer.observations["state"][:60, 0]
+    reference = RunningMeanStd(epsilon=1e-4, shape=states.shape[1:])
+    reference.update(states)
+    norm = model.policy.state_norm
+    np.testing.assert_allclose(norm.mean.numpy(), reference.mean, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(norm.var.numpy(), reference.var, rtol=1e-3, atol=1e-5)
+    state = th.as_tensor(states[:4])
+    q = th.zeros(4, 2)
+    seen = norm(state)
+    assert seen.abs().max() <= norm.clip
+    th.testing.assert_close(model.policy.mix(q, state), model.policy.mixer(q, seen))
+    th.testing.assert_close(model.policy.mix(q, state, target=True), model.policy.target["mixer"](q, seen))
+    assert small().policy.state_norm is None
