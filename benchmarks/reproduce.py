@@ -180,14 +180,15 @@ def recipe_grid(budget: str, recipe: str, envs=ENVS, algos=ALGOS, seeds=None) ->
 
 
 def ablation_grid(budget: str, envs=ABLATION_ENVS, seeds=None) -> list[Cell]:
-    """CCFPG with each arm of :data:`ABLATION`, seed by seed, HalfCheetah first (its runs are the longest)."""
+    """CCFPG with each arm of :data:`ABLATION`: seed by seed, every task's arms before the next seed's,
+    so that a grid stopped early has compared every arm on every task once."""
     steps, default_seeds = ABLATION_BUDGETS[budget]
     seeds = default_seeds if seeds is None else seeds
     ordered = sorted(envs, key=lambda e: not e.startswith("MultiAgentHalfCheetah"))
     return [
         Cell(env, "ccfpg", seed, steps[env.split("-")[0]], part=f"ablation_{arm}", settings=tuple(overrides.items()))
-        for env in ordered
         for seed in seeds
+        for env in ordered
         for arm, overrides in ABLATION.items()
     ]
 

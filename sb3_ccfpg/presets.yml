@@ -84,3 +84,12 @@ recipes:
     # does not vanish where tanh saturates, so actors pushed to +-1 come back.
     action_l2: 0.0
     pre_tanh_l2: 0.01
+    # TD3's remedies for a critic the actors exploit: twin critics (the smaller target Q_tot),
+    # actors and targets updated every 2nd critic update, clipped noise on the target actions.
+    n_critics: 2
+    policy_delay: 2
+    target_noise: 0.2
+    # A critic that extrapolates less wildly to unseen actions, and mixing weights whose scale
+    # does not follow the state's units (HalfCheetah's velocities).
+    critic_layer_norm: true
+    mixer_state_norm: true
