@@ -9,10 +9,17 @@ The whole world is simulated at once in NumPy. Positions and velocities are stor
 numbers (``x + iy``): a pairwise difference is then one broadcast subtraction, a distance one
 ``abs``, and ``view(np.float64)`` turns an array of 2-D vectors back into the interleaved
 ``(x, y)`` layout of the observation for free. No step loops over entities.
+
+A step is a few dozen NumPy calls on arrays of a few dozen elements, so what it costs is mostly
+per call, not per element: every intermediate lives in a buffer allocated once and written in
+place, every slice of one is a view taken once, and the observation is one gather from a buffer
+that holds the pairwise offsets, velocities and positions side by side.
 """
 
 from __future__ import annotations
 
+import math
+import operator
 import warnings
 from typing import Any
 
@@ -34,7 +41,6 @@ PREDATOR_MAX_SPEED = 1.0
 PREY_MAX_SPEED = 1.3
 CAPTURE_REWARD = 10.0
 PREY_CANDIDATES = 100
-BLOCKED_SCORE = -9_999_999.0
 
 STATE_MODES = ("concat", "full")
 _OFFSET_BATCH = 25  # steps of prey candidates drawn at once: one reference episode
@@ -42,6 +48,14 @@ _PREDATOR_RGB = (217, 64, 64)
 _PREY_RGB = (64, 178, 89)
 _LANDMARK_RGB = (150, 150, 150)
 _VIEW_RGB = (240, 190, 190)
+
+# The step's ufuncs, bound once: on arrays this small the lookup of ``np.multiply`` is a visible
+# part of the call. The step passes their output as the last positional argument, which NumPy
+# parses faster than ``out=``; maximum and minimum keep ``out=``, as a third positional argument
+# to them is deprecated.
+_abs, _add, _copysign, _divide, _less, _less_equal = np.abs, np.add, np.copysign, np.divide, np.less, np.less_equal
+_logaddexp, _multiply, _subtract, _maximum, _minimum = np.logaddexp, np.multiply, np.subtract, np.maximum, np.minimum
+_add_reduce, _minimum_reduce, _count_nonzero = np.add.reduce, np.minimum.reduce, np.count_nonzero
 
 
 class PredatorPreyEnv(ParallelEnv):
@@ -123,26 +137,9 @@ class PredatorPreyEnv(ParallelEnv):
         radius = np.repeat([predator_radius, prey_radius, landmark_radius], [n_predators, n_prey, n_landmarks])
         self.radius = radius.astype(np.float64)
         self.capture_distance = float(predator_radius + prey_radius)
-        self._max_speed = np.repeat([PREDATOR_MAX_SPEED, PREY_MAX_SPEED], [n_predators, n_prey])
-        self._contact_distance = self.radius[: self.n_movable, None] + self.radius[None, :]
-        self._scaled_contact_distance = self._contact_distance / CONTACT_MARGIN
-        # A floor on pair distances: +inf on the self-pairs zeroes their contact force without a
-        # mask, and a tiny one elsewhere keeps two coincident centres from dividing by zero.
-        self._distance_floor = np.full((self.n_movable, self.n_entities), 1e-12)
-        self._distance_floor[np.arange(self.n_movable), np.arange(self.n_movable)] = np.inf
-        self._prey_index = np.arange(n_prey)
-        # The per-predator table that ``_observe`` fills and gathers the observations from.
-        self._table = np.zeros((n_predators, self.n_entities + n_prey + 2), dtype=np.complex128)
-        self._table_parts = {
-            "relative": self._table[:, : self.n_entities],
-            "prey_velocity": self._table[:, self.n_entities : -2],
-            "own_velocity": self._table[:, -2],
-            "own_position": self._table[:, -1],
-        }
-        self._obs_index = self._observation_gather_index()
-
         self.possible_agents = [f"predator_{i}" for i in range(n_predators)]
         self.agents: list[str] = []
+        self._build_buffers()
         self.obs_dim = 2 * self._obs_index.shape[1]
         obs_space = unbounded_box((self.obs_dim,))
         act_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
@@ -152,15 +149,136 @@ class PredatorPreyEnv(ParallelEnv):
         self.state_space = unbounded_box((state_dim,))
 
         self._rng = np.random.default_rng()
-        self._offsets = np.zeros((0, n_prey, PREY_CANDIDATES), dtype=np.complex128)
+        # The prey heuristic's candidates of the current batch of steps (see ``_draw_offsets``).
+        self._candidates = np.zeros((0, n_prey, PREY_CANDIDATES + 1), dtype=np.complex128)
+        self._offsets = self._candidates[..., :PREY_CANDIDATES]
+        self._offset_column = self._offsets[:, :, None, :]
         self._offset_cursor = 0
-        self._position = np.zeros(self.n_entities, dtype=np.complex128)
-        self._velocity = np.zeros(self.n_movable, dtype=np.complex128)
-        self._delta = np.zeros((self.n_movable, self.n_entities), dtype=np.complex128)
-        self._distance = np.zeros((self.n_movable, self.n_entities))
         self._observation = np.zeros((n_predators, self.obs_dim), dtype=np.float32)
         self._steps = 0
         self._window: HumanWindow | None = None
+
+    def _build_buffers(self) -> None:
+        """Allocate every array a step writes, and take every view of them a step reads, once.
+
+        Every constant operand is an array of its partner's shape too: NumPy would convert a
+        Python scalar on every call, which on arrays this small is most of the call. Multiplying
+        by ``c + 0j`` is what NumPy does with a real scalar and a complex array anyway.
+        """
+        existing = set(vars(self))
+        n_pred, n_prey, n_mov, n_ent = self.n_predators, self.n_prey, self.n_movable, self.n_entities
+        # One buffer, so that a single gather reads every observation slot from it: [pairwise
+        # offsets (movable, entity) | velocities | applied forces | velocity changes | positions |
+        # each predator's view of the entities (offsets masked by the view radius) | each
+        # predator's view of the prey's velocities]. Velocities, forces and velocity changes sit
+        # side by side so that one multiply scales all three (see ``_integrate``).
+        sizes = [n_mov * n_ent, 3 * n_mov, n_ent, n_pred * n_ent, n_pred * n_prey]
+        self._source = np.zeros(sum(sizes), dtype=np.complex128)
+        self._source_starts = np.cumsum([0, *sizes[:-1]])
+        parts = np.split(self._source, self._source_starts[1:])
+        self._delta = parts[0].reshape(n_mov, n_ent)  # p_entity - p_movable
+        self._motion = parts[1]
+        self._velocity, self._force, self._velocity_change = np.split(self._motion, 3)
+        self._position = parts[2]
+        self._seen_offset = parts[3].reshape(n_pred, n_ent)
+        self._seen_prey_velocity = parts[4].reshape(n_pred, n_prey)
+        self._predator_delta = self._delta[:n_pred]
+        self._prey_velocity = self._velocity[n_pred:]
+        self._movable_position = self._position[:n_mov]  # landmarks never move
+        self._movable_column = self._movable_position[:, None]
+        self._distance = np.zeros((n_mov, n_ent))
+        self._predator_distance = self._distance[:n_pred]
+        # Capture compares every predator's whole (contiguous) distance row, against -inf
+        # where the entity is no prey: cheaper than the strided (predator, prey) block.
+        self._capture_contacts = np.zeros((n_pred, n_ent), dtype=bool)
+        self._capture_threshold = np.full((n_pred, n_ent), -np.inf)
+        self._capture_threshold[:, n_pred:n_mov] = self.capture_distance
+
+        # Contacts.
+        self._contact_distance = self.radius[:n_mov, None] + self.radius[None, :]
+        self._scaled_contact_distance = self._contact_distance / CONTACT_MARGIN
+        # A floor on pair distances: +inf on the self-pairs zeroes their contact force without a
+        # mask, and a tiny one elsewhere keeps two coincident centres from dividing by zero.
+        self._distance_floor = np.full((n_mov, n_ent), 1e-12)
+        self._distance_floor[np.arange(n_mov), np.arange(n_mov)] = np.inf
+        self._inverse_margin = np.full((n_mov, n_ent), 1.0 / CONTACT_MARGIN)
+        self._pair_zeros = np.zeros((n_mov, n_ent))
+        self._floored_distance = np.zeros((n_mov, n_ent))
+        self._contact_weight = np.zeros((n_mov, n_ent))
+        # The weights again as complex numbers w + 0j, what multiplying the complex offsets by
+        # real weights would cast them to: the division writes their real parts.
+        self._complex_weight = np.zeros((n_mov, n_ent), dtype=np.complex128)
+        self._complex_weight_real = self._complex_weight.real
+        self._pair_force = np.zeros((n_mov, n_ent), dtype=np.complex128)
+
+        # Applied forces, [clipped predator actions | prey heuristic].
+        self._action_force = self._force[:n_pred].view(np.float64).reshape(n_pred, 2)
+        self._prey_slot = self._force[n_pred:]
+        self._action_shape = (n_pred, 2)
+        # Every predator acts in every step (the episode only ends for all of them at once).
+        pick = operator.itemgetter(*self.possible_agents)
+        self._pick_actions = pick if n_pred > 1 else lambda actions: (pick(actions),)
+        self._action_low = np.full(self._action_shape, -1.0)
+        self._action_high = np.full(self._action_shape, 1.0)
+
+        # Integration. The factors of [velocities | forces | contact force sums]: damping; accel * dt
+        # for predators' forces, dt alone for prey's (no accel); the contact force's constant.
+        self._motion_scale = np.concatenate(
+            [
+                np.full(n_mov, 1.0 - DAMPING),
+                np.repeat([PREDATOR_ACCEL * DT, DT], [n_pred, n_prey]),
+                np.full(n_mov, -CONTACT_FORCE * CONTACT_MARGIN),
+            ]
+        ).astype(np.complex128)
+        self._dt = np.full(n_mov, DT, dtype=np.complex128)
+        self._max_speed = np.repeat([PREDATOR_MAX_SPEED, PREY_MAX_SPEED], [n_pred, n_prey])
+        self._speed = np.zeros(n_mov)
+        self._speed_factor = np.zeros(n_mov, dtype=np.complex128)  # as the contact weights, f + 0j
+        self._speed_factor_real = self._speed_factor.real
+        self._displacement = np.zeros(n_mov, dtype=np.complex128)
+
+        # Prey heuristic. Candidates carry one extra column, a zero offset whose score sits
+        # between a blocked candidate's (negative) and any free one's (at least the capture
+        # distance): one argmax then picks the best free candidate, or no force when all are blocked.
+        self._prey_index = np.arange(n_prey)
+        # Row offsets of each prey in the flattened arrays; none to add with a single prey.
+        self._per_prey_rows = n_prey > 1
+        self._closest_row_base = self._prey_index * n_pred
+        self._best_base = self._prey_index * (PREY_CANDIDATES + 1)
+        self._prey_from_predator = self._distance[n_pred:n_mov, :n_pred]  # (prey, predator)
+        self._predator_from_prey = self._delta[n_pred:n_mov, :n_pred][:, :, None]  # (prey, predator, 1)
+        self._endpoint_offset = np.zeros((n_prey, n_pred, PREY_CANDIDATES), dtype=np.complex128)
+        self._endpoint_distance = np.zeros((n_prey, n_pred, PREY_CANDIDATES))
+        self._endpoint_rows = self._endpoint_distance.reshape(n_prey * n_pred, PREY_CANDIDATES)
+        self._nearest_endpoint = np.zeros((n_prey, PREY_CANDIDATES))
+        self._free_threshold = np.full((n_prey, PREY_CANDIDATES), self.capture_distance)
+        self._score = np.zeros((n_prey, PREY_CANDIDATES + 1))
+        self._score[:, PREY_CANDIDATES] = self.capture_distance / 2.0
+        self._candidate_score = self._score[:, :PREY_CANDIDATES]
+
+        # Observations: the visibility mask as complex 1 or 0, what multiplying by a boolean mask
+        # would cast it to at every use.
+        self._visible = np.zeros((n_pred, n_ent), dtype=np.complex128)
+        self._prey_visible = self._visible[:, n_pred:n_mov]
+        self._view_radius = np.full((n_pred, n_ent), self.view_radius)
+        self._obs_index = self._observation_gather_index()
+        self._gathered = np.zeros(self._obs_index.shape, dtype=np.complex128)
+        self._gathered_xy = self._gathered.view(np.float64)
+        self._buffer_names = frozenset(vars(self)) - existing
+
+    def __getstate__(self) -> dict[str, Any]:
+        # The buffers are views of one another, which pickle and deepcopy would copy apart: keep
+        # the state they hold instead, and build them anew on load.
+        state = {name: value for name, value in vars(self).items() if name not in self._buffer_names}
+        state["_saved_motion"] = (self._position.copy(), self._velocity.copy())
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        position, velocity = state.pop("_saved_motion")
+        vars(self).update(state)
+        self._build_buffers()
+        self._position[:], self._velocity[:] = position, velocity
+        self._observe()  # the pairwise offsets and distances the next step starts from
 
     # ------------------------------------------------------------------ PettingZoo API
 
@@ -184,9 +302,10 @@ class PredatorPreyEnv(ParallelEnv):
         landmarks_xy = self._rng.uniform(-0.9, 0.9, (self.n_landmarks, 2))
         position = np.concatenate([agents_xy, landmarks_xy]).view(np.complex128)[:, 0]
         velocity = np.zeros(self.n_movable, dtype=np.complex128)
-        self._place(options or {}, position, velocity)
-        self._position = self._wrap(position) if self.toroidal else position
-        self._velocity = velocity
+        if options:
+            self._place(options, position, velocity)
+        self._position[:] = self._wrap(position) if self.toroidal else position
+        self._velocity[:] = velocity
         self._draw_offsets()
         self._steps = 0
         self.agents = self.possible_agents[:]
@@ -222,7 +341,7 @@ class PredatorPreyEnv(ParallelEnv):
         if not self.agents:
             raise RuntimeError("step() called on a finished episode; call reset() first")
         agents = self.agents
-        reward, truncated = self._advance(stack_actions(actions, agents, 2))
+        reward, truncated = self._advance(self._stack(actions))
         observations = dict(zip(agents, self._observation))
         rewards = dict.fromkeys(agents, reward)
         terminations = dict.fromkeys(agents, False)
@@ -240,14 +359,33 @@ class PredatorPreyEnv(ParallelEnv):
         reward, truncated = self._advance(check_stacked(actions, agents, 2))
         return self._observation, reward, False, truncated, {agent: {} for agent in agents}
 
+    def _stack(self, actions: dict[str, Any]) -> np.ndarray:
+        """The per-agent action dict as one float64 ``(n_predators, 2)`` array, validated.
+
+        Well-formed dicts take one ``np.array`` call and a sum of Python floats (NaN or infinite
+        in, not finite out); anything else goes to ``stack_actions``, which raises the error that
+        names the problem (or accepts what this shortcut only doubted, such as a huge finite sum).
+        """
+        agents = self.agents
+        if isinstance(actions, dict) and len(actions) == len(agents):
+            try:
+                stacked = np.array(self._pick_actions(actions), dtype=np.float64)
+            except (KeyError, TypeError, ValueError):
+                pass
+            else:
+                if stacked.shape == self._action_shape and math.isfinite(sum(stacked.ravel().tolist())):
+                    return stacked
+        return stack_actions(actions, agents, 2)
+
     def _advance(self, action: np.ndarray) -> tuple[float, bool]:
         """One world step under validated predator actions; returns the team reward and truncation."""
-        action = np.minimum(np.maximum(action, -1.0), 1.0)  # out-of-range actions clip, as the reference's
-        # Velocity change of this step, force (unit mass) times dt: contacts, actions, prey heuristic.
-        dv = self._contact_force() * DT
-        dv[: self.n_predators] += action.view(np.complex128)[:, 0] * (PREDATOR_ACCEL * DT)
-        dv[self.n_predators :] += self._prey_force() * DT
-        self._integrate(dv)
+        # Out-of-range actions clip, as the reference's; written straight into the force buffer
+        # (never into ``action``, which may be the caller's array).
+        _maximum(action, self._action_low, out=self._action_force)
+        _minimum(self._action_force, self._action_high, out=self._action_force)
+        self._prey_force()
+        self._contact_force_sum()
+        self._integrate()
         reward = self._observe()
         self._steps += 1
         truncated = self._steps >= self.max_cycles
@@ -297,23 +435,35 @@ class PredatorPreyEnv(ParallelEnv):
 
         A candidate endpoint within capture distance of any predator is blocked; the others score
         their distance to the predator currently closest to the prey. The best offset is the
-        force itself (no acceleration factor), zero when every candidate is blocked.
+        force itself (no acceleration factor), zero when every candidate is blocked. Written into
+        the prey's rows of the force buffer, and returned.
         """
         if self._offset_cursor == len(self._offsets):
             self._draw_offsets()
-        offset = self._offsets[self._offset_cursor]  # (prey, candidate)
+        cursor = self._offset_cursor
         self._offset_cursor += 1
-        predator_from_prey = self._delta[self.n_predators :, : self.n_predators]  # (prey, predator)
-        # endpoint - predator = offset - (predator - prey)
-        endpoint_offset = offset[:, None, :] - predator_from_prey[:, :, None]
-        endpoint_distance = np.abs(self._wrap(endpoint_offset) if self.toroidal else endpoint_offset)
-        closest = self._distance[self.n_predators :, : self.n_predators].argmin(axis=1)
-        blocked = endpoint_distance.min(axis=1) < self.capture_distance  # (prey, candidate)
+        # endpoint - predator = offset - (predator - prey), for every (prey, predator, candidate)
+        endpoint_offset = self._endpoint_offset
+        _subtract(self._offset_column[cursor], self._predator_from_prey, endpoint_offset)
+        if self.toroidal:
+            endpoint_offset[:] = self._wrap(endpoint_offset)
+        _abs(endpoint_offset, self._endpoint_distance)
         # distance of every candidate to its prey's closest predator: one row per prey
-        to_closest = endpoint_distance.reshape(-1, PREY_CANDIDATES)[closest + self._prey_index * self.n_predators]
-        score = np.where(blocked, BLOCKED_SCORE, to_closest)
-        best = score.argmax(axis=1) + self._prey_index * PREY_CANDIDATES  # flat index of each prey's best
-        return offset.take(best) * (score.take(best) >= 0.0)
+        closest = self._prey_from_predator.argmin(1)
+        if self._per_prey_rows:
+            _add(closest, self._closest_row_base, closest)
+        to_closest = self._endpoint_rows.take(closest, 0)
+        # A candidate is free where its nearest predator is at least the capture distance away:
+        # there the difference is +0 or more, and copysign keeps the score; a blocked one's turns
+        # negative. A free candidate is at least that far from the closest predator too, so
+        # every free score lies above the zero offset's and every blocked one below.
+        nearest = _minimum_reduce(self._endpoint_distance, 1, None, self._nearest_endpoint)
+        _subtract(nearest, self._free_threshold, nearest)
+        _copysign(to_closest, nearest, self._candidate_score)
+        best = self._score.argmax(1)
+        if self._per_prey_rows:
+            _add(best, self._best_base, best)
+        return self._candidates[cursor].take(best, out=self._prey_slot, mode="clip")
 
     def _draw_offsets(self) -> None:
         """Draw the heuristic's candidate offsets for the next steps in one batch.
@@ -326,75 +476,89 @@ class PredatorPreyEnv(ParallelEnv):
         # float32 trigonometry is several times faster here; rounding a uniform random angle to
         # 4e-7 rad leaves its distribution as it was.
         angle = (draws[1] * (2.0 * np.pi)).astype(np.float32)
-        xy = np.empty((*radius.shape, 2))
-        np.multiply(radius, np.cos(angle), out=xy[..., 0])
-        np.multiply(radius, np.sin(angle), out=xy[..., 1])
-        self._offsets = xy.view(np.complex128)[..., 0]
+        self._candidates = np.zeros((_OFFSET_BATCH, self.n_prey, PREY_CANDIDATES + 1), dtype=np.complex128)
+        self._offsets = self._candidates[..., :PREY_CANDIDATES]
+        xy = self._offsets.view(np.float64)
+        np.multiply(radius, np.cos(angle), out=xy[..., 0::2])
+        np.multiply(radius, np.sin(angle), out=xy[..., 1::2])
+        self._offset_column = self._offsets[:, :, None, :]  # (step, prey, 1, candidate)
         self._offset_cursor = 0
 
-    def _contact_force(self) -> np.ndarray:
+    def _contact_force_sum(self) -> None:
         """Soft contact of every movable entity with every other entity (softplus penetration).
 
         The force on ``a`` from ``b`` is ``CONTACT_FORCE * k * softplus((r_a + r_b - d) / k)``
-        along ``p_a - p_b``; ``self._delta`` holds ``p_b - p_a``, hence the minus sign.
+        along ``p_a - p_b``; ``self._delta`` holds ``p_b - p_a``, hence the minus sign. Sums
+        ``delta * softplus / d`` over ``b`` into the velocity change buffer; ``_integrate``
+        applies the constant.
         """
-        distance = np.maximum(self._distance, self._distance_floor)  # self-pairs become +inf
-        penetration = np.logaddexp(0.0, self._scaled_contact_distance - distance * (1.0 / CONTACT_MARGIN))
-        return (self._delta * (penetration / distance)).sum(axis=1) * (-CONTACT_FORCE * CONTACT_MARGIN)
+        distance = _maximum(self._distance, self._distance_floor, out=self._floored_distance)  # self-pairs: +inf
+        weight = _multiply(distance, self._inverse_margin, self._contact_weight)
+        _subtract(self._scaled_contact_distance, weight, weight)
+        _logaddexp(self._pair_zeros, weight, weight)  # the penetration
+        _divide(weight, distance, self._complex_weight_real)
+        _multiply(self._delta, self._complex_weight, self._pair_force)
+        _add_reduce(self._pair_force, 1, None, self._velocity_change)
 
-    def _integrate(self, dv: np.ndarray) -> None:
-        """Damp, accelerate, cap the speed, then move: velocity first, then position."""
-        velocity = self._velocity * (1.0 - DAMPING) + dv
-        velocity *= self._max_speed / np.maximum(np.abs(velocity), self._max_speed)
-        self._velocity = velocity
-        movable = self._position[: self.n_movable]  # a view: landmarks never move
-        movable += velocity * DT
+    def _integrate(self) -> None:
+        """Damp, accelerate, cap the speed, then move: velocity first, then position.
+
+        The velocity change is ``contact * dt + force * (accel * dt)``, with ``contact`` the
+        constant times the pair sum: rounded as those products, in that order.
+        """
+        _multiply(self._motion, self._motion_scale, self._motion)
+        velocity, dv, speed = self._velocity, self._velocity_change, self._speed
+        _multiply(dv, self._dt, dv)
+        _add(dv, self._force, dv)
+        _add(velocity, dv, velocity)
+        _abs(velocity, speed)
+        _maximum(speed, self._max_speed, out=speed)
+        _divide(self._max_speed, speed, self._speed_factor_real)
+        _multiply(velocity, self._speed_factor, velocity)
+        movable = self._movable_position
+        _add(movable, _multiply(velocity, self._dt, self._displacement), movable)
         if self.toroidal:
             movable[:] = self._wrap(movable)
 
     # ------------------------------------------------------------------ observations
 
     def _observation_gather_index(self) -> np.ndarray:
-        """Flat index into ``self._table`` of each observation slot, one row per predator.
+        """Flat index into ``self._source`` of each observation slot, one row per predator.
 
-        The table has one row per predator: ``[relative position of every entity (E),
-        velocity of every prey (n_prey), own velocity, own position]``, each masked by the view
-        radius where the reference masks it.
+        Per predator: own velocity, own position, then from its view the offsets of the
+        landmarks, of the other predators, of the prey, and the prey's velocities.
         """
         n_pred, n_mov, n_ent = self.n_predators, self.n_movable, self.n_entities
-        own_velocity, own_position = n_ent + self.n_prey, n_ent + self.n_prey + 1
+        _, velocity, position, seen_offset, seen_prey_velocity = self._source_starts.tolist()
         rows = []
         for i in range(n_pred):
             rows.append(
                 [
-                    own_velocity,
-                    own_position,
-                    *range(n_mov, n_ent),  # landmarks
-                    *(j for j in range(n_mov) if j != i),  # other predators, then prey
-                    *range(n_ent, n_ent + self.n_prey),  # prey velocities
+                    velocity + i,
+                    position + i,
+                    *(seen_offset + i * n_ent + j for j in range(n_mov, n_ent)),  # landmarks
+                    *(seen_offset + i * n_ent + j for j in range(n_mov) if j != i),  # other predators, then prey
+                    *(seen_prey_velocity + i * self.n_prey + k for k in range(self.n_prey)),
                 ]
             )
-        return np.array(rows) + np.arange(n_pred)[:, None] * self._table.shape[1]
+        return np.array(rows)
 
     def _observe(self) -> float:
         """Refresh every predator's observation; return the team reward of the current state.
 
-        Also caches the pairwise offsets of every movable entity to every entity, which the next
-        step's contact forces and prey heuristic use: positions do not change in between.
+        Also refreshes the pairwise offsets and distances of every movable entity to every
+        entity, which the next step's contact forces and prey heuristic use: positions do not
+        change in between.
         """
-        position, velocity, n_pred = self._position, self._velocity, self.n_predators
-        delta = position - position[: self.n_movable, None]  # (movable, entity): p_entity - p_movable
+        delta = _subtract(self._position, self._movable_column, self._delta)
         if self.toroidal:
-            delta = self._wrap(delta)
-        distance = np.abs(delta)
-        self._delta, self._distance = delta, distance
-        visible = distance[:n_pred] <= self.view_radius
-        table = self._table_parts
-        np.multiply(delta[:n_pred], visible, out=table["relative"])
-        np.multiply(velocity[n_pred:], visible[:, n_pred : self.n_movable], out=table["prey_velocity"])
-        table["own_velocity"][:] = velocity[:n_pred]
-        table["own_position"][:] = position[:n_pred]
-        self._observation = self._table.ravel().take(self._obs_index).view(np.float64).astype(np.float32)
+            delta[:] = self._wrap(delta)
+        _abs(delta, self._distance)
+        visible = _less_equal(self._predator_distance, self._view_radius, self._visible)
+        _multiply(self._predator_delta, visible, self._seen_offset)
+        _multiply(self._prey_velocity, self._prey_visible, self._seen_prey_velocity)
+        self._source.take(self._obs_index, out=self._gathered, mode="clip")
+        self._observation = self._gathered_xy.astype(np.float32)
         return self.capture_reward()
 
     def capture_reward(self) -> float:
@@ -402,9 +566,9 @@ class PredatorPreyEnv(ParallelEnv):
 
         ``step`` returns this value after moving; two predators touching one prey earn 20.
         """
-        n_pred = self.n_predators
-        contacts = self._distance[:n_pred, n_pred : self.n_movable] < self.capture_distance
-        return CAPTURE_REWARD * np.count_nonzero(contacts)
+        contacts = _less(self._predator_distance, self._capture_threshold, self._capture_contacts)
+        # int(): arithmetic on the NumPy integer count_nonzero returns is slow, and the reward a float.
+        return CAPTURE_REWARD * int(_count_nonzero(contacts))
 
     # ------------------------------------------------------------------ rendering
 

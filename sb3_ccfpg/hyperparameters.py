@@ -32,8 +32,9 @@ def _number(low: float, high: float = math.inf, low_open: bool = False) -> tuple
 
 
 def _rate() -> tuple[Check, str]:
-    positive, _ = _number(0.0, low_open=True)
-    return (lambda v: callable(v) or positive(v)), "a number > 0 or a schedule (a callable of the progress left)"
+    # 0 is allowed: a component that does not learn (a control in benchmarks and tests)
+    number, _ = _number(0.0)
+    return (lambda v: callable(v) or number(v)), "a number >= 0 or a schedule (a callable of the progress left)"
 
 
 def _one_of(*allowed: Any) -> tuple[Check, str]:

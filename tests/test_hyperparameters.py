@@ -18,7 +18,7 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 BAD = {
     "gamma": ("abc", "gamma must be a number in [0, 1], got 'abc'"),
     "tau": (0.0, "tau must be a number in (0, 1], got 0.0"),
-    "actor_lr": (-1e-3, "actor_lr must be a number > 0 or a schedule"),
+    "actor_lr": (-1e-3, "actor_lr must be a number >= 0 or a schedule"),
     "batch_size": (-4, "batch_size must be an integer >= 1, got -4"),
     "buffer_size": (1.5, "buffer_size must be an integer >= 1, got 1.5"),
     "learning_starts": (True, "learning_starts must be an integer >= 0, got True"),

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import copy
+import pickle
+import types
+
 import numpy as np
 import pytest
 from reference_predator_prey import ReferenceWorld
@@ -351,6 +355,79 @@ def test_seeded_resets_reproduce_trajectories():
     first, second, other = rollout(5), rollout(5), rollout(6)
     assert all(np.array_equal(a, b) for a, b in zip(first, second))
     assert not np.array_equal(first[0], other[0])
+
+
+def rollout_with(step, env: PredatorPreyEnv, seed: int) -> list[np.ndarray]:
+    """Observations, rewards and full states of one seeded episode, each step taken by ``step``."""
+    rng = np.random.default_rng(seed)
+    obs, _ = env.reset(seed=seed)
+    out = [np.stack(list(obs.values()))]
+    while env.agents:
+        actions = rng.uniform(-1.5, 1.5, (env.n_predators, 2))  # some out of range: the clip too
+        observations, reward = step(env, actions)
+        out += [np.asarray(observations), np.array([reward]), env.state()]
+    return out
+
+
+@pytest.mark.parametrize("n_predators", [1, 3, 6])
+def test_every_way_of_stepping_gives_the_same_episode_bit_for_bit(n_predators):
+    def dicts(env, actions):
+        obs, rewards, *_ = env.step(dict(zip(env.agents, actions)))
+        return np.stack(list(obs.values())), rewards["predator_0"]
+
+    def other_mapping(env, actions):  # not a dict: the general validation path
+        obs, rewards, *_ = env.step(types.MappingProxyType(dict(zip(env.agents, actions))))
+        return np.stack(list(obs.values())), rewards["predator_0"]
+
+    def stacked(env, actions):
+        obs, reward, *_ = env.step_stacked(actions)
+        return obs, reward
+
+    episodes = [
+        rollout_with(step, predator_prey_v0.parallel_env(n_predators=n_predators, state_mode="full"), seed=4)
+        for step in (dicts, other_mapping, stacked)
+    ]
+    for other in episodes[1:]:
+        assert [a.tobytes() for a in episodes[0]] == [b.tobytes() for b in other]
+
+
+def test_steps_leave_the_callers_actions_and_earlier_observations_alone():
+    env = predator_prey_v0.parallel_env(n_predators=3)
+    env.reset(seed=0)
+    actions = np.array([[3.0, -2.0], [0.5, 0.5], [-1.5, 0.0]])
+    first, reward, *_ = env.step_stacked(actions)
+    kept = first.copy()
+    np.testing.assert_array_equal(actions, [[3.0, -2.0], [0.5, 0.5], [-1.5, 0.0]])  # clipped inside, not here
+    _, rewards, *_ = env.step(dict(zip(env.agents, actions)))
+    np.testing.assert_array_equal(first, kept)  # a new array every step
+    assert all(type(r) is float for r in [reward, *rewards.values()])
+
+
+def test_huge_finite_actions_clip_like_any_other_out_of_range_action():
+    a = predator_prey_v0.parallel_env(n_predators=3, state_mode="full")
+    b = predator_prey_v0.parallel_env(n_predators=3, state_mode="full")
+    a.reset(seed=2), b.reset(seed=2)
+    a.step({agent: np.array([1e308, -1e308]) for agent in a.agents})  # their sum overflows; they are finite
+    b.step({agent: np.array([1.0, -1.0]) for agent in b.agents})
+    np.testing.assert_array_equal(a.state(), b.state())
+
+
+@pytest.mark.parametrize("duplicate", [copy.deepcopy, lambda env: pickle.loads(pickle.dumps(env))])
+def test_a_copied_env_goes_on_exactly_as_the_original(duplicate):
+    env = predator_prey_v0.parallel_env(n_predators=3, state_mode="full")
+    env.reset(seed=1)
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        env.step({agent: rng.uniform(-1, 1, 2) for agent in env.agents})
+    twin = duplicate(env)
+    while env.agents:
+        actions = {agent: rng.uniform(-1, 1, 2) for agent in env.agents}
+        obs, rewards, *_ = env.step(actions)
+        twin_obs, twin_rewards, *_ = twin.step(actions)
+        assert rewards == twin_rewards
+        assert all(np.array_equal(obs[agent], twin_obs[agent]) for agent in obs)
+        np.testing.assert_array_equal(env.state(), twin.state())
+    assert twin.agents == []
 
 
 def test_rgb_array_render_draws_the_entities():
