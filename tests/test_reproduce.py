@@ -268,7 +268,8 @@ def test_the_committed_results_are_what_the_committed_csvs_make(tmp_path):
     shutil.rmtree(results / "main")
     shutil.rmtree(results / "message_dim", ignore_errors=True)
     reproduce.report(results)
-    names = ["main/final_returns.csv", "main/bootstrap.csv", "main/verdicts.csv", "summary.md"]
+    names = ["main/final_returns.csv", "main/bootstrap.csv", "main/verdicts.csv", "main/iqm.csv", "main/reliable.csv",
+             "main/reliable.md", "summary.md"]
     names += [str(p.relative_to(committed)) for p in sorted(committed.glob("message_dim/*/*.csv"))]
     for name in names:
         assert (results / name).read_text() == (committed / name).read_text(), name
