@@ -67,6 +67,7 @@ ABLATION = {
     "paper": {},
     "pre_tanh": {"pre_tanh_l2": 0.01, "action_l2": 0.0},
     "adam_eps": {"adam_eps": 1e-08},
+    "comm_eps": {"comm_adam_eps": 1e-08},
     "layer_norm": {"critic_layer_norm": True},
     "td3": {"n_critics": 2, "policy_delay": 2, "target_noise": 0.2},
     "state_norm": {"mixer_state_norm": True},

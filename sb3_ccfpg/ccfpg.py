@@ -74,6 +74,9 @@ class CCFPG(OffPolicyAlgorithm):
     :param pre_tanh_l2: weight of ``mean(x^2)``, ``x`` the actors' pre-tanh output, in the actor loss
         (MADDPG's code; 0 in the paper). Its gradient does not vanish where tanh saturates
     :param adam_eps: Adam's eps for every component (FACMAC's 0.01)
+    :param comm_adam_eps: Adam's eps for the encoders and the aggregator only (0: as ``adam_eps``).
+        Their gradients reach them through actors and attention, orders of magnitude below the
+        actors' own, and an eps of 0.01 scales such steps down by as much
     :param max_grad_norm: gradient-norm clip of every component (FACMAC's 0.5)
     :param critic_layer_norm: a LayerNorm after every hidden layer of the critics
     :param n_critics: 1 (the paper), or 2: twin critics, each with its own mixer, and y of Eq. 1
@@ -126,6 +129,7 @@ class CCFPG(OffPolicyAlgorithm):
         action_l2: float | None = None,
         pre_tanh_l2: float | None = None,
         adam_eps: float | None = None,
+        comm_adam_eps: float | None = None,
         max_grad_norm: float | None = None,
         critic_layer_norm: bool | None = None,
         n_critics: int | None = None,
@@ -155,7 +159,7 @@ class CCFPG(OffPolicyAlgorithm):
             comm_lr=comm_lr, buffer_size=buffer_size, learning_starts=learning_starts, warmup_steps=warmup_steps,
             batch_size=batch_size, tau=tau, gamma=gamma, train_freq=train_freq, gradient_steps=gradient_steps,
             action_noise_std=action_noise_std, message_noise_std=message_noise_std, policy=policy,
-            recipe=recipe, action_l2=action_l2, pre_tanh_l2=pre_tanh_l2, adam_eps=adam_eps,
+            recipe=recipe, action_l2=action_l2, pre_tanh_l2=pre_tanh_l2, adam_eps=adam_eps, comm_adam_eps=comm_adam_eps,
             max_grad_norm=max_grad_norm, critic_layer_norm=critic_layer_norm, n_critics=n_critics,
             mixer_state_norm=mixer_state_norm, policy_delay=policy_delay,
             target_noise=target_noise, target_noise_clip=target_noise_clip,
@@ -261,6 +265,7 @@ class CCFPG(OffPolicyAlgorithm):
             critic_layer_norm=hp["critic_layer_norm"],
             n_critics=hp["n_critics"],
             mixer_state_norm=hp["mixer_state_norm"],
+            comm_eps=hp["comm_adam_eps"] or None,
             optimizer_kwargs={"eps": hp["adam_eps"], "foreach": True},  # foreach: one kernel per group
         )
         if self.recurrent:

@@ -87,6 +87,7 @@ class CCFPGPolicy(BasePolicy):
     :param critic_layer_norm: a LayerNorm after every hidden layer of the critics
     :param n_critics: 1, or 2 for twin critics and mixers (TD3's clipped double Q on Q_tot)
     :param mixer_state_norm: the hypernetworks see the state normalised by running statistics
+    :param comm_eps: Adam's eps of the encoders and the aggregator (``None``: the other components')
     :param optimizer_class: optimiser of every component
     :param optimizer_kwargs: its keyword arguments (default: FACMAC's ``eps=0.01``, ``foreach``)
     """
@@ -112,6 +113,7 @@ class CCFPGPolicy(BasePolicy):
         critic_layer_norm: bool = False,
         n_critics: int = 1,
         mixer_state_norm: bool = False,
+        comm_eps: float | None = None,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
     ):
@@ -145,6 +147,7 @@ class CCFPGPolicy(BasePolicy):
             raise ValueError(f"n_critics must be 1 or 2 (twin critics), got {n_critics!r}")
         self.n_critics = n_critics
         self.mixer_state_norm = mixer_state_norm
+        self.comm_eps = comm_eps
         #: while True (see :meth:`zeroed_messages`) every receiver gets m_agg = 0
         self.messages_zeroed = False
         self._build(lr_schedule)
@@ -204,7 +207,8 @@ class CCFPGPolicy(BasePolicy):
         self.comm_optimizer = None
         if self.communicates:
             comm_params = [*self.encoder.parameters(), *self.aggregator.parameters()]
-            self.comm_optimizer = opt(comm_params, lr=self.comm_lr, **self.optimizer_kwargs)
+            comm_kwargs = {**self.optimizer_kwargs, **({"eps": self.comm_eps} if self.comm_eps is not None else {})}
+            self.comm_optimizer = opt(comm_params, lr=self.comm_lr, **comm_kwargs)
 
     def _make_mixer(self) -> nn.Module:
         if self.mixer_name == "qmix":
@@ -240,6 +244,7 @@ class CCFPGPolicy(BasePolicy):
             critic_layer_norm=self.critic_layer_norm,
             n_critics=self.n_critics,
             mixer_state_norm=self.mixer_state_norm,
+            comm_eps=self.comm_eps,
         )
         data.pop("squash_output", None)
         return data

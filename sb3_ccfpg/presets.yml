@@ -29,7 +29,8 @@ default: &mujoco
   # `paper` recipe keeps them, other recipes (below) change them.
   action_l2: 0.001            # weight of mean(a^2), a the tanh output, in the actor loss
   pre_tanh_l2: 0.0            # weight of mean(x^2), x the actor's pre-tanh output (MADDPG's code)
-  adam_eps: 0.01              # Adam's eps, every component
+  adam_eps: 0.01              # Adam's eps, every component...
+  comm_adam_eps: 0            # ...but the encoders and the aggregator, where set (0: the same)
   max_grad_norm: 0.5          # gradient-norm clip, every component
   critic_layer_norm: false    # LayerNorm after every hidden layer of the critics
   n_critics: 1                # 2: twin critics and mixers, y from the smaller target Q_tot (TD3)
@@ -93,3 +94,6 @@ recipes:
     # does not follow the state's units (HalfCheetah's velocities).
     critic_layer_norm: true
     mixer_state_norm: true
+    # Messages that learn: the encoders' and aggregator's gradients arrive through actors and
+    # attention, orders of magnitude below eps = 0.01, which would scale their steps down as much.
+    comm_adam_eps: 1.0e-8

@@ -270,3 +270,11 @@ def test_the_mixer_state_norm_follows_the_collected_states_and_is_shared_by_the_
     th.testing.assert_close(model.policy.mix(q, state), model.policy.mixer(q, seen))
     th.testing.assert_close(model.policy.mix(q, state, target=True), model.policy.target["mixer"](q, seen))
     assert small().policy.state_norm is None
+
+
+def test_comm_adam_eps_sets_the_communications_optimizer_only():
+    model = small(comm_adam_eps=1e-8)
+    assert all(g["eps"] == 1e-8 for g in model.policy.comm_optimizer.param_groups)
+    assert all(g["eps"] == 0.01 for opt in (model.policy.actor_optimizer, model.policy.critic_optimizer)
+               for g in opt.param_groups)  # fmt: skip
+    assert all(g["eps"] == 0.01 for g in small().policy.comm_optimizer.param_groups)
