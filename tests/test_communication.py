@@ -1,0 +1,50 @@
+"""A game only communication solves, with several senders: every receiver needs one particular other agent's bit."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from toy_envs import RelayGame
+
+from ccfpg_envs import JointView
+from sb3_ccfpg import CCFPG, FACMAC
+
+SMALL = {"net_arch": {"actor": [64, 64], "critic": [64, 64], "encoder": [32]}}
+NO_COMMUNICATION_OPTIMUM = 0.75  # every a_i = 0: 1 - E[(0 - b)^2] / 4
+
+
+def greedy_return(model, episodes: int = 200) -> float:
+    env = JointView(RelayGame(4))
+    env.reset(seed=123)
+    total = 0.0
+    for _ in range(episodes):
+        obs, _ = env.reset()
+        action, _ = model.predict(obs, deterministic=True)
+        total += env.step(action)[1]
+    return total / episodes
+
+
+def test_the_relay_game_rewards_relaying_and_nothing_else():
+    game = RelayGame(4)
+    obs, _ = game.reset(seed=0)
+    bits = np.array([obs[a][0] for a in game.possible_agents])
+    relay = {a: np.array([bits[game.needed_sender(i)]]) for i, a in enumerate(game.possible_agents)}
+    assert game.step(relay)[1]["agent_0"] == 1.0
+    game.reset(seed=0)
+    silent = {a: np.zeros(1) for a in game.possible_agents}
+    assert game.step(silent)[1]["agent_0"] == NO_COMMUNICATION_OPTIMUM
+    game.reset(seed=0)
+    own = {a: np.array([bits[i]]) for i, a in enumerate(game.possible_agents)}  # its own bit: no help on average
+    assert game.step(own)[1]["agent_0"] == pytest.approx(1 - np.mean((bits - np.roll(bits, -1)) ** 2) / 4)
+
+
+@pytest.mark.slow
+def test_concatenated_messages_relay_and_no_messages_cannot():
+    # library defaults for an unregistered env (10,000 random warm-up steps cover the one-step game),
+    # smaller networks so the test takes a minute
+    relaying = CCFPG(JointView(RelayGame(4)), aggregator="concat", seed=0, policy_kwargs=SMALL)
+    relaying.learn(6000)
+    silent = FACMAC(JointView(RelayGame(4)), seed=0, policy_kwargs=SMALL)
+    silent.learn(6000)
+    assert greedy_return(relaying) > 0.85  # well above what no agent can do alone
+    assert greedy_return(silent) < NO_COMMUNICATION_OPTIMUM + 0.02
