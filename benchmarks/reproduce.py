@@ -63,15 +63,15 @@ BUDGETS = {  # env steps per family, seeds, and the sweep's algorithms (the pape
 LAST = 10  # evaluations that make a run's final return, as ``ccfpg compare``
 #: the ablation: CCFPG with each ingredient of the ``trainable`` recipe (``sb3_ccfpg/presets.yml``)
 #: alone over the paper's settings, and the recipe whole; each arm's ``--set`` overrides
-ABLATION = {
+ABLATION = {  # in the order workers take them: the paper and the whole recipe first
     "paper": {},
-    "pre_tanh": {"pre_tanh_l2": 0.01, "action_l2": 0.0},
-    "adam_eps": {"adam_eps": 1e-08},
-    "comm_eps": {"comm_adam_eps": 1e-08},
-    "layer_norm": {"critic_layer_norm": True},
-    "td3": {"n_critics": 2, "policy_delay": 2, "target_noise": 0.2},
-    "state_norm": {"mixer_state_norm": True},
     "trainable": {"recipe": "trainable"},
+    "pre_tanh": {"pre_tanh_l2": 0.01, "action_l2": 0.0},
+    "comm_eps": {"comm_adam_eps": 1e-08},
+    "state_norm": {"mixer_state_norm": True},
+    "td3": {"n_critics": 2, "policy_delay": 2, "target_noise": 0.2},
+    "layer_norm": {"critic_layer_norm": True},
+    "adam_eps": {"adam_eps": 1e-08},
 }
 ABLATION_ENVS = ("PredatorPrey-6", "MultiAgentHalfCheetah-2x3")
 ABLATION_BUDGETS = {  # long enough to see the saturation and the messages, 2 seeds
