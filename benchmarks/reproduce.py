@@ -492,7 +492,27 @@ def publish(runs: Path, results: Path) -> None:
     if (runs / "commands.log").exists():
         merge_commands_log(runs / "commands.log", results / "commands.log")
     (results / "environment.md").write_text(environment())
+    write_frames(runs, results)
     report(results)
+
+
+def write_frames(runs: Path, results: Path) -> None:
+    """``results/frames/<part>/<env>__<algo>.png``: frames of one greedy episode of the best run of
+    each method on each MuJoCo task, among the comparison's runs here that kept their model
+    (published runs keep only CSVs, so a part trained elsewhere keeps the frames published then)."""
+    from PIL import Image
+
+    from sb3_ccfpg import analysis
+
+    for part in [runs / "main", *sorted(runs.glob("recipe_*"))]:
+        found = [analysis.load_run(c.parent) for c in sorted(part.glob("MultiAgentHalfCheetah*/config.yaml"))]
+        found = [r for r in found if _finished(r.path, int(r.config["timesteps"]))]
+        for (env, label), run in sorted(analysis.best_runs(found, last=LAST).items()):
+            frames, episode_return = analysis.episode_frames(analysis.load_model(run), env, seed=0)
+            out = results / "frames" / part.name / f"{env}__{label}.png"
+            out.parent.mkdir(parents=True, exist_ok=True)
+            Image.fromarray(analysis.frame_strip(frames, count=len(frames))).save(out)
+            print(f"{out}: {run.path.name}, greedy episode return {episode_return:.0f}")
 
 
 def merge_commands_log(log: Path, published: Path) -> None:

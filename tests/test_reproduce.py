@@ -268,8 +268,15 @@ def test_the_committed_results_are_what_the_committed_csvs_make(tmp_path):
     shutil.rmtree(results / "main")
     shutil.rmtree(results / "message_dim", ignore_errors=True)
     reproduce.report(results)
-    names = ["main/final_returns.csv", "main/bootstrap.csv", "main/verdicts.csv", "main/iqm.csv", "main/reliable.csv",
-             "main/reliable.md", "summary.md"]
+    names = [
+        "main/final_returns.csv",
+        "main/bootstrap.csv",
+        "main/verdicts.csv",
+        "main/iqm.csv",
+        "main/reliable.csv",
+        "main/reliable.md",
+        "summary.md",
+    ]
     names += [str(p.relative_to(committed)) for p in sorted(committed.glob("message_dim/*/*.csv"))]
     for name in names:
         assert (results / name).read_text() == (committed / name).read_text(), name
@@ -378,3 +385,32 @@ def test_publishing_from_a_fresh_runs_folder_keeps_the_workers_already_logged(tm
     fresh.write_text(later + later.replace("13:46:31", "13:47:13"))  # the same folder, one more worker
     reproduce.publish(fresh.parent, published.parent)
     assert published.read_text() == earlier * 2 + later + later.replace("13:46:31", "13:47:13")
+
+
+def test_the_ablation_and_recipe_grids_train_their_settings_in_folders_of_their_own(tmp_path):
+    cells = reproduce.ablation_grid("machine")
+    assert {c.part for c in cells} == {f"ablation_{arm}" for arm in reproduce.ABLATION}
+    assert {(c.env, c.timesteps) for c in cells} == {("PredatorPrey-6", 100_000), ("MultiAgentHalfCheetah-2x3", 50_000)}
+    assert {c.seed for c in cells} == {0, 1} and {c.algo for c in cells} == {"ccfpg"}
+    assert [c.part for c in cells[:2]] == ["ablation_paper", "ablation_trainable"]  # compared first
+    keys = {c.key for c in cells}
+    assert len(keys) == len(cells) and not keys & {c.key for c in reproduce.grid("machine")}
+    argv, _ = reproduce._train_command(next(c for c in cells if c.part == "ablation_layer_norm"), tmp_path / "run")
+    assert argv[-2:] == ["--set", "critic_layer_norm=true"]
+    recipe = reproduce.recipe_grid("machine", "trainable")
+    assert len(recipe) == 27 and {c.settings for c in recipe} == {(("recipe", "trainable"),)}
+    assert recipe[0].run_dir(tmp_path).parent.name == "recipe_trainable"
+
+
+@pytest.mark.slow
+def test_publish_draws_the_cheetah_of_the_best_run_of_each_method(tmp_path):
+    runs = tmp_path / "runs"
+    for seed in (0, 1):
+        ccfpg(["train", "--env", "MultiAgentHalfCheetah-2x3", "--seed", str(seed), "--timesteps", "200",
+               "--eval-every", "200", "--eval-episodes", "1", "--log-dir", str(runs / "main"),
+               "--set", "learning_starts=100", "--set", "warmup_steps=100", "--set", "batch_size=16"])  # fmt: skip
+    reproduce.write_frames(runs, tmp_path / "results")
+    from PIL import Image
+
+    strip = Image.open(tmp_path / "results" / "frames" / "main" / "MultiAgentHalfCheetah-2x3__ccfpg.png")
+    assert strip.size[0] == 6 * strip.size[1]  # six square frames side by side
