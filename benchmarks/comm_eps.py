@@ -23,11 +23,9 @@ import numpy as np
 import pandas as pd
 import torch as th
 from torch.nn.utils import parameters_to_vector
+from weights_moved import relative_move  # benchmarks/, beside this file
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO_ROOT))
-
-from weights_moved import relative_move  # noqa: E402  (benchmarks/, beside this file)
 
 ARMS = {"eps 0.01 (preset)": None, "eps 1e-8 on encoders and aggregator": 1e-8}
 
@@ -58,10 +56,9 @@ def communication_stats(model) -> dict[str, float]:
 
 
 def train_arm(env_id: str, eps: float | None, timesteps: int, every: int, seed: int) -> list[dict]:
-    import ccfpg_envs
-    from sb3_ccfpg import CCFPG, greedy_returns
+    from sb3_ccfpg import greedy_returns, registry, runs
 
-    model = CCFPG(env_id, seed=seed)
+    model = registry.get("ccfpg").make(env_id, seed=seed)
     if eps is not None:
         for group in model.policy.comm_optimizer.param_groups:
             group["eps"] = eps
@@ -69,8 +66,7 @@ def train_arm(env_id: str, eps: float | None, timesteps: int, every: int, seed: 
     start = {
         name: parameters_to_vector(getattr(p, name).parameters()).detach().clone() for name in ("encoder", "aggregator")
     }
-    eval_env = ccfpg_envs.make(env_id)
-    eval_env.reset(seed=seed + 10_000)
+    eval_env = runs.evaluation_env(env_id, seed)
     rows = []
     while model.num_timesteps < timesteps:
         model.learn(every, reset_num_timesteps=False)

@@ -31,18 +31,18 @@ import torch as th
 from torch import nn
 from torch.nn import functional as F
 
+from sb3_ccfpg import registry
+
 REPO_ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO_ROOT))
 
 ENV_ID = "MultiAgentHalfCheetah-2x3"
 WARMUP, LEARNING_STARTS, BATCH = 10_000, 1_000, 100
 
 
 def sb3_ccfpg_curve(algo: str, mixer: str, updates: int, every: int, seed: int) -> list[float]:
-    """Mean |pre-tanh| of sb3_ccfpg's actors every ``every`` updates (the first entry: none yet)."""
-    from sb3_ccfpg import CCFPG, FACMAC
-
-    model = (FACMAC if algo == "FACMAC" else CCFPG)(ENV_ID, mixer=mixer, seed=seed)
+    """Mean |pre-tanh| of the actors of sb3_ccfpg's ``algo`` (a registered name) every ``every``
+    updates (the first entry: none yet)."""
+    model = registry.get(algo).make(ENV_ID, mixer=mixer, seed=seed)
     model.learn(LEARNING_STARTS)
     curve = [_pre_tanh(model)]
     for _ in range(updates // every):
@@ -177,8 +177,9 @@ def main() -> None:
     th.set_num_threads(1)
     rows = {}
     for mixer in ("qmix", "vdn"):
-        rows[f"sb3_ccfpg CCFPG, {mixer}"] = sb3_ccfpg_curve("CCFPG", mixer, args.updates, args.every, args.seed)
-        rows[f"sb3_ccfpg FACMAC, {mixer}"] = sb3_ccfpg_curve("FACMAC", mixer, args.updates, args.every, args.seed)
+        for algo in ("ccfpg", "facmac"):
+            curve = sb3_ccfpg_curve(algo, mixer, args.updates, args.every, args.seed)
+            rows[f"sb3_ccfpg {registry.label(algo)}, {mixer}"] = curve
         rows[f"reference-style FACMAC, {mixer}"] = reference_curve(mixer, args.updates, args.every, args.seed)
         print(*(f"{name}: {np.round(curve, 2).tolist()}" for name, curve in rows.items()), sep="\n", flush=True)
     table = pd.DataFrame(rows, index=[f"{k * args.every:,}" for k in range(args.updates // args.every + 1)]).T

@@ -25,12 +25,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import torch as th
+from saturation import greedy_actions, survey_main, trained_checkpoints  # benchmarks/, beside this file
 
 from sb3_ccfpg import CCFPG
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from saturation import greedy_actions, survey_main, trained_checkpoints  # benchmarks/, beside this file
 
 
 @contextlib.contextmanager

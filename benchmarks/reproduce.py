@@ -9,8 +9,9 @@
 The grid: CCFPG, CCFPG-concat and FACMAC on PredatorPrey-6, MultiAgentHalfCheetah-2x3 and -6x1,
 and a message-dimension sweep on PredatorPrey-6 and -2x3 (the paper's Figures 7/8: CCFPG at this
 machine's budget, CCFPG and CCFPG w/o attention at the paper's),
-each over the budget's seeds. Every cell is an Optuna trial queued in advance in one study
-(the tuner's storage code, ``tuning/storage.py``): a worker claims a queued trial atomically,
+each over the budget's seeds (the algorithms: every one of ``sb3_ccfpg.registry``). Every cell is
+an Optuna trial queued in advance in one study (the storage code the tuner uses too,
+``sb3_ccfpg/studies.py``): a worker claims a queued trial atomically,
 trains its run, and takes the next, so any number of workers on any number of machines share the
 grid. A run that stops (Ctrl-C, a killed worker, the end of a session) keeps its checkpoints;
 the cell goes back to the queue (at once on Ctrl-C or SIGTERM, after the heartbeat's grace period
@@ -24,6 +25,7 @@ import argparse
 import contextlib
 import csv
 import fnmatch
+import functools
 import os
 import platform
 import shutil
@@ -40,14 +42,13 @@ from pathlib import Path
 
 import numpy as np
 import optuna
+from optuna.storages import RDBStorage
 from optuna.trial import TrialState
 
+from sb3_ccfpg import registry, studies
+
 REPO_ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO_ROOT))
-
-from tuning import storage as studies  # noqa: E402
-
-ALGOS = ("ccfpg", "ccfpg-concat", "facmac")
+ALGOS = registry.names()
 ENVS = ("PredatorPrey-6", "MultiAgentHalfCheetah-2x3", "MultiAgentHalfCheetah-6x1")
 #: message-dimension sweep (section 5.3): D values per env, for CCFPG
 SWEEP = {"PredatorPrey-6": (1, 2, 3, 6), "MultiAgentHalfCheetah-2x3": (1, 2, 3, 6)}
@@ -107,7 +108,7 @@ class Cell:
         return self.part if self.message_dim is None else f"message_dim_{self.message_dim}"
 
     def run_dir(self, runs: Path) -> Path:
-        from sb3_ccfpg.cli import run_name
+        from sb3_ccfpg.runs import run_name
 
         return runs / self.group / run_name(self.env, self.algo, self.seed)
 
@@ -124,29 +125,87 @@ class QueueOnly(optuna.samplers.RandomSampler):
         raise NotQueued(param_name)
 
 
-class ClaimMatching(optuna.Study):
+class ClaimMatching:
     """The queue as seen by a worker given ``--only``: it claims the first queued cell whose key
-    matches the pattern and leaves the others queued, in their order, for other workers.
+    matches the patterns and leaves the others queued, in their order, for other workers.
 
-    Optuna's queue pops the oldest waiting trial, with no filter; this overrides that one step
-    (``Study._pop_waiting_trial_id``) with the same atomic claim on the matching trials only.
+    Optuna's queue (``Study.ask``, ``Study.optimize``) pops the oldest waiting trial, with no
+    filter. This claims through the storage's public API instead: the same atomic move of one
+    waiting trial to running (``BaseStorage.set_trial_state_values``, which refuses a trial that
+    another worker took first), on the matching trials only; the trial then runs as one of
+    ``Study.ask``'s does, with this worker's heartbeat, and is finished with ``Study.tell``.
+
+    :param storage: the study's storage (``studies.open_storage``), through which trials are claimed
     """
 
-    def __init__(self, study: optuna.Study, patterns: str):
-        super().__init__(study.study_name, study._storage, sampler=study.sampler, pruner=study.pruner)
-        self.patterns = patterns.split(",")
+    def __init__(self, study: optuna.Study, patterns: str, storage: RDBStorage):
+        self.study, self.storage, self.patterns = study, storage, patterns.split(",")
 
     def matches(self, trial: optuna.trial.FrozenTrial) -> bool:
         return matches_any(_cell_key(trial) or "", self.patterns)
 
-    def _pop_waiting_trial_id(self) -> int | None:
-        for trial in self._storage.get_all_trials(self._study_id, deepcopy=False, states=(TrialState.WAITING,)):
+    def ask(self) -> optuna.Trial | None:
+        """The first waiting trial whose cell matches, now running for this worker (``None``: none is left)."""
+        trial_id = self._claim()
+        return None if trial_id is None else optuna.Trial(self.study, trial_id)
+
+    def _claim(self) -> int | None:
+        study_id = self.storage.get_study_id_from_name(self.study.study_name)
+        for frozen in self.study.get_trials(deepcopy=False, states=(TrialState.WAITING,)):
+            if not self.matches(frozen):
+                continue
+            trial_id = self.storage.get_trial_id_from_study_id_trial_number(study_id, frozen.number)
             try:
-                if self.matches(trial) and self._storage.set_trial_state_values(trial._trial_id, TrialState.RUNNING):
-                    return trial._trial_id
+                if self.storage.set_trial_state_values(trial_id, TrialState.RUNNING):
+                    return trial_id
             except optuna.exceptions.UpdateFinishedTrialError:  # another worker finished it meanwhile
                 continue
         return None
+
+    def run(self, objective, catch: tuple[type[Exception], ...], callbacks) -> None:
+        """Claim one matching cell and run ``objective`` on it as ``Study.optimize`` runs a trial:
+        a heartbeat while it runs, its value, pruning or failure told to the study, then
+        ``callbacks``. ``KeyboardInterrupt`` fails the trial and goes on up, as in ``optimize``."""
+        trial_id = self._claim()
+        if trial_id is None:
+            return
+        trial, state, value = optuna.Trial(self.study, trial_id), TrialState.FAIL, None
+        try:
+            with _heartbeat(self.storage, trial_id):
+                value, state = objective(trial), TrialState.COMPLETE
+        except optuna.TrialPruned:
+            state = TrialState.PRUNED
+        except catch:  # the objective has said why; the trial fails and the worker goes on
+            pass
+        finally:
+            frozen = self.study.tell(trial, value, state=state)
+        for callback in callbacks:
+            callback(self.study, frozen)
+
+
+@contextlib.contextmanager
+def _heartbeat(storage: RDBStorage, trial_id: int) -> Iterator[None]:
+    """While open, the trial's heartbeat every interval of the storage, so that a killed worker's
+    cell is failed and queued again as one run by ``Study.optimize`` would be."""
+    interval = storage.get_heartbeat_interval()
+    if not interval:
+        yield
+        return
+    stopped = threading.Event()
+
+    def beat() -> None:
+        while True:
+            storage.record_heartbeat(trial_id)
+            if stopped.wait(interval):
+                return
+
+    beating = threading.Thread(target=beat, daemon=True)
+    beating.start()
+    try:
+        yield
+    finally:
+        stopped.set()
+        beating.join()
 
 
 def matches_any(key: str, patterns: list[str]) -> bool:
@@ -201,7 +260,7 @@ def train_cell(cell: Cell, runs: Path, published: Path | None = None) -> float:
         it in ``runs``, is taken as it is, so that a fresh clone does not train it again
     """
     from sb3_ccfpg import analysis
-    from sb3_ccfpg.cli import main as ccfpg
+    from sb3_ccfpg.runs import UsageError
 
     run = cell.run_dir(runs)
     budget = _budget(run)
@@ -214,35 +273,34 @@ def train_cell(cell: Cell, runs: Path, published: Path | None = None) -> float:
             return float(analysis.load_run(earlier).curve[-LAST:].mean())
     if not _finished(run, cell.timesteps):
         with _exclusive(run):  # decided under the lock: another worker may be training this run
-            argv, start_step = _train_command(cell, run)
+            training, start_step = _training(cell, run)
             with _timed(run, start_step):
                 try:
-                    ccfpg(argv)
-                except SystemExit as stop:  # ccfpg's usage errors exit 2 with their message already printed
-                    raise RuntimeError(f"ccfpg {' '.join(argv)} exited with {stop.code}") from None
+                    training()
+                except UsageError as error:
+                    raise RuntimeError(f"{cell.key}: {error}") from None
     return float(analysis.load_run(run).curve[-LAST:].mean())
 
 
-def _train_command(cell: Cell, run: Path) -> tuple[list[str], int]:
-    """``ccfpg`` arguments that continue the run from its newest whole checkpoint, or start it
-    afresh when it has none (stopped before the first, or every one cut short), and the step
-    it starts from."""
-    from sb3_ccfpg.cli import checkpoint_step, resumable_checkpoint, trim_evaluations
+def _training(cell: Cell, run: Path) -> tuple[functools.partial[Path], int]:
+    """What continues the run from its newest whole checkpoint, or starts it afresh when it has
+    none (stopped before the first, or every one cut short), as ``ccfpg train`` would; and the
+    step it starts from."""
+    from sb3_ccfpg import runs
 
-    resume_from = resumable_checkpoint(run) if (run / "config.yaml").exists() else None
+    resume_from = runs.resumable_checkpoint(run) if (run / runs.CONFIG).exists() else None
     if resume_from is not None:
-        start_step = checkpoint_step(resume_from)
-        trim_evaluations(run, start_step)  # as --resume does, now: the curve then shows this call's progress
-        return ["train", "--resume", str(run), "--timesteps", str(cell.timesteps)], start_step
+        start_step = runs.checkpoint_step(resume_from)
+        runs.trim_evaluations(run, start_step)  # as --resume does, now: the curve then shows this call's progress
+        return functools.partial(runs.resume, run, cell.timesteps), start_step
     if run.exists():
         print(f"{cell.key}: no checkpoint to continue from in {run}; starting it again", flush=True)
         shutil.rmtree(run)
-    argv = ["train", "--env", cell.env, "--algo", cell.algo, "--seed", str(cell.seed)]
-    argv += ["--timesteps", str(cell.timesteps), "--log-dir", str(run.parent)]
-    argv += ["--set", f"message_dim={cell.message_dim}"] if cell.message_dim is not None else []
-    for name, value in cell.settings:
-        argv += ["--set", f"{name}={str(value).lower() if isinstance(value, bool) else value}"]
-    return argv, 0
+    settings = {"message_dim": cell.message_dim} if cell.message_dim is not None else {}
+    settings.update(cell.settings)
+    runs.check_settings(cell.algo, settings)
+    config = runs.new_config(cell.env, cell.algo, cell.seed, timesteps=cell.timesteps, settings=settings)
+    return functools.partial(runs.start, config, run.parent), 0
 
 
 @contextlib.contextmanager
@@ -444,7 +502,10 @@ def work(
             outcome = f"final return {trial.value:.2f}" if trial.value is not None else trial.state.name.lower()
             print(f"[{time.strftime('%H:%M:%S')}] trial {trial.number}: {outcome}", flush=True)
 
-    mine = study.matches if isinstance(study, ClaimMatching) else (lambda trial: True)
+    picky = study if isinstance(study, ClaimMatching) else None
+    study = picky.study if picky else study
+    mine = picky.matches if picky else (lambda trial: True)
+    catch = (RuntimeError, FloatingPointError, ValueError)
     while True:
         optuna.storages.fail_stale_trials(study)  # a killed worker's cell goes back to the queue
         if not [t for t in study.get_trials(deepcopy=False, states=(TrialState.WAITING,)) if mine(t)]:
@@ -452,7 +513,10 @@ def work(
                 return
             time.sleep(poll_seconds)
             continue
-        study.optimize(objective, n_trials=1, catch=(RuntimeError, FloatingPointError, ValueError), callbacks=[on_end])
+        if picky:
+            picky.run(objective, catch, callbacks=[on_end])
+        else:
+            study.optimize(objective, n_trials=1, catch=catch, callbacks=[on_end])
 
 
 def status(study: optuna.Study) -> str:
@@ -928,7 +992,8 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> None:
-    from sb3_ccfpg.cli import UsageError, parse_seeds
+    from sb3_ccfpg.cli import parse_seeds
+    from sb3_ccfpg.runs import UsageError
 
     args = parser().parse_args(argv)
     optuna.logging.set_verbosity(optuna.logging.ERROR)  # a failed cell is reported in one line, by us
@@ -956,15 +1021,16 @@ def main(argv: list[str] | None = None) -> None:
         if args.only is not None:
             if not [c for c in cells if matches_any(c.key, args.only.split(","))]:
                 raise UsageError(f"--only {args.only!r} matches no cell of this grid; --list shows their keys")
-            study = ClaimMatching(study, args.only)
+            study = ClaimMatching(study, args.only, studies.open_storage(url, heartbeat=args.heartbeat))
     except (UsageError, studies.StorageError) as error:
         print(f"reproduce.py: {error}", file=sys.stderr)
         raise SystemExit(2) from None
+    queue = study.study if isinstance(study, ClaimMatching) else study
     if args.list:
-        print(f"queue {name} in {studies.shown(url)}: {status(study)}")
+        print(f"queue {name} in {studies.shown(url)}: {status(queue)}")
         return
     if args.retry_failed:
-        print(f"queued {requeue_failed(study)} failed cells again")
+        print(f"queued {requeue_failed(queue)} failed cells again")
     if args.workers > 1:
         raise SystemExit(spawn_workers(args.workers, argv if argv is not None else sys.argv[1:]))
     runs.mkdir(parents=True, exist_ok=True)
@@ -977,16 +1043,16 @@ def main(argv: list[str] | None = None) -> None:
             work(study, cells, runs, results, poll_seconds=min(args.heartbeat, 30), current=current)
         except KeyboardInterrupt:  # Optuna marks this worker's trial failed: queue its cell again, checkpoints kept
             held = "its cell is queued again" if current[0] is not None else "it held no cell"
-            requeue_trial(study, current[0])
+            requeue_trial(queue, current[0])
             print(f"\nworker stopped ({held}); the same command continues the grid", file=sys.stderr)
             raise SystemExit(130) from None
-    print(f"queue {name}: {status(study)}")
+    print(f"queue {name}: {status(queue)}")
 
 
 def _cells_and_study(args: argparse.Namespace, envs, algos, seeds) -> tuple[list[Cell], str]:
     """The grid the arguments choose and its queue's study name (each part of the grid has its own)."""
-    from sb3_ccfpg.cli import UsageError
     from sb3_ccfpg.presets import recipe_names
+    from sb3_ccfpg.runs import UsageError
 
     if args.ablation:
         if args.recipe != "paper":
@@ -1047,7 +1113,7 @@ def spawn_workers(n: int, argv: list[str]) -> int:
 
 
 def _subset(text: str, allowed: tuple[str, ...], flag: str) -> tuple[str, ...]:
-    from sb3_ccfpg.cli import UsageError
+    from sb3_ccfpg.runs import UsageError
 
     chosen = tuple(x for x in text.split(",") if x)
     unknown = [x for x in chosen if x not in allowed]

@@ -1,4 +1,4 @@
-"""Training throughput of CCFPG, CCFPG w/o attention and FACMAC at the paper's sizes.
+"""Training throughput of every registered algorithm (CCFPG, CCFPG w/o attention, FACMAC) at the paper's sizes.
 
     python benchmarks/train_throughput.py [--steps 100] [--rounds 3] [--threads 1]
     python benchmarks/train_throughput.py --predator-prey [--episodes 40] [--threads 1]
@@ -36,13 +36,7 @@ from stable_baselines3 import TD3
 from torch.nn import functional as F
 
 import ccfpg_envs  # noqa: F401  (registers the ids make_vec_env makes)
-from sb3_ccfpg import CCFPG, FACMAC, kernels
-
-ALGOS = {
-    "CCFPG": lambda env, **kw: CCFPG(env, **kw),
-    "CCFPG-concat": lambda env, **kw: CCFPG(env, aggregator="concat", **kw),
-    "FACMAC": lambda env, **kw: FACMAC(env, **kw),
-}
+from sb3_ccfpg import kernels, registry
 
 
 def learn_rate(model, steps: int) -> float:
@@ -121,8 +115,11 @@ def predator_prey_rows(episodes: int, threads: int, rounds: int, n_envs_list: li
     from torch.utils.flop_counter import FlopCounterMode
 
     rows = []
-    for name, n_envs in itertools.product(("CCFPG", "FACMAC"), n_envs_list):
-        model = ALGOS[name](make_vec_env("PredatorPrey-6", n_envs=n_envs, seed=0), seed=0, n_threads=threads)
+    for algo, n_envs in itertools.product(("ccfpg", "facmac"), n_envs_list):
+        name = registry.label(algo)
+        model = registry.get(algo).make(
+            make_vec_env("PredatorPrey-6", n_envs=n_envs, seed=0), seed=0, n_threads=threads
+        )
         model.learn(model.learning_starts + 25 * n_envs)  # past 32 episodes: updates are running
         batch = model.replay_buffer.sample(model.batch_size)
         with FlopCounterMode(display=False) as flops:
@@ -213,8 +210,8 @@ def main() -> None:
     kwargs = dict(seed=0, learning_starts=100, warmup_steps=100, n_threads=args.threads, buffer_size=20_000)
     rows = []
     for env_id in args.envs:
-        for name, make in ALGOS.items():
-            model = make(env_id, **kwargs)
+        for algorithm in registry.algorithms():
+            name, model = algorithm.label, algorithm.make(env_id, **kwargs)
             warm_up(model)
             full, bare = [], []
             for _ in range(args.rounds):  # alternate, so both see the same machine load

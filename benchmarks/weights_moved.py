@@ -24,25 +24,21 @@ import torch as th
 from torch.nn.utils import parameters_to_vector
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO_ROOT))
 
 COMPONENTS = ("trajectory", "actor", "encoder", "aggregator", "critic", "mixer")
 
 
 def moved(run: Path) -> dict[str, float] | None:
     """Relative distance from the initial weights per component, at the newest checkpoint."""
-    import yaml
+    from sb3_ccfpg import registry, runs
 
-    from sb3_ccfpg import CCFPG, FACMAC
-    from sb3_ccfpg.cli import checkpoint_step, latest_checkpoint, make_model
-
-    checkpoint = latest_checkpoint(run)
+    checkpoint = runs.latest_checkpoint(run)
     if checkpoint is None:
         return None
-    config = yaml.safe_load((run / "config.yaml").read_text())
-    trained = (FACMAC if config["algo"] == "facmac" else CCFPG).load(checkpoint).policy
-    initial = make_model(config, run).policy
-    row: dict[str, float] = {"run": run.name, "step": checkpoint_step(checkpoint)}
+    config = runs.read_yaml(run / runs.CONFIG, "run config")
+    trained = registry.get(config["algo"]).cls.load(checkpoint).policy
+    initial = runs.make_model(config, run).policy
+    row: dict[str, float] = {"run": run.name, "step": runs.checkpoint_step(checkpoint)}
     for name in COMPONENTS:
         if getattr(trained, name, None) is None or not list(getattr(trained, name).parameters()):
             continue  # not in this method, or nothing to learn (concatenation, VDN)
@@ -58,12 +54,11 @@ def relative_move(module: th.nn.Module, start: th.Tensor) -> float:
 
 def gradient_rms(env_id: str) -> pd.DataFrame:
     """RMS of the actor loss's gradient per component, early in training, for each method."""
-    from sb3_ccfpg import CCFPG, FACMAC
-    from sb3_ccfpg.cli import ALGOS, algorithm_kwargs
+    from sb3_ccfpg import registry
 
     rows = []
-    for algo in ALGOS:
-        model = (FACMAC if algo == "facmac" else CCFPG)(env_id, seed=0, **algorithm_kwargs(algo, {}))
+    for algo in registry.names():
+        model = registry.get(algo).make(env_id, seed=0)
         model.learn(model.learning_starts + 250)  # 10 episodes of updates
         loss = model._episode_actor_loss(model.replay_buffer.sample(model.batch_size))[0]
         loss.backward()

@@ -3,8 +3,12 @@
 >>> from sb3_ccfpg import CCFPG, FACMAC
 >>> model = CCFPG("MultiAgentHalfCheetah-6x1", verbose=1, seed=0)
 >>> model.learn(total_timesteps=200_000)
+
+Every algorithm by name (what ``ccfpg train --algo`` and the tuner offer) is in
+:mod:`sb3_ccfpg.registry`: ``registry.get("ccfpg-concat").make(env)``, ``registry.load(path)``.
 """
 
+from sb3_ccfpg import registry
 from sb3_ccfpg.buffers import CommReplayBuffer
 from sb3_ccfpg.ccfpg import CCFPG
 from sb3_ccfpg.evaluation import PaperEvaluation, eval_interval, greedy_returns
@@ -23,5 +27,6 @@ __all__ = [
     "greedy_returns",
     "preset_for",
     "preset_ids",
+    "registry",
 ]
 __version__ = "0.1.0"

@@ -167,8 +167,12 @@ def write_report(runs: list[Run], out_dir: str | Path, last: int = 10) -> list[P
 
 
 def _message_dim(run: Run) -> int | None:
+    """The run's D, for algorithms that send messages (``None`` for the others)."""
+    from sb3_ccfpg import registry
+
     d = (run.config.get("hyperparameters") or {}).get("message_dim")
-    return None if run.algo == "facmac" or d is None else int(d)
+    lacks = run.algo in registry.names() and "message_dim" in registry.get(run.algo).absent
+    return None if lacks or d is None else int(d)
 
 
 def _variant(run: Run) -> str:
@@ -339,12 +343,10 @@ def best_runs(runs: list[Run], last: int = 10) -> dict[tuple[str, str], Run]:
 
 
 def load_model(run: Run):
-    """The trained model of a run folder, with the class it was saved by (CCFPG or FACMAC)."""
-    from sb3_ccfpg import CCFPG, FACMAC
-    from sb3_ccfpg.ccfpg import _saved_algorithm
+    """The trained model of a run folder, with the class it was saved by (any registered algorithm's)."""
+    from sb3_ccfpg import registry
 
-    path = Path(run.path) / "model.zip"
-    return {"CCFPG": CCFPG, "FACMAC": FACMAC}[_saved_algorithm(path)].load(path)
+    return registry.load(Path(run.path) / "model.zip")
 
 
 @dataclass(frozen=True)

@@ -10,6 +10,10 @@ SB3's logs (``progress.csv`` and tensorboard events), ``checkpoints/`` (a model 
 ``--checkpoint-every`` steps and the newest one's replay buffer), the evaluation curve under the
 paper's protocol (``evaluations.npz`` and ``.csv``) and, when the run finishes, ``model.zip``.
 Bad input ends with a one-line message and exit code 2.
+
+This module parses the commands; :mod:`sb3_ccfpg.runs` makes, continues and reads the run folders
+(the tuner and ``benchmarks/reproduce.py`` call it too), and ``--algo`` offers the algorithms of
+:mod:`sb3_ccfpg.registry`.
 """
 
 from __future__ import annotations
@@ -24,21 +28,24 @@ import time
 from pathlib import Path
 from typing import Any
 
-import yaml
+from sb3_ccfpg import registry, runs
 
-ALGOS = {
-    "ccfpg": {"aggregator": "attention"},
-    "ccfpg-concat": {"aggregator": "concat"},
-    "facmac": {},
-}
-CONFIG = "config.yaml"
-DEFAULT_TIMESTEPS = 300_000
-CHECKPOINTS = "checkpoints"
+# The run-folder machinery lives in sb3_ccfpg.runs; checkpoint_step, make_model, resumable_checkpoint,
+# run_name and trim_evaluations stay importable from here, as before it moved.
+from sb3_ccfpg.runs import (  # noqa: F401
+    DEFAULT_CHECKPOINT_EVERY,
+    DEFAULT_TIMESTEPS,
+    UsageError,
+    checkpoint_step,
+    make_model,
+    parse_overrides,
+    read_yaml,
+    resumable_checkpoint,
+    run_name,
+    trim_evaluations,
+)
+
 GIF_FPS = 10  # frames per second of ``evaluate --render``: every step on predator-prey, every 2nd on HalfCheetah
-
-
-class UsageError(Exception):
-    """Bad input: reported in one line, exit code 2."""
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -55,60 +62,12 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
-def parse_overrides(items: list[str]) -> dict[str, Any]:
-    """``key=value`` pairs, values read as YAML (``0.85``, ``[1, episode]``, ``true``)."""
-    overrides = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise UsageError(f"--set expects key=value, got {item!r}")
-        try:
-            parsed = yaml.safe_load(value)
-        except yaml.YAMLError:
-            raise UsageError(f"--set {key}: cannot read {value!r} as a value") from None
-        overrides[key] = _number(parsed)
-    return overrides
-
-
-def _number(value: Any) -> Any:
-    """YAML 1.1 reads ``1e-3`` as a string; such a value is the float it looks like."""
-    if isinstance(value, str):
-        try:
-            return float(value)
-        except ValueError:
-            return value
-    return value
-
-
-def read_yaml(path: Path, what: str) -> dict[str, Any]:
-    """A YAML mapping from ``path``, or a one-line error naming the file."""
-    try:
-        data = yaml.safe_load(Path(path).read_text())
-    except (OSError, yaml.YAMLError) as error:
-        raise UsageError(f"cannot read {what} {path}: {str(error).splitlines()[0]}") from None
-    if not isinstance(data, dict):
-        raise UsageError(f"{what} {path} must hold a mapping of names to values, got {type(data).__name__}")
-    return {k: _number(v) for k, v in data.items()}
-
-
 def settings_of(args: argparse.Namespace) -> dict[str, Any]:
     """The hyperparameters of a new run: ``--config`` then ``--set``, checked against the algorithm."""
     settings = read_yaml(Path(args.config), "--config") if args.config else {}
     settings.update(parse_overrides(args.set))
-    algorithm_kwargs(args.algo, settings)  # refuses unknown names now, not in a child process
-    check_values(settings)
+    runs.check_settings(args.algo, settings)  # refuses unknown names and bad values now, not in a child process
     return settings
-
-
-def check_values(settings: dict[str, Any]) -> None:
-    """Every value's type and range, as the algorithm's constructor checks them: before a run
-    folder exists, in one line."""
-    from sb3_ccfpg import hyperparameters
-
-    try:
-        hyperparameters.check_all(settings)
-    except ValueError as error:
-        raise UsageError(str(error)) from None
 
 
 def check_train_args(args: argparse.Namespace) -> None:
@@ -141,246 +100,16 @@ def check_steps_fit_envs(args: argparse.Namespace) -> None:
             raise UsageError(f"{name} {steps} is not a multiple of --n-envs {args.n_envs}; pick counts N divides")
 
 
-def algorithm_kwargs(algo: str, settings: dict[str, Any]) -> dict[str, Any]:
-    """Keyword arguments for CCFPG/FACMAC, refusing names they do not take."""
-    import inspect
-
-    from sb3_ccfpg import CCFPG, FACMAC
-
-    cls = FACMAC if algo == "facmac" else CCFPG
-    allowed = set(inspect.signature(CCFPG.__init__).parameters) - {"self", "env", "_init_setup_model", "aggregator"}
-    unknown = sorted(set(settings) - allowed)
-    if unknown:
-        raise UsageError(f"unknown hyperparameters {unknown}; {cls.__name__} takes {sorted(allowed)}")
-    return {**ALGOS[algo], **settings}
-
-
-def run_name(env_id: str, algo: str, seed: int) -> str:
-    return f"{env_id}__{algo}__seed{seed}"
-
-
 def train(args: argparse.Namespace) -> Path:
     """One run; returns its folder."""
     if args.resume:
-        return resume(Path(args.resume), args.timesteps)
-    settings = settings_of(args)
-    run_dir = Path(args.log_dir) / run_name(args.env, args.algo, args.seed)
-    if (run_dir / CONFIG).exists():
-        raise UsageError(f"{run_dir} exists already; continue it with --resume {run_dir}, or pick another --log-dir")
-    config = {
-        "env": args.env,
-        "algo": args.algo,
-        "seed": args.seed,
-        "timesteps": args.timesteps or DEFAULT_TIMESTEPS,
-        "eval_every": args.eval_every,
-        "eval_episodes": args.eval_episodes,
-        "checkpoint_every": args.checkpoint_every,
-        "n_envs": args.n_envs or 1,
-        "settings": settings,
-    }
-    model = make_model(config, run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    config["hyperparameters"] = model.hyperparameters
-    (run_dir / CONFIG).write_text(yaml.safe_dump(config, sort_keys=False))
-    return learn(model, config, run_dir)
-
-
-def make_model(config: dict[str, Any], run_dir: Path):
-    import ccfpg_envs
-    from sb3_ccfpg import CCFPG, FACMAC
-
-    if config["env"] not in ccfpg_envs.ENV_IDS:
-        raise UsageError(f"unknown env {config['env']!r}; registered ids are {list(ccfpg_envs.ENV_IDS)}")
-    cls = FACMAC if config["algo"] == "facmac" else CCFPG
-    kwargs = algorithm_kwargs(config["algo"], config["settings"])
-    try:
-        model = cls(training_env(config), seed=config["seed"], verbose=0, **kwargs)
-    except (TypeError, ValueError, AssertionError) as error:
-        raise UsageError(str(error).splitlines()[0]) from None
-    n_envs = config.get("n_envs", 1)
-    if n_envs > 1 and not model.recurrent and "gradient_steps" not in config["settings"]:
-        steps = model.gradient_steps
-        raise UsageError(
-            f"--n-envs {n_envs} with MLP actors: SB3 makes gradient_steps={steps} update(s) per {n_envs} env steps, "
-            f"not per step; add --set gradient_steps={n_envs * steps} to keep the preset's ratio"
-        )
-    if n_envs > 1:  # SB3 seeds env i with seed + i: neighbouring seeds' runs would share envs
-        model.env.seed(config["seed"] * n_envs)
-    return model
-
-
-def training_env(config: dict[str, Any]):
-    """The run's training env: its id, or with ``n_envs`` > 1 that many copies stepping side by
-    side in SB3's ``DummyVecEnv`` (one process: the networks, not the envs, take the time)."""
-    n_envs = config.get("n_envs", 1)  # runs made before --n-envs existed had one env
-    if n_envs == 1:
-        return config["env"]
-    from stable_baselines3.common.env_util import make_vec_env
-
-    import ccfpg_envs  # noqa: F401  (registers the ids make_vec_env makes)
-
-    return make_vec_env(config["env"], n_envs=n_envs)
-
-
-def callbacks(model, config: dict[str, Any], run_dir: Path):
-    from stable_baselines3.common.callbacks import CallbackList, ProgressBarCallback
-    from stable_baselines3.common.monitor import Monitor
-
-    import ccfpg_envs
-    from sb3_ccfpg.checkpoints import LatestBufferCheckpoint
-    from sb3_ccfpg.evaluation import PaperEvaluation
-
-    eval_env = Monitor(ccfpg_envs.make(config["env"]))
-    eval_env.reset(seed=config["seed"] + 10_000)
-    zeroed_env = Monitor(ccfpg_envs.make(config["env"]))  # its own episodes: eval_env's stay the paper's
-    zeroed_env.reset(seed=config["seed"] + 20_000)
-    evaluation = PaperEvaluation(
-        eval_env, run_dir, every_steps=config["eval_every"], n_episodes=config["eval_episodes"], env_id=config["env"],
-        zeroed_env=zeroed_env,
+        return runs.resume(Path(args.resume), args.timesteps)
+    config = runs.new_config(
+        args.env, args.algo, args.seed, timesteps=args.timesteps, eval_every=args.eval_every,
+        eval_episodes=args.eval_episodes, checkpoint_every=args.checkpoint_every, n_envs=args.n_envs,
+        settings=settings_of(args),
     )  # fmt: skip
-    every = max(config["checkpoint_every"] // model.n_envs, 1)
-    checkpoint = LatestBufferCheckpoint(every, str(run_dir / CHECKPOINTS), save_replay_buffer=True)
-    extra = [ProgressBarCallback()] if sys.stderr.isatty() else []
-    return CallbackList([evaluation, checkpoint, *extra])
-
-
-def learn(model, config: dict[str, Any], run_dir: Path) -> Path:
-    from stable_baselines3.common.logger import configure
-
-    progress = run_dir / "progress.csv"
-    if progress.exists():  # SB3's csv logger starts its file anew: keep the part before the resume
-        progress.rename(run_dir / f"progress_until_{model.num_timesteps}.csv")
-    model.set_logger(configure(str(run_dir), ["csv", "tensorboard"]))
-    remaining = config["timesteps"] - model.num_timesteps
-    start = time.perf_counter()
-    if remaining > 0:
-        model.learn(remaining, callback=callbacks(model, config, run_dir), reset_num_timesteps=False)
-    model.save(run_dir / "model")
-    minutes = (time.perf_counter() - start) / 60
-    print(f"{run_dir}: {model.num_timesteps} steps ({minutes:.1f} min this call)")
-    return run_dir
-
-
-def resume(run_dir: Path, timesteps: int | None = None) -> Path:
-    """Continue a stopped run from its latest checkpoint: model, replay buffer, step counter.
-
-    :param timesteps: a new total for the run (default: the one it was started with)
-    """
-
-    if not (run_dir / CONFIG).exists():
-        raise UsageError(f"{run_dir} is not a run folder (no {CONFIG}); expected a folder made by ccfpg train")
-    config = read_yaml(run_dir / CONFIG, "run config")
-    if timesteps is not None:
-        config["timesteps"] = timesteps
-        (run_dir / CONFIG).write_text(yaml.safe_dump(config, sort_keys=False))
-    if latest_checkpoint(run_dir) is None:
-        raise UsageError(f"{run_dir} has no checkpoint yet; start it again without --resume")
-    model = _load_checkpoint(run_dir, config)
-    trim_evaluations(run_dir, model.num_timesteps)
-    return learn(model, config, run_dir)
-
-
-def checkpoint_step(path: Path) -> int | None:
-    """The env step of an SB3 checkpoint ``rl_model_<steps>_steps.zip`` (``None`` for another file)."""
-    match = re.fullmatch(r"rl_model_(\d+)_steps\.zip", path.name)
-    return int(match.group(1)) if match else None
-
-
-def checkpoints_newest_first(run_dir: Path) -> list[Path]:
-    found = [path for path in (run_dir / CHECKPOINTS).glob("rl_model_*_steps.zip") if checkpoint_step(path) is not None]
-    return sorted(found, key=checkpoint_step, reverse=True)
-
-
-def buffer_of(checkpoint: Path) -> Path:
-    """The replay buffer SB3's ``CheckpointCallback`` saves beside a model checkpoint."""
-    return checkpoint.with_name(f"rl_model_replay_buffer_{checkpoint_step(checkpoint)}_steps.pkl")
-
-
-def latest_checkpoint(run_dir: Path) -> Path | None:
-    found = checkpoints_newest_first(run_dir)
-    return found[0] if found else None
-
-
-def _load_checkpoint(run_dir: Path, config: dict[str, Any]):
-    """The newest checkpoint whose model and replay buffer both load: a run stopped while SB3 was
-    writing one (model first, buffer second) resumes from the one before."""
-    import pickle
-    import zipfile
-
-    import ccfpg_envs
-    from sb3_ccfpg import CCFPG, FACMAC
-
-    cls = FACMAC if config["algo"] == "facmac" else CCFPG
-    env = training_env(config)
-    env = ccfpg_envs.make(env) if isinstance(env, str) else env
-    skipped = []
-    for checkpoint in checkpoints_newest_first(run_dir):
-        buffer = buffer_of(checkpoint)
-        try:
-            if not _whole_save(checkpoint):
-                raise EOFError("the model zip was cut short")
-            model = cls.load(checkpoint, env=env)
-            if not buffer.exists():
-                raise FileNotFoundError(f"no {buffer.name}")
-            model.load_replay_buffer(buffer)
-        except (FileNotFoundError, EOFError, pickle.UnpicklingError, zipfile.BadZipFile) as error:
-            skipped.append(f"{checkpoint.name} ({str(error).splitlines()[0] or type(error).__name__})")
-            continue
-        except ValueError as error:  # a save of another algorithm
-            raise UsageError(str(error)) from None
-        if skipped:
-            print(f"{run_dir}: skipped incomplete checkpoints {skipped}", file=sys.stderr)
-        return model
-    raise UsageError(f"{run_dir}: no checkpoint with its replay buffer loads ({skipped}); cannot resume faithfully")
-
-
-def resumable_checkpoint(run_dir: Path) -> Path | None:
-    """The newest checkpoint that ``--resume`` can continue from: its model zip and its replay
-    buffer both whole (``None``: there is none, e.g. a run stopped by a full disk mid-save)."""
-    import pickle
-
-    from stable_baselines3.common.save_util import load_from_pkl
-
-    for checkpoint in checkpoints_newest_first(run_dir):
-        buffer = buffer_of(checkpoint)
-        if not (_whole_save(checkpoint) and buffer.exists()):
-            continue
-        try:
-            load_from_pkl(buffer)
-        except (EOFError, pickle.UnpicklingError):
-            continue
-        return checkpoint
-    return None
-
-
-def _whole_save(path: Path) -> bool:
-    """Whether an SB3 zip was written to the end: a readable archive holding its ``data``."""
-    import zipfile
-
-    try:
-        with zipfile.ZipFile(path) as archive:
-            return "data" in archive.namelist() and archive.testzip() is None
-    except (zipfile.BadZipFile, OSError):
-        return False
-
-
-def trim_evaluations(run_dir: Path, timesteps: int) -> None:
-    """Drop evaluations made after the checkpoint a run resumes from: they will be made again."""
-    import csv
-
-    import numpy as np
-
-    npz = run_dir / "evaluations.npz"
-    if npz.exists():
-        data = dict(np.load(npz))
-        keep = data["timesteps"] <= timesteps
-        np.savez(npz, **{k: v[keep] for k, v in data.items()})
-    path = run_dir / "evaluations.csv"
-    if path.exists():
-        rows = list(csv.reader(path.open()))
-        kept = [rows[0]] + [r for r in rows[1:] if int(float(r[0])) <= timesteps]
-        with path.open("w", newline="") as f:
-            csv.writer(f).writerows(kept)
+    return runs.start(config, args.log_dir)
 
 
 def train_seeds(args: argparse.Namespace) -> None:
@@ -421,10 +150,10 @@ def evaluate(args: argparse.Namespace) -> None:
 
     if args.episodes < 1:
         raise UsageError(f"--episodes must be >= 1, got {args.episodes}")
-    model_path, env_id = _model_and_env(Path(args.target), args.env)
+    model_path, env_id = runs.find_model(Path(args.target), args.env)
     if env_id not in ccfpg_envs.ENV_IDS:
         raise UsageError(f"unknown env {env_id!r}; registered ids are {list(ccfpg_envs.ENV_IDS)}")
-    model = _load_any(model_path)
+    model = runs.load_model(model_path)
     try:
         model.set_env(ccfpg_envs.make(env_id))
     except (ValueError, AssertionError):
@@ -440,50 +169,6 @@ def evaluate(args: argparse.Namespace) -> None:
     print(f"{model_path} on {env_id}: {summary}")
     if args.render:
         _render_gif(model, env_id, args.seed, Path(args.render))
-
-
-def _model_and_env(target: Path, env_id: str | None) -> tuple[Path, str]:
-    """The model to evaluate and its env: a run folder's (``config.yaml``), a folder's ``model.zip``
-    (e.g. ``make demo``'s), or a model file; the env from ``--env``, the run's config, or the task
-    the model was saved with."""
-    if not target.exists():
-        raise UsageError(f"{target} is neither a folder with a model nor a model file")
-    config = read_yaml(target / CONFIG, "run config") if (target / CONFIG).exists() else {}
-    model: Path | None = target
-    if target.is_dir():
-        model = target / "model.zip" if (target / "model.zip").exists() else latest_checkpoint(target)
-        if model is None:
-            raise UsageError(f"{target} has no model yet (no model.zip, no checkpoint)")
-    env_id = env_id or config.get("env") or _saved_env_id(model)
-    if env_id is None:
-        raise UsageError(f"{model} does not say which env it was trained on: add --env with that env's id")
-    return model, env_id
-
-
-def _saved_env_id(model: Path) -> str | None:
-    """The registered task a model was trained on, as CCFPG saves it (older saves: none)."""
-    import json
-    import zipfile
-
-    try:
-        with zipfile.ZipFile(model) as archive:
-            return json.loads(archive.read("data")).get("env_id")
-    except (OSError, KeyError, zipfile.BadZipFile, json.JSONDecodeError):
-        return None
-
-
-def _load_any(path: Path):
-    from sb3_ccfpg import CCFPG, FACMAC
-    from sb3_ccfpg.ccfpg import _saved_algorithm
-
-    try:
-        saved = _saved_algorithm(path)
-    except ValueError as error:
-        raise UsageError(str(error)) from None
-    classes = {"CCFPG": CCFPG, "FACMAC": FACMAC}
-    if saved not in classes:
-        raise UsageError(f"{path} is a {saved or 'non-sb3_ccfpg'} save; expected a CCFPG or FACMAC model")
-    return classes[saved].load(path)
 
 
 def _render_gif(model, env_id: str, seed: int, out: Path) -> None:
@@ -524,8 +209,8 @@ def compare(args: argparse.Namespace) -> None:
     if args.last < 1:
         raise UsageError(f"--last must be >= 1, got {args.last}")
     try:
-        runs = analysis.find_runs(args.paths)
-        written = analysis.write_report(runs, args.out, last=args.last)
+        found = analysis.find_runs(args.paths)
+        written = analysis.write_report(found, args.out, last=args.last)
     except (ValueError, OSError) as error:
         raise UsageError(str(error).splitlines()[0]) from None
     print((Path(args.out) / "final_returns.md").read_text())
@@ -539,7 +224,8 @@ def parser() -> argparse.ArgumentParser:
     t = commands.add_parser("train", help="train one run (or several seeds)", description=__doc__,
                             formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
     t.add_argument("--env", default="PredatorPrey-6")
-    t.add_argument("--algo", default="ccfpg", choices=list(ALGOS))
+    t.add_argument("--algo", default="ccfpg", choices=registry.names(),
+                   help=", ".join(f"{a.name}: {a.label}" for a in registry.algorithms()))  # fmt: skip
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--seeds", help="several seeds in parallel processes: 0-8 or 0,3,5")
     t.add_argument("--jobs", type=int, help="parallel seeds at once (default: the number of cores)")
@@ -550,7 +236,9 @@ def parser() -> argparse.ArgumentParser:
     t.add_argument("--resume", metavar="RUN_DIR", help="continue a stopped run from its latest checkpoint")
     t.add_argument("--eval-every", type=int, help="env steps between evaluations (default: the paper's)")
     t.add_argument("--eval-episodes", type=int, default=10)
-    t.add_argument("--checkpoint-every", type=int, default=10_000, help="env steps between checkpoints")
+    t.add_argument(
+        "--checkpoint-every", type=int, default=DEFAULT_CHECKPOINT_EVERY, help="env steps between checkpoints"
+    )
     t.add_argument(
         "--n-envs",
         type=int,

@@ -6,7 +6,10 @@ from typing import Any
 
 from sb3_ccfpg.ccfpg import CCFPG
 
-_COMMUNICATION_ARGS = ("aggregator", "message_dim", "attention_dim", "comm_lr", "message_noise_std")
+#: CCFPG's arguments that FACMAC does not have (``sb3_ccfpg.registry`` lists them as absent)
+COMMUNICATION_ARGS = frozenset(
+    {"aggregator", "message_dim", "attention_dim", "comm_lr", "comm_adam_eps", "message_noise_std"}
+)
 
 
 class FACMAC(CCFPG):
@@ -16,7 +19,7 @@ class FACMAC(CCFPG):
     """
 
     def __init__(self, env: Any, policy: Any = None, **kwargs: Any):
-        given = [name for name in _COMMUNICATION_ARGS if kwargs.get(name) is not None]
+        given = sorted(name for name in COMMUNICATION_ARGS if kwargs.get(name) is not None)
         if given:
             raise TypeError(f"FACMAC has no communication, so {given} do not apply; use CCFPG for messages")
         super().__init__(env, policy, aggregator="none", **kwargs)

@@ -360,7 +360,7 @@ def test_envs_ccfpg_cannot_learn_are_refused_at_construction(env, error, message
 
 
 @pytest.mark.parametrize(("kwargs", "message"), [
-    ({"message_dim": 0}, "message_dim .* must be an integer >= 1"),
+    ({"message_dim": 0}, "message_dim must be an integer >= 1, got 0"),
     ({"aggregator": "mean"}, r"aggregator must be one of \['attention', 'concat'\]"),
     ({"mixer": "qtran"}, r"mixer must be one of \['qmix', 'vdn'\]"),
 ])  # fmt: skip

@@ -57,8 +57,9 @@ def test_cells_are_queued_once_and_claimed_once(tmp_path):
 @pytest.mark.filterwarnings("ignore:Heartbeat of storage:UserWarning")
 def test_only_claims_the_matching_cells_and_leaves_the_rest_queued_in_order(tmp_path):
     cells = reproduce.grid("smoke", envs=("PredatorPrey-6",), algos=("ccfpg", "ccfpg-concat", "facmac"), sweep=False)
-    study = reproduce.open_queue(f"sqlite:///{tmp_path / 'q.db'}", "q", cells, heartbeat=5)
-    picky = reproduce.ClaimMatching(study, "*/facmac/*,nothing/*")
+    url = f"sqlite:///{tmp_path / 'q.db'}"
+    study = reproduce.open_queue(url, "q", cells, heartbeat=5)
+    picky = reproduce.ClaimMatching(study, "*/facmac/*,nothing/*", reproduce.studies.open_storage(url, heartbeat=5))
     trial = picky.ask()
     assert trial.suggest_categorical("cell", [c.key for c in cells]) == "PredatorPrey-6/facmac/seed0"
     waiting = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.WAITING,))
@@ -67,11 +68,23 @@ def test_only_claims_the_matching_cells_and_leaves_the_rest_queued_in_order(tmp_
         "PredatorPrey-6/ccfpg-concat/seed0",
     ]
     assert study.ask().params == {} and study.trials[0].state == optuna.trial.TrialState.RUNNING  # others: oldest
-    with pytest.raises(reproduce.NotQueued):  # nothing of its own left: no cell for a new trial
-        picky.ask().suggest_categorical("cell", [c.key for c in cells])
+    assert picky.ask() is None  # nothing of its own left: it claims nothing
     done = subprocess.run([*REPRODUCE, "--budget", "smoke", "--only", "HalfCheetah*", "--list"], cwd=tmp_path,
                           capture_output=True, text=True)  # fmt: skip
     assert done.returncode == 2 and "--only 'HalfCheetah*' matches no cell of this grid" in done.stderr
+
+
+def test_a_worker_given_only_trains_its_cells_and_leaves_the_others_queued(tmp_path):
+    args = ["--budget", "smoke", "--envs", "PredatorPrey-6", "--algos", "ccfpg,facmac", "--no-sweep"]
+    args += ["--results", str(tmp_path / "results"), "--only", "*/facmac/*"]
+    done = subprocess.run([*REPRODUCE, *args], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    db = tmp_path / "runs/reproduce-smoke/optuna.db"
+    study = optuna.load_study(study_name="reproduce-smoke", storage=f"sqlite:///{db}")
+    states = {t.system_attrs["fixed_params"]["cell"]: t.state.name for t in study.trials}
+    assert states == {"PredatorPrey-6/ccfpg/seed0": "WAITING", "PredatorPrey-6/facmac/seed0": "COMPLETE"}
+    assert study.trials[1].params == {"cell": "PredatorPrey-6/facmac/seed0"} and study.trials[1].value is not None
+    assert (tmp_path / "runs/reproduce-smoke/main/PredatorPrey-6__facmac__seed0/model.zip").exists()
 
 
 def test_workers_share_the_grid(tmp_path):
@@ -173,7 +186,7 @@ def test_published_runs_hold_only_csv_and_the_report_is_regenerated_from_them(tm
     assert (results / "in_progress/main/PredatorPrey-3__ccfpg-concat__seed0/evaluations.csv").exists()
     assert not (results / "runs/main/PredatorPrey-3__ccfpg-concat__seed0").exists()
     published = sorted(p.name for p in (results / "runs/main/PredatorPrey-3__ccfpg__seed0").iterdir())
-    assert published == ["config.yaml", "evaluations.csv"]
+    assert published == ["config.yaml", "diagnostics.csv", "evaluations.csv"]  # CSVs only: no model, no buffer
     finals = (results / "main/final_returns.csv").read_text()
     original = analysis.final_returns(analysis.find_runs([runs / "main"]))
     original = original[original.algo != "ccfpg-concat"].reset_index(drop=True)
@@ -319,8 +332,10 @@ def test_a_resumed_call_counts_only_its_own_progress(tmp_path):
     (run / "model.zip").unlink()
     with (run / "evaluations.csv").open("a") as f:
         f.write("300,1,0,1,1,1\n400,1,0,1,1,1\n")
-    argv, start_step = reproduce._train_command(cell, run)
-    assert argv[:2] == ["train", "--resume"] and start_step == 200
+    from sb3_ccfpg.runs import resume
+
+    training, start_step = reproduce._training(cell, run)
+    assert training.func is resume and start_step == 200  # the run continues from its whole checkpoint
     assert analysis.load_run(run).timesteps.tolist() == [100, 200]  # trimmed before the call is timed
     with reproduce._timed(run, start_step):
         pass
@@ -395,8 +410,8 @@ def test_the_ablation_and_recipe_grids_train_their_settings_in_folders_of_their_
     assert [c.part for c in cells[:2]] == ["ablation_paper", "ablation_trainable"]  # compared first
     keys = {c.key for c in cells}
     assert len(keys) == len(cells) and not keys & {c.key for c in reproduce.grid("machine")}
-    argv, _ = reproduce._train_command(next(c for c in cells if c.part == "ablation_layer_norm"), tmp_path / "run")
-    assert argv[-2:] == ["--set", "critic_layer_norm=true"]
+    training, _ = reproduce._training(next(c for c in cells if c.part == "ablation_layer_norm"), tmp_path / "run")
+    assert training.args[0]["settings"] == {"critic_layer_norm": True}
     recipe = reproduce.recipe_grid("machine", "trainable")
     assert len(recipe) == 27 and {c.settings for c in recipe} == {(("recipe", "trainable"),)}
     assert recipe[0].run_dir(tmp_path).parent.name == "recipe_trainable"

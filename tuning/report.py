@@ -61,20 +61,15 @@ def write_outputs(study: optuna.Study, fixed: dict[str, Any], out: Path, env: st
     return written
 
 
-#: how to build each algorithm from the YAML (``ccfpg train --algo`` sets the aggregator itself)
-CONSTRUCTORS = {
-    "ccfpg": "CCFPG(env, **params)",
-    "ccfpg-concat": 'CCFPG(env, aggregator="concat", **params)',
-    "facmac": "FACMAC(env, **params)",
-}
-
-
 def best_yaml(best: optuna.trial.FrozenTrial, fixed: dict[str, Any], study: optuna.Study, env: str, algo: str) -> str:
-    """The best trial's parameters and the fixed ones, with a header saying how to use them."""
+    """The best trial's parameters and the fixed ones, with a header saying how to use them
+    (``ccfpg train --algo`` fixes the algorithm's own arguments, Python names them)."""
+    from sb3_ccfpg import registry
+
     header = (
         f"# best of study {study.study_name}: {algo} on {env}, value {best.value:.4g} (trial {best.number})\n"
         f"# ccfpg train --env {env} --algo {algo} --config best.yaml\n"
-        f"# params = yaml.safe_load(open('best.yaml')); {CONSTRUCTORS[algo]}\n"
+        f"# params = yaml.safe_load(open('best.yaml')); {registry.get(algo).constructor()}\n"
     )
     return header + yaml.safe_dump({**fixed, **best.params}, sort_keys=False)
 

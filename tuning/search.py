@@ -1,4 +1,4 @@
-"""Optuna search over the message dimension D and the learning rates of CCFPG, CCFPG-concat or FACMAC.
+"""Optuna search over the message dimension D and the learning rates of a registered algorithm.
 
     python tuning/search.py --env MultiAgentHalfCheetah-6x1 --algo ccfpg --n-trials 40 --timesteps 200000
     python tuning/search.py ... --storage postgresql://user@host/db --study-name hc6x1-ccfpg   # on each machine
@@ -14,6 +14,9 @@ lives in ``<out-dir>/optuna.db`` (SQLite).
 At the end: ``<out-dir>/<study>/best.yaml`` (for ``ccfpg train --config`` and
 ``CCFPG(..., **params)``), ``trials.csv``, and ``history.png``, ``importances.png``,
 ``message_dim.png``. Bad input ends with a one-line message and exit code 2, nothing written.
+
+``--algo`` is any algorithm of ``sb3_ccfpg.registry`` (``ccfpg``, ``ccfpg-concat``, ``facmac``);
+the studies' storage is the library's (``sb3_ccfpg.studies``), shared with ``benchmarks/reproduce.py``.
 """
 
 from __future__ import annotations
@@ -31,13 +34,15 @@ import numpy as np
 import optuna
 from optuna.trial import TrialState
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run as a script from anywhere
+from sb3_ccfpg import registry, studies
 
-from tuning import space as search_space
-from tuning import storage as studies
-from tuning.report import best_trial, write_outputs
+if __package__:  # imported as tuning.search (the tests, python -m tuning.search)
+    from tuning import report
+    from tuning import space as search_space
+else:  # python tuning/search.py: this file's folder is first on sys.path, so its siblings import by name
+    import report
+    import space as search_space
 
-ALGOS = ("ccfpg", "ccfpg-concat", "facmac")
 FINISHED = (TrialState.COMPLETE, TrialState.PRUNED)
 POSITIVE = ("n_trials", "timesteps", "eval_every", "eval_episodes", "seeds", "last", "heartbeat")
 MAX_FAILURES_IN_A_ROW = 3
@@ -80,17 +85,13 @@ class Task:
 
 def train_and_score(trial: optuna.Trial, task: Task) -> float:
     """Train the trial's seeds in lockstep, report each evaluation, return the final return."""
-    import ccfpg_envs
-    from sb3_ccfpg import CCFPG, FACMAC, greedy_returns
-    from sb3_ccfpg.cli import algorithm_kwargs
+    from sb3_ccfpg import greedy_returns, runs
 
     params = search_space.suggest(trial, task.space)
-    kwargs = algorithm_kwargs(task.algo, {**task.fixed, **params})
-    cls = FACMAC if task.algo == "facmac" else CCFPG
-    models = [cls(task.env, seed=seed, verbose=0, **kwargs) for seed in range(task.seeds)]
-    eval_envs = [ccfpg_envs.make(task.env) for _ in models]
-    for seed, env in enumerate(eval_envs):
-        env.reset(seed=seed + 10_000)  # the seeding of ``ccfpg train``'s evaluation env
+    algorithm = registry.get(task.algo)
+    settings = {**task.fixed, **params}
+    models = [algorithm.make(task.env, seed=seed, verbose=0, **settings) for seed in range(task.seeds)]
+    eval_envs = [runs.evaluation_env(task.env, seed) for seed in range(task.seeds)]  # as ``ccfpg train``'s
     curve: list[list[float]] = []
     trial.set_user_attr("curve", curve)  # a retried trial starts with its predecessor's
     steps = range(task.eval_every, task.timesteps + 1, task.eval_every)
@@ -180,14 +181,12 @@ def _stop_after_repeated_failures(mine: list[optuna.trial.FrozenTrial]) -> None:
 def make_task(args: argparse.Namespace) -> Task:
     """Every argument checked, nothing written yet."""
     import ccfpg_envs
-    from sb3_ccfpg import eval_interval, preset_for
-    from sb3_ccfpg.cli import UsageError as CliUsageError
-    from sb3_ccfpg.cli import algorithm_kwargs, check_values, parse_overrides, read_yaml
+    from sb3_ccfpg import eval_interval, preset_for, runs
 
     if args.env not in ccfpg_envs.ENV_IDS:
         raise UsageError(f"unknown env {args.env!r}; registered ids are {list(ccfpg_envs.ENV_IDS)}")
-    if args.algo not in ALGOS:
-        raise UsageError(f"unknown algo {args.algo!r}; expected one of {list(ALGOS)}")
+    if args.algo not in registry.names():
+        raise UsageError(f"unknown algo {args.algo!r}; expected one of {list(registry.names())}")
     for name, low in [*((n, 1) for n in POSITIVE), ("startup_trials", 0), ("prune_after", 0)]:
         value = getattr(args, name)
         if value is not None and value < low:
@@ -198,23 +197,22 @@ def make_task(args: argparse.Namespace) -> Task:
     if args.last > args.timesteps // eval_every:
         raise UsageError(f"--last {args.last} exceeds the {args.timesteps // eval_every} evaluations of a trial")
     try:
-        fixed = parse_overrides(args.set)
+        fixed = runs.parse_overrides(args.set)
         if args.config:
-            fixed = {**read_yaml(Path(args.config), "--config"), **fixed}
-        algorithm_kwargs(args.algo, fixed)
-        check_values(fixed)
-        overrides = read_yaml(Path(args.space), "--space") if args.space else {}
-    except CliUsageError as error:
+            fixed = {**runs.read_yaml(Path(args.config), "--config"), **fixed}
+        runs.check_settings(args.algo, fixed)
+        overrides = runs.read_yaml(Path(args.space), "--space") if args.space else {}
+    except runs.UsageError as error:
         raise UsageError(str(error)) from None
     recurrent = fixed.get("policy", preset_for(args.env)["policy"]) == "RecurrentPolicy"
     tune = [name for name in (args.tune or "").split(",") if name]
-    missing = sorted(set(tune) & search_space.NOT_IN[args.algo])
+    missing = sorted(set(tune) & registry.get(args.algo).absent)
     if missing:
         raise UsageError(f"--tune {','.join(missing)}: {args.algo} has no such parameter")
     try:
         space = search_space.build(args.algo, recurrent, tune, overrides, fixed)
-        algorithm_kwargs(args.algo, dict.fromkeys(space))
-    except (ValueError, CliUsageError) as error:
+        runs.algorithm_kwargs(args.algo, dict.fromkeys(space))
+    except (ValueError, runs.UsageError) as error:
         raise UsageError(str(error)) from None
     if not space:
         raise UsageError("nothing to search: every parameter is fixed or dropped; check --set and --space")
@@ -244,7 +242,7 @@ def make_sampler(args: argparse.Namespace, study_has_trials: bool) -> optuna.sam
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--env", required=True)
-    p.add_argument("--algo", default="ccfpg", help=f"one of {', '.join(ALGOS)}")
+    p.add_argument("--algo", default="ccfpg", help=f"one of {', '.join(registry.names())}")
     p.add_argument("--n-trials", type=int, default=40, help="the study's total number of trials")
     p.add_argument("--timesteps", type=int, default=200_000, help="env steps per trial (and seed)")
     p.add_argument("--eval-every", type=int, help="env steps between evaluations (default: the paper's)")
@@ -290,10 +288,10 @@ def main(argv: list[str] | None = None) -> None:
         print("\nstopped; the same command continues the study", file=sys.stderr)
         raise SystemExit(130) from None
     out = Path(args.out_dir) / name
-    written = write_outputs(study, task.fixed, out, env=task.env, algo=task.algo)
+    written = report.write_outputs(study, task.fixed, out, env=task.env, algo=task.algo)
     finished = count(study, *FINISHED)
     print(f"{finished} finished trials ({(time.perf_counter() - start) / 60:.1f} min in this worker)")
-    best = best_trial(study)
+    best = report.best_trial(study)
     if best is None:
         print("no trial completed: nothing to recommend yet")
     else:

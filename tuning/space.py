@@ -1,9 +1,11 @@
 """The search space of ``tuning/search.py``: what Optuna varies, and over which ranges.
 
-Every name is an argument of ``CCFPG``/``FACMAC`` (so the best trial's parameters are a YAML that
-``CCFPG(..., **params)`` and ``ccfpg train --config`` accept). The default space is the paper's
-hand-tuned quantities (section 5.3): the message dimension D and the three learning rates.
-``OPTIONAL`` holds what ``--tune`` can add. A YAML file (``--space space.yaml``) edits either::
+Every name is an argument of the algorithms of ``sb3_ccfpg.registry`` (so the best trial's
+parameters are a YAML that ``CCFPG(..., **params)`` and ``ccfpg train --config`` accept); what an
+algorithm does not have (its registry entry's ``absent``: FACMAC has no message dimension) is
+never searched for it. The default space is the paper's hand-tuned quantities (section 5.3): the
+message dimension D and the three learning rates. ``OPTIONAL`` holds what ``--tune`` can add. A
+YAML file (``--space space.yaml``) edits either::
 
     message_dim: {type: int, low: 1, high: 12}
     actor_lr: {type: float, low: 1.0e-4, high: 1.0e-2, log: true}
@@ -75,19 +77,14 @@ OPTIONAL = {
     "pre_tanh_l2": Param("float", 1e-4, 1e-1, log=True),
     "action_l2": Param("float", 1e-4, 1e-1, log=True),
     "adam_eps": Param("float", 1e-8, 1e-2, log=True),
+    "comm_adam_eps": Param("float", 1e-8, 1e-2, log=True),
+    "mixer_state_norm": Param("categorical", choices=(False, True)),
     "critic_layer_norm": Param("categorical", choices=(False, True)),
     "n_critics": Param("categorical", choices=(1, 2)),
     "policy_delay": Param("categorical", choices=(1, 2, 3)),
     "target_noise": Param("float", 0.0, 0.3),
 }
 EPISODE_BATCH_SIZES = Param("categorical", choices=(16, 32, 64))
-
-#: what an algorithm does not have: FACMAC sends no messages, CCFPG-concat has no attention
-NOT_IN = {
-    "facmac": {"message_dim", "comm_lr", "attention_dim"},
-    "ccfpg-concat": {"attention_dim"},
-    "ccfpg": set(),
-}
 
 
 def build(
@@ -99,7 +96,7 @@ def build(
 ) -> dict[str, Param]:
     """The space for one study.
 
-    :param algo: ``ccfpg``, ``ccfpg-concat`` or ``facmac``
+    :param algo: a registered algorithm (``sb3_ccfpg.registry.names()``); what it does not have is dropped
     :param recurrent: whether the task trains on episodes (batch sizes then count episodes)
     :param tune: names from ``OPTIONAL`` to search as well
     :param overrides: a ``--space`` YAML mapping: a name to a parameter spec, or to ``None`` to drop it
@@ -120,7 +117,9 @@ def build(
                 raise ValueError(f"--space {name}: {error}; expected keys type, low, high, log, choices") from None
         else:
             raise ValueError(f"--space {name}: expected a mapping like {{type: int, low: 1, high: 8}} or null")
-    dropped = NOT_IN[algo] | set(fixed or ())
+    from sb3_ccfpg import registry
+
+    dropped = registry.get(algo).absent | set(fixed or ())
     return {name: param for name, param in space.items() if name not in dropped}
 
 

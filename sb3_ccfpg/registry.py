@@ -1,0 +1,190 @@
+"""Every algorithm sb3_ccfpg offers, by name: the one place that says what exists.
+
+``ccfpg train --algo``, the tuner (``tuning/search.py --algo`` and its search space), the
+reproduction grid, the analysis, loading a saved model and the benchmarks all read this list, so
+an algorithm added here is offered by every one of them, and one missing here by none::
+
+    from sb3_ccfpg import registry
+
+    registry.names()                                    # ('ccfpg', 'ccfpg-concat', 'facmac')
+    spec = registry.get("ccfpg-concat")                 # CCFPG with aggregator="concat"
+    model = spec.make("PredatorPrey-6", seed=0)         # CCFPG("PredatorPrey-6", aggregator="concat", seed=0)
+    registry.name_of(model)                             # 'ccfpg-concat'
+    model = registry.load("model.zip")                  # with the class that saved it
+
+An entry is a class and the arguments it fixes, not a subclass per variant: a variant that
+differs only in settings (CCFPG w/o attention is CCFPG with ``aggregator="concat"``) is saved by
+its class, as every ``ccfpg-concat`` model and run folder so far was (``"algorithm": "CCFPG"`` in
+the zip), so ``CCFPG.load`` loads them all and :func:`name_of` tells the variant from its
+arguments. An algorithm whose maths differs is a class of its own (``FACMAC(CCFPG)``), registered
+with :func:`register`.
+"""
+
+from __future__ import annotations
+
+import inspect
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from functools import cached_property
+from types import MappingProxyType
+from typing import Any
+
+from sb3_ccfpg.ccfpg import CCFPG, _saved_algorithm
+from sb3_ccfpg.facmac import COMMUNICATION_ARGS, FACMAC
+
+#: constructor parameters that are not hyperparameters: the env is given apart, SB3 sets the last
+_NOT_SETTINGS = frozenset({"self", "env", "_init_setup_model"})
+
+
+@dataclass(frozen=True, eq=False)
+class Algorithm:
+    """One registered algorithm.
+
+    :param name: what commands take (``--algo``) and run folders are named by (``ccfpg-concat``)
+    :param label: how tables and figures name it (``CCFPG w/o attention``)
+    :param cls: the class that trains it, saves it and loads it
+    :param fixed: the constructor arguments that make it this algorithm (not settable by a user)
+    :param absent: hyperparameters of ``cls`` this algorithm does not have (FACMAC sends no
+        messages: no ``message_dim``; CCFPG w/o attention has no ``attention_dim``): refused by
+        :meth:`kwargs` (so by ``ccfpg train --set`` and the tuner's ``--set``/``--tune``), never
+        searched by the tuner
+    """
+
+    name: str
+    label: str
+    cls: type[CCFPG]
+    fixed: Mapping[str, Any] = field(default_factory=dict)
+    absent: frozenset[str] = frozenset()
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "fixed", MappingProxyType(dict(self.fixed)))
+        object.__setattr__(self, "absent", frozenset(self.absent))
+        unknown = sorted((set(self.fixed) | self.absent) - set(_parameters(self.cls)))
+        if unknown:
+            raise ValueError(f"{self.name}: {self.cls.__name__} takes no {unknown}")
+
+    @cached_property
+    def arguments(self) -> frozenset[str]:
+        """The hyperparameters a user may set: the constructor's arguments but the fixed and absent ones."""
+        return frozenset(set(_parameters(self.cls)) - _NOT_SETTINGS - set(self.fixed) - self.absent)
+
+    def kwargs(self, settings: Mapping[str, Any]) -> dict[str, Any]:
+        """``settings`` with the fixed arguments: the constructor's keyword arguments.
+
+        :raises ValueError: for a name the algorithm does not have or does not take (a fixed one included)
+        """
+        absent = sorted(set(settings) & self.absent)
+        if absent:
+            raise ValueError(f"{self.name} ({self.label}) has no {absent}")
+        unknown = sorted(set(settings) - self.arguments)
+        if unknown:
+            raise ValueError(f"unknown hyperparameters {unknown}; {self.name} takes {sorted(self.arguments)}")
+        return {**self.fixed, **settings}
+
+    def make(self, env: Any, **settings: Any) -> CCFPG:
+        """A new model of this algorithm on ``env`` (anything ``CCFPG`` takes as its env)."""
+        return self.cls(env, **self.kwargs(settings))
+
+    def constructor(self, params: str = "**params") -> str:
+        """How to build it in Python, as text: ``CCFPG(env, aggregator="concat", **params)``.
+        Fixed arguments equal to the class's defaults are left out."""
+        parameters = _parameters(self.cls)
+        given = [f"{k}={v!r}".replace("'", '"') for k, v in self.fixed.items() if parameters[k].default != v]
+        return f"{self.cls.__name__}({', '.join(['env', *given, params])})"
+
+    def describes(self, model: Any) -> bool:
+        """Whether ``model`` is of this algorithm: its very class and every fixed argument."""
+        return type(model) is self.cls and all(getattr(model, k, _MISSING) == v for k, v in self.fixed.items())
+
+
+_MISSING = object()
+_REGISTRY: dict[str, Algorithm] = {}
+
+
+def register(algorithm: Algorithm) -> Algorithm:
+    """Add ``algorithm`` (after those registered before it); a name is registered once."""
+    if algorithm.name in _REGISTRY:
+        raise ValueError(f"an algorithm named {algorithm.name!r} is registered already")
+    _REGISTRY[algorithm.name] = algorithm
+    return algorithm
+
+
+def names() -> tuple[str, ...]:
+    """Every registered name, in the order of registration (the order tables list them in)."""
+    return tuple(_REGISTRY)
+
+
+def algorithms() -> tuple[Algorithm, ...]:
+    return tuple(_REGISTRY.values())
+
+
+def get(name: str) -> Algorithm:
+    """The algorithm registered as ``name``.
+
+    :raises ValueError: for a name that is not registered, listing those that are
+    """
+    try:
+        return _REGISTRY[name]
+    except (KeyError, TypeError):
+        raise ValueError(f"unknown algorithm {name!r}; expected one of {list(_REGISTRY)}") from None
+
+
+def label(name: str) -> str:
+    """The human name of a registered algorithm; an unknown name is its own label."""
+    return _REGISTRY[name].label if name in _REGISTRY else name
+
+
+def classes() -> dict[str, type[CCFPG]]:
+    """The registered classes by class name (the name a save records as its ``algorithm``)."""
+    return {spec.cls.__name__: spec.cls for spec in _REGISTRY.values()}
+
+
+def name_of(model: Any) -> str:
+    """The registered name of a model: the entry of its class whose fixed arguments it has.
+
+    :raises ValueError: for a model of no registered algorithm
+    """
+    for spec in _REGISTRY.values():
+        if spec.describes(model):
+            return spec.name
+    raise ValueError(f"a {type(model).__name__} model is of no registered algorithm ({list(_REGISTRY)})")
+
+
+def saved_class(path: Any) -> type[CCFPG]:
+    """The registered class that saved ``path`` (an SB3 zip, ``.zip`` optional).
+
+    :raises ValueError: for no save there, a file that is no SB3 save, or another algorithm's save
+    """
+    saved = _saved_algorithm(path)
+    known = classes()
+    if saved not in known:
+        expected = " or ".join(known)
+        raise ValueError(f"{path} is a {saved or 'non-sb3_ccfpg'} save; expected a {expected} model")
+    return known[saved]
+
+
+def load(path: Any, env: Any = None, **kwargs: Any) -> CCFPG:
+    """A saved model of any registered algorithm, loaded by the class that saved it
+    (``kwargs``: those of SB3's ``load``, e.g. ``device``)."""
+    return saved_class(path).load(path, env=env, **kwargs)
+
+
+def _parameters(cls: type) -> dict[str, inspect.Parameter]:
+    """The named parameters of ``cls``'s constructor, through every ``**kwargs`` it passes on to
+    the classes above it (a subclass's own default wins)."""
+    found: dict[str, inspect.Parameter] = {}
+    for klass in cls.__mro__:
+        if "__init__" not in vars(klass):
+            continue
+        parameters = inspect.signature(klass.__init__).parameters.values()
+        for p in parameters:
+            if p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD):
+                found.setdefault(p.name, p)
+        if not any(p.kind == p.VAR_KEYWORD for p in parameters):
+            break
+    return found
+
+
+register(Algorithm("ccfpg", "CCFPG", CCFPG, {"aggregator": "attention"}))
+register(Algorithm("ccfpg-concat", "CCFPG w/o attention", CCFPG, {"aggregator": "concat"}, absent={"attention_dim"}))
+register(Algorithm("facmac", "FACMAC", FACMAC, absent=COMMUNICATION_ARGS))

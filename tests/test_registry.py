@@ -1,0 +1,181 @@
+"""The registry of algorithms (``sb3_ccfpg.registry``) and the contract every registered algorithm
+keeps, the way SB3's own tests run over its list of algorithms: construction from an id and from a
+PettingZoo env, learning, save/load, callbacks, ``evaluate_policy`` and bad input, with MLP and
+recurrent actors. Every command offers the registry's algorithms and no other."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.monitor import Monitor
+
+import ccfpg_envs
+from ccfpg_envs import predator_prey_v0
+from sb3_ccfpg import CCFPG, cli, registry, runs
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+NAMES = registry.names()
+POLICIES = ("CCFPGPolicy", "RecurrentPolicy")
+NETS = {"net_arch": {"actor": [16], "critic": [16], "encoder": [8]}, "mixer_embed_dim": 8}
+
+
+def small(name: str, policy: str, env="PredatorPrey-3", **settings):
+    """A fast model of a registered algorithm: tiny networks, updates after 4 episodes (on batches
+    of 4 transitions, or of 4 episodes for the recurrent policy)."""
+    nets = {**NETS, "rnn_hidden_dim": 16} if policy == "RecurrentPolicy" else NETS
+    kwargs = {"policy": policy, "policy_kwargs": nets, "learning_starts": 100, "batch_size": 4, "warmup_steps": 0}
+    kwargs["buffer_size"] = 50 if policy == "RecurrentPolicy" else 1000  # episodes or transitions
+    return registry.get(name).make(env, seed=0, **{**kwargs, **settings})
+
+
+def greedy_actions(model, env, steps: int = 30) -> np.ndarray:
+    """Greedy actions along one seeded trajectory (past an episode's end), through SB3's
+    recurrent predict API (which MLP policies take and ignore)."""
+    obs, _ = env.reset(seed=3)
+    state, start, actions = None, np.ones(1, dtype=bool), []
+    for _ in range(steps):
+        action, state = model.predict(obs, state=state, episode_start=start, deterministic=True)
+        obs, _, terminated, truncated, _ = env.step(action)
+        actions.append(action)
+        start = np.array([terminated or truncated])
+        if start[0]:
+            obs, _ = env.reset()
+    return np.array(actions)
+
+
+class CountCalls(BaseCallback):
+    def __init__(self):
+        super().__init__()
+        self.started = self.ended = 0
+
+    def _on_training_start(self) -> None:
+        self.started += 1
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_training_end(self) -> None:
+        self.ended += 1
+
+
+@pytest.mark.parametrize("policy", POLICIES)
+@pytest.mark.parametrize("name", NAMES)
+def test_every_algorithm_keeps_the_sb3_contract(name, policy, tmp_path):
+    spec = registry.get(name)
+    model = small(name, policy)
+    assert type(model) is spec.cls and registry.name_of(model) == name
+    assert model.recurrent == (policy == "RecurrentPolicy")
+    counter = CountCalls()
+    checkpoints = CheckpointCallback(save_freq=150, save_path=str(tmp_path / "checkpoints"))
+    model.learn(300, callback=CallbackList([counter, checkpoints]))
+    assert model.num_timesteps == 300 and counter.n_calls == 300 and counter.started == counter.ended == 1
+    assert model._n_updates > 0  # it trained
+    assert sorted(p.name for p in (tmp_path / "checkpoints").iterdir()) == [
+        "rl_model_150_steps.zip",
+        "rl_model_300_steps.zip",
+    ]
+    assert registry.name_of(registry.load(tmp_path / "checkpoints" / "rl_model_150_steps.zip")) == name
+
+    model.save(tmp_path / "model")
+    with zipfile.ZipFile(tmp_path / "model.zip") as archive:
+        data = json.loads(archive.read("data"))
+    assert data["algorithm"] == spec.cls.__name__  # what load() checks: a variant is saved by its class
+    for key, value in spec.fixed.items():
+        assert data[key] == value
+    for loaded in (registry.load(tmp_path / "model.zip"), spec.cls.load(tmp_path / "model")):
+        assert type(loaded) is spec.cls and registry.name_of(loaded) == name
+        assert loaded.hyperparameters == model.hyperparameters and loaded.num_timesteps == 300
+        env = ccfpg_envs.make("PredatorPrey-3")
+        np.testing.assert_array_equal(greedy_actions(loaded, env), greedy_actions(model, env))
+
+    mean, std = evaluate_policy(model, Monitor(ccfpg_envs.make("PredatorPrey-3")), n_eval_episodes=2)
+    assert np.isfinite(mean) and np.isfinite(std)
+
+
+@pytest.mark.parametrize("policy", POLICIES)
+@pytest.mark.parametrize("name", NAMES)
+def test_every_algorithm_takes_a_pettingzoo_parallel_env(name, policy):
+    model = small(name, policy, env=predator_prey_v0.parallel_env(n_predators=3))
+    by_id = small(name, policy)
+    assert model.observation_space == by_id.observation_space and model.action_space == by_id.action_space
+    model.learn(150)  # past learning_starts: updates run on the PettingZoo env
+    action, _ = model.predict(ccfpg_envs.make("PredatorPrey-3").reset(seed=0)[0], deterministic=True)
+    assert action.shape == (3, 2) and np.all(np.abs(action) <= 1)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_every_algorithm_refuses_bad_input_naming_it(name):
+    spec = registry.get(name)
+    with pytest.raises(ValueError, match=r"unknown hyperparameters \['gamm'\]"):
+        spec.make("PredatorPrey-3", gamm=0.9)
+    with pytest.raises(ValueError, match=r"gamma must be a number in \[0, 1\], got 'abc'"):
+        spec.make("PredatorPrey-3", gamma="abc")
+    for fixed in spec.fixed:  # what makes it this algorithm is not a setting
+        with pytest.raises(ValueError, match=rf"unknown hyperparameters \['{fixed}'\]"):
+            spec.make("PredatorPrey-3", **{fixed: spec.fixed[fixed]})
+    for absent in spec.absent:
+        with pytest.raises(ValueError, match=rf"{name} \(.+\) has no \['{absent}'\]"):
+            spec.make("PredatorPrey-3", **{absent: 1})
+    with pytest.raises(ValueError, match="total_timesteps must be an integer >= 0"):
+        small(name, "CCFPGPolicy").learn(-1)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_the_tuner_searches_only_what_an_algorithm_has(name):
+    sys.path.insert(0, str(REPO_ROOT))
+    from tuning import space
+
+    spec = registry.get(name)
+    searched = space.build(name, recurrent=True, tune=list(space.OPTIONAL))
+    assert searched and set(searched) <= spec.arguments and not set(searched) & spec.absent
+
+
+def test_old_ccfpg_concat_saves_and_run_folders_load_as_ccfpg_concat(tmp_path):
+    # Saved as every earlier ccfpg-concat model was: by class CCFPG, aggregator "concat".
+    CCFPG("PredatorPrey-3", aggregator="concat", policy_kwargs=NETS).save(tmp_path / "concat")
+    for loaded in (CCFPG.load(tmp_path / "concat"), registry.load(tmp_path / "concat.zip")):
+        assert type(loaded) is CCFPG and loaded.aggregator == "concat" and registry.name_of(loaded) == "ccfpg-concat"
+    config = runs.new_config("PredatorPrey-3", "ccfpg-concat", settings={"batch_size": 4})  # a config.yaml's algo
+    model = runs.make_model(config, tmp_path)
+    assert type(model) is CCFPG and model.aggregator == "concat"
+    with pytest.raises(runs.UsageError, match=r"unknown algorithm 'maddpg'; expected one of \['ccfpg'"):
+        runs.make_model({**config, "algo": "maddpg"}, tmp_path)
+
+
+def test_the_registry_api():
+    assert NAMES == ("ccfpg", "ccfpg-concat", "facmac")
+    assert [registry.label(n) for n in NAMES] == ["CCFPG", "CCFPG w/o attention", "FACMAC"]
+    assert registry.get("ccfpg-concat").constructor() == 'CCFPG(env, aggregator="concat", **params)'
+    assert registry.get("ccfpg").constructor() == "CCFPG(env, **params)"  # attention is CCFPG's default
+    assert registry.get("ccfpg-concat").kwargs({"gamma": 0.9}) == {"aggregator": "concat", "gamma": 0.9}
+    with pytest.raises(ValueError, match=r"unknown algorithm 'maddpg'; expected one of \['ccfpg', 'ccfpg-concat'"):
+        registry.get("maddpg")
+    with pytest.raises(ValueError, match="registered already"):
+        registry.register(registry.get("ccfpg"))
+    with pytest.raises(ValueError, match=r"CCFPG takes no \['aggregatr'\]"):
+        registry.Algorithm("typo", "Typo", CCFPG, {"aggregatr": "concat"})
+    assert registry.names() == NAMES  # nothing above registered anything
+
+
+def test_every_command_offers_the_registered_algorithms(tmp_path):
+    commands = next(a for a in cli.parser()._actions if isinstance(a, argparse._SubParsersAction))
+    train_algo = next(a for a in commands.choices["train"]._actions if a.dest == "algo")
+    assert tuple(train_algo.choices) == NAMES
+    # the tuner, run as the README runs it (no sys.path patch: it must import on its own)
+    tuner = subprocess.run([sys.executable, str(REPO_ROOT / "tuning" / "search.py"), "--help"], cwd=tmp_path,
+                           capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert tuner.returncode == 0, tuner.stderr
+    assert f"one of {', '.join(NAMES)}" in " ".join(tuner.stdout.split())
+    sys.path.insert(0, str(REPO_ROOT / "benchmarks"))
+    import reproduce
+
+    assert tuple(reproduce.ALGOS) == NAMES
