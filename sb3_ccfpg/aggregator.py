@@ -27,15 +27,22 @@ class AttentionAggregator(nn.Module):
     :param n_agents: N
     :param message_dim: D
     :param attention_dim: D'
+    :param init_gain: the four matrices' initial weights times this (1: PyTorch's ``nn.Linear``
+        init, whose variance 1 / (3 fan_in) shrinks a message's spread about threefold per matrix;
+        sqrt(3) keeps it)
     """
 
-    def __init__(self, n_agents: int, message_dim: int, attention_dim: int):
+    def __init__(self, n_agents: int, message_dim: int, attention_dim: int, init_gain: float = 1.0):
         super().__init__()
         self.output_dim = message_dim
         self.w_q = nn.Linear(message_dim, attention_dim, bias=False)
         self.w_k = nn.Linear(message_dim, attention_dim, bias=False)
         self.w_v = nn.Linear(message_dim, attention_dim, bias=False)
         self.w_p = nn.Linear(attention_dim, message_dim, bias=False)
+        if init_gain != 1.0:
+            with th.no_grad():
+                for linear in (self.w_q, self.w_k, self.w_v, self.w_p):
+                    linear.weight.mul_(init_gain)
 
     def forward(self, m: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """:param m: messages ``(B, N, D)``

@@ -130,6 +130,7 @@ class CCFPG(OffPolicyAlgorithm):
         pre_tanh_l2: float | None = None,
         adam_eps: float | None = None,
         comm_adam_eps: float | None = None,
+        attention_init_gain: float | None = None,
         max_grad_norm: float | None = None,
         critic_layer_norm: bool | None = None,
         n_critics: int | None = None,
@@ -160,6 +161,7 @@ class CCFPG(OffPolicyAlgorithm):
             batch_size=batch_size, tau=tau, gamma=gamma, train_freq=train_freq, gradient_steps=gradient_steps,
             action_noise_std=action_noise_std, message_noise_std=message_noise_std, policy=policy,
             recipe=recipe, action_l2=action_l2, pre_tanh_l2=pre_tanh_l2, adam_eps=adam_eps, comm_adam_eps=comm_adam_eps,
+            attention_init_gain=attention_init_gain,
             max_grad_norm=max_grad_norm, critic_layer_norm=critic_layer_norm, n_critics=n_critics,
             mixer_state_norm=mixer_state_norm, policy_delay=policy_delay,
             target_noise=target_noise, target_noise_clip=target_noise_clip,
@@ -266,6 +268,7 @@ class CCFPG(OffPolicyAlgorithm):
             n_critics=hp["n_critics"],
             mixer_state_norm=hp["mixer_state_norm"],
             comm_eps=hp["comm_adam_eps"] or None,
+            attention_init_gain=hp["attention_init_gain"],
             optimizer_kwargs={"eps": hp["adam_eps"], "foreach": True},  # foreach: one kernel per group
         )
         if self.recurrent:

@@ -8,7 +8,15 @@ from sb3_ccfpg.ccfpg import CCFPG
 
 #: CCFPG's arguments that FACMAC does not have (``sb3_ccfpg.registry`` lists them as absent)
 COMMUNICATION_ARGS = frozenset(
-    {"aggregator", "message_dim", "attention_dim", "comm_lr", "comm_adam_eps", "message_noise_std"}
+    {
+        "aggregator",
+        "message_dim",
+        "attention_dim",
+        "comm_lr",
+        "comm_adam_eps",
+        "attention_init_gain",
+        "message_noise_std",
+    }
 )
 
 

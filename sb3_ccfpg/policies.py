@@ -88,6 +88,7 @@ class CCFPGPolicy(BasePolicy):
     :param n_critics: 1, or 2 for twin critics and mixers (TD3's clipped double Q on Q_tot)
     :param mixer_state_norm: the hypernetworks see the state normalised by running statistics
     :param comm_eps: Adam's eps of the encoders and the aggregator (``None``: the other components')
+    :param attention_init_gain: the attention's initial weights times this (1: ``nn.Linear``'s)
     :param optimizer_class: optimiser of every component
     :param optimizer_kwargs: its keyword arguments (default: FACMAC's ``eps=0.01``, ``foreach``)
     """
@@ -114,6 +115,7 @@ class CCFPGPolicy(BasePolicy):
         n_critics: int = 1,
         mixer_state_norm: bool = False,
         comm_eps: float | None = None,
+        attention_init_gain: float = 1.0,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
     ):
@@ -148,6 +150,7 @@ class CCFPGPolicy(BasePolicy):
         self.n_critics = n_critics
         self.mixer_state_norm = mixer_state_norm
         self.comm_eps = comm_eps
+        self.attention_init_gain = attention_init_gain
         #: while True (see :meth:`zeroed_messages`) every receiver gets m_agg = 0
         self.messages_zeroed = False
         self._build(lr_schedule)
@@ -174,7 +177,7 @@ class CCFPGPolicy(BasePolicy):
         if self.communicates:
             self.encoder = MessageEncoder(n, features + ids, arch["encoder"], self.message_dim, shared)
             if self.aggregator_name == "attention":
-                self.aggregator = AttentionAggregator(n, self.message_dim, self.attention_dim)
+                self.aggregator = AttentionAggregator(n, self.message_dim, self.attention_dim, self.attention_init_gain)
             else:
                 self.aggregator = ConcatAggregator(n, self.message_dim)
             m_agg = self.aggregator.output_dim
@@ -245,6 +248,7 @@ class CCFPGPolicy(BasePolicy):
             n_critics=self.n_critics,
             mixer_state_norm=self.mixer_state_norm,
             comm_eps=self.comm_eps,
+            attention_init_gain=self.attention_init_gain,
         )
         data.pop("squash_output", None)
         return data

@@ -186,5 +186,10 @@ def _parameters(cls: type) -> dict[str, inspect.Parameter]:
 
 
 register(Algorithm("ccfpg", "CCFPG", CCFPG, {"aggregator": "attention"}))
-register(Algorithm("ccfpg-concat", "CCFPG w/o attention", CCFPG, {"aggregator": "concat"}, absent={"attention_dim"}))
+register(
+    Algorithm(
+        "ccfpg-concat", "CCFPG w/o attention", CCFPG, {"aggregator": "concat"},
+        absent={"attention_dim", "attention_init_gain"},
+    )
+)  # fmt: skip
 register(Algorithm("facmac", "FACMAC", FACMAC, absent=COMMUNICATION_ARGS))

@@ -278,3 +278,12 @@ def test_comm_adam_eps_sets_the_communications_optimizer_only():
     assert all(g["eps"] == 0.01 for opt in (model.policy.actor_optimizer, model.policy.critic_optimizer)
                for g in opt.param_groups)  # fmt: skip
     assert all(g["eps"] == 0.01 for g in small().policy.comm_optimizer.param_groups)
+
+
+def test_attention_init_gain_scales_the_attentions_initial_weights_only():
+    plain, scaled = small(), small(attention_init_gain=3.0)
+    for name in ("w_q", "w_k", "w_v", "w_p"):
+        th.testing.assert_close(getattr(scaled.policy.aggregator, name).weight,
+                                3.0 * getattr(plain.policy.aggregator, name).weight)  # fmt: skip
+    th.testing.assert_close(scaled.policy.target["aggregator"].w_q.weight, scaled.policy.aggregator.w_q.weight)
+    th.testing.assert_close(scaled.policy.encoder.mlp.net[0].weight, plain.policy.encoder.mlp.net[0].weight)

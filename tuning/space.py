@@ -79,6 +79,7 @@ OPTIONAL = {
     "adam_eps": Param("float", 1e-8, 1e-2, log=True),
     "comm_adam_eps": Param("float", 1e-8, 1e-2, log=True),
     "mixer_state_norm": Param("categorical", choices=(False, True)),
+    "attention_init_gain": Param("float", 0.5, 4.0, log=True),
     "critic_layer_norm": Param("categorical", choices=(False, True)),
     "n_critics": Param("categorical", choices=(1, 2)),
     "policy_delay": Param("categorical", choices=(1, 2, 3)),
