@@ -77,7 +77,8 @@ ABLATION = {  # in the order workers take them: the paper and the whole recipe f
 ABLATION_ENVS = ("PredatorPrey-6", "MultiAgentHalfCheetah-2x3")
 ABLATION_BUDGETS = {  # long enough to see the saturation and the messages, 2 seeds
     "smoke": ({"PredatorPrey": 2_000, "MultiAgentHalfCheetah": 8_000}, (0,)),
-    "machine": ({"PredatorPrey": 100_000, "MultiAgentHalfCheetah": 50_000}, (0, 1)),
+    # 52,000: a multiple of the 4,000-step evaluation interval, so a run's last evaluation is at its end
+    "machine": ({"PredatorPrey": 100_000, "MultiAgentHalfCheetah": 52_000}, (0, 1)),
     "paper": ({"PredatorPrey": 1_000_000, "MultiAgentHalfCheetah": 500_000}, (0, 1, 2)),
 }
 
@@ -746,6 +747,10 @@ def report_ablation(results: Path) -> None:
 
 
 def _settings_text(settings: dict) -> str:
+    from sb3_ccfpg import presets
+
+    if set(settings) == {"recipe"}:  # a recipe: what it sets
+        return f"(recipe {settings['recipe']}: {_settings_text(presets.recipe(settings['recipe']))})"
     return ", ".join(f"{k}={v}" for k, v in settings.items()) or "(the paper's settings)"
 
 

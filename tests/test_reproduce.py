@@ -405,7 +405,7 @@ def test_publishing_from_a_fresh_runs_folder_keeps_the_workers_already_logged(tm
 def test_the_ablation_and_recipe_grids_train_their_settings_in_folders_of_their_own(tmp_path):
     cells = reproduce.ablation_grid("machine")
     assert {c.part for c in cells} == {f"ablation_{arm}" for arm in reproduce.ABLATION}
-    assert {(c.env, c.timesteps) for c in cells} == {("PredatorPrey-6", 100_000), ("MultiAgentHalfCheetah-2x3", 50_000)}
+    assert {(c.env, c.timesteps) for c in cells} == {("PredatorPrey-6", 100_000), ("MultiAgentHalfCheetah-2x3", 52_000)}
     assert {c.seed for c in cells} == {0, 1} and {c.algo for c in cells} == {"ccfpg"}
     assert [c.part for c in cells[:2]] == ["ablation_paper", "ablation_trainable"]  # compared first
     keys = {c.key for c in cells}
