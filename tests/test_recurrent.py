@@ -134,8 +134,8 @@ def test_padding_contributes_nothing_to_any_loss():
     params = [q for q in model.policy.parameters() if q.requires_grad]
 
     def gradients(b):
-        critic_loss, _ = model._episode_critic_loss(b)
-        actor_loss, _ = model._episode_actor_loss(b)
+        critic_loss = model._episode_critic_loss(b)[0]
+        actor_loss = model._episode_actor_loss(b)[0]
         return [g for loss in (critic_loss, actor_loss) for g in th.autograd.grad(loss, params, allow_unused=True)]
 
     clean = gradients(batch)
