@@ -391,15 +391,6 @@ class RecurrentCCFPGPolicy(CCFPGPolicy):
             )
         super().__init__(*args, **kwargs)
 
-    def _make_mixer(self) -> nn.Module:
-        if self.mixer_name == "qmix":
-            return QMixer(self.n_agents, self.state_dim, self.mixer_embed_dim, self.hypernet_layers)
-        return VDNMixer()
-
-    def critics_and_mixers(self) -> list[nn.Module]:
-        """Every module the TD loss trains: the critics and their mixers (two of each with twin critics)."""
-        return [m for m in (self.critic, self.mixer, self.critic_2, self.mixer_2) if m is not None]
-
     def _build_representation(self) -> dict[str, nn.Module]:
         ids = self.n_agents if self.agent_id else 0
         self.trajectory = TrajectoryEncoder(self.obs_dim + self.action_width + ids, self.rnn_hidden_dim)
