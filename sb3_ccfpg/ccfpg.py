@@ -686,7 +686,15 @@ class CCFPG(OffPolicyAlgorithm):
         if saved != cls.__name__:
             hint = f"load it with {saved}.load" if saved else "it was not saved by sb3_ccfpg"
             raise ValueError(f"{path} is not a {cls.__name__} save ({hint})")
-        return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
+        model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
+        if "recipe" not in (model.hyperparameters or {}):
+            # Saved before recipes existed, so trained with the paper's settings: what the save does not
+            # hold must not come from a task's present default recipe, which may be another one.
+            paper = presets.resolve(None, {"recipe": "paper"})
+            model.recipe = "paper"
+            for name in ("pre_tanh_l2", "policy_delay", "target_noise", "target_noise_clip"):
+                setattr(model, name, paper[name])
+        return model
 
 
 def _as_joint_env(env: Any) -> tuple[Any, str | None]:

@@ -287,3 +287,26 @@ def test_attention_init_gain_scales_the_attentions_initial_weights_only():
                                 3.0 * getattr(plain.policy.aggregator, name).weight)  # fmt: skip
     th.testing.assert_close(scaled.policy.target["aggregator"].w_q.weight, scaled.policy.aggregator.w_q.weight)
     th.testing.assert_close(scaled.policy.encoder.mlp.net[0].weight, plain.policy.encoder.mlp.net[0].weight)
+
+
+def test_a_model_saved_before_recipes_keeps_the_papers_settings_whatever_the_tasks_default(tmp_path, monkeypatch):
+    import json
+    import zipfile
+
+    model = small()
+    model.save(tmp_path / "new")
+    with zipfile.ZipFile(tmp_path / "new.zip") as archive:  # what a save made before recipes holds
+        files = {name: archive.read(name) for name in archive.namelist()}
+    data = json.loads(files["data"])
+    for name in ("recipe", "pre_tanh_l2", "policy_delay", "target_noise", "target_noise_clip"):
+        data.pop(name, None)
+    data["hyperparameters"].pop("recipe")
+    files["data"] = json.dumps(data).encode()
+    with zipfile.ZipFile(tmp_path / "old.zip", "w") as archive:
+        for name, content in files.items():
+            archive.writestr(name, content)
+    real = presets.preset_for
+    monkeypatch.setattr(presets, "preset_for", lambda env_id: {**real(env_id), "recipe": "trainable"})
+    assert CCFPG("MultiAgentHalfCheetah-2x3").pre_tanh_l2 == 0.01  # a task whose default became trainable
+    loaded = CCFPG.load(tmp_path / "old.zip", env=model.env)
+    assert (loaded.recipe, loaded.pre_tanh_l2, loaded.policy_delay, loaded.target_noise) == ("paper", 0.0, 1, 0.0)
