@@ -58,9 +58,9 @@ def _run_row(run: Run, last: int, after: int) -> dict[str, float]:
     if len(zeroed):
         row["final_return_messages_zeroed"] = float(zeroed.mean())
         row["messages_worth"] = 1.0 - zeroed.mean() / final if final > 0 else np.nan
-    late = diagnostics[diagnostics["timesteps"] >= after] if "actions_at_bounds" in diagnostics else diagnostics
-    if "actions_at_bounds" in late and late["actions_at_bounds"].notna().any():
-        row["max_at_bounds_after"] = float(late["actions_at_bounds"].max())
+    late = column("actions_at_bounds")[diagnostics["timesteps"] >= after]
+    if len(late):
+        row["max_at_bounds_after"] = float(late.max())
     for name, key in [("actions_at_bounds", "final_at_bounds"), ("pre_tanh_abs", "final_pre_tanh_abs"),
                       ("attention_entropy", "final_attention_entropy"), ("encoder_moved", "encoder_moved"),
                       ("aggregator_moved", "aggregator_moved")]:  # fmt: skip

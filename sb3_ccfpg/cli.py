@@ -160,9 +160,11 @@ def evaluate(args: argparse.Namespace) -> None:
         raise UsageError(f"{model_path} was not trained on {env_id}: its spaces differ") from None
     env = Monitor(ccfpg_envs.make(env_id))
     env.reset(seed=args.seed)
-    if args.messages_zeroed and not getattr(model.policy, "communicates", False):
-        raise UsageError(f"{model_path} is a {type(model).__name__} model: it sends no messages to set to zero")
-    returns = greedy_returns(model, env, args.episodes, messages_zeroed=args.messages_zeroed)
+    try:
+        returns = greedy_returns(model, env, args.episodes, messages_zeroed=args.messages_zeroed)
+    except ValueError:  # greedy_returns refuses a model without messages to set to zero
+        name = type(model).__name__
+        raise UsageError(f"{model_path} is a {name} model: it sends no messages to set to zero") from None
     se = returns.std(ddof=1) / np.sqrt(len(returns)) if len(returns) > 1 else float("nan")
     zeroed = ", every m_agg set to 0" if args.messages_zeroed else ""
     summary = f"{returns.mean():.2f} ± {se:.2f} (mean ± standard error, {len(returns)} greedy episodes{zeroed})"

@@ -60,55 +60,6 @@ class DiscreteTeam(HeterogeneousTeam):
         return spaces.Discrete(3)
 
 
-class PrivateBitGame(ParallelEnv):
-    """A one-step cooperative game that only communication solves.
-
-    Each of two agents privately sees a random bit (+1 or -1) and must output the *other* agent's
-    bit: team reward ``-mean_i (a_i - b_other)^2``. Without messages the best an agent can do is
-    ``a = 0`` (return -1); with them, 0.
-    """
-
-    metadata = {"name": "private_bit_game", "render_modes": []}
-
-    def __init__(self) -> None:
-        self.possible_agents = ["left", "right"]
-        self.agents: list[str] = []
-        self._obs = spaces.Box(-1.0, 1.0, (1,), np.float32)
-        self._act = spaces.Box(-1.0, 1.0, (1,), np.float32)
-        self.state_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
-        self._rng = np.random.default_rng()
-        self._bits = np.ones(2, dtype=np.float32)
-
-    def observation_space(self, agent):
-        return self._obs
-
-    def action_space(self, agent):
-        return self._act
-
-    def state(self):
-        return self._bits.copy()
-
-    def reset(self, seed=None, options=None):
-        if seed is not None:
-            self._rng = np.random.default_rng(seed)
-        self.agents = self.possible_agents[:]
-        self._bits = self._rng.choice([-1.0, 1.0], size=2).astype(np.float32)
-        return {a: self._bits[i : i + 1].copy() for i, a in enumerate(self.agents)}, {a: {} for a in self.agents}
-
-    def step(self, actions):
-        a = np.array([actions["left"][0], actions["right"][0]])
-        reward = float(-np.mean((a - self._bits[::-1]) ** 2))
-        obs = {agent: self._bits[i : i + 1].copy() for i, agent in enumerate(self.agents)}
-        agents, self.agents = self.agents, []
-        return (
-            obs,
-            dict.fromkeys(agents, reward),
-            dict.fromkeys(agents, True),
-            dict.fromkeys(agents, False),
-            {a: {} for a in agents},
-        )
-
-
 class RelayGame(ParallelEnv):
     """A one-step game in which every receiver needs one particular sender's private bit.
 
@@ -141,6 +92,9 @@ class RelayGame(ParallelEnv):
     def state(self):
         return self._bits.copy()
 
+    def _reward(self, actions: np.ndarray, wanted: np.ndarray) -> float:
+        return float(1.0 - np.mean((actions - wanted) ** 2) / 4.0)
+
     def needed_sender(self, receiver: int) -> int:
         return (receiver + 1) % self.n_agents
 
@@ -153,8 +107,7 @@ class RelayGame(ParallelEnv):
 
     def step(self, actions):
         a = np.array([actions[agent][0] for agent in self.possible_agents])
-        wanted = np.roll(self._bits, -1)
-        reward = float(1.0 - np.mean((a - wanted) ** 2) / 4.0)
+        reward = self._reward(a, np.roll(self._bits, -1))
         obs = {agent: self._bits[i : i + 1].copy() for i, agent in enumerate(self.agents)}
         agents, self.agents = self.agents, []
         return (
@@ -164,3 +117,21 @@ class RelayGame(ParallelEnv):
             dict.fromkeys(agents, False),
             {a: {} for a in agents},
         )
+
+
+class PrivateBitGame(RelayGame):
+    """A one-step cooperative game that only communication solves.
+
+    Each of two agents privately sees a random bit (+1 or -1) and must output the *other* agent's
+    bit: team reward ``-mean_i (a_i - b_other)^2``. Without messages the best an agent can do is
+    ``a = 0`` (return -1); with them, 0.
+    """
+
+    metadata = {"name": "private_bit_game", "render_modes": []}
+
+    def __init__(self) -> None:
+        super().__init__(2)
+        self.possible_agents = ["left", "right"]
+
+    def _reward(self, actions: np.ndarray, wanted: np.ndarray) -> float:
+        return float(-np.mean((actions - wanted) ** 2))
