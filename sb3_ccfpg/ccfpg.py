@@ -217,8 +217,7 @@ class CCFPG(OffPolicyAlgorithm):
         self._episode_start: np.ndarray | None = None
         #: the encoders' and aggregator's weights before the first update (saved with the model)
         self.communication_start: dict[str, np.ndarray] | None = None
-        #: what the last ``train()`` logged under ``train/`` (means over its updates)
-        self.last_diagnostics: dict[str, float] = {}
+        self._last_update_stats: dict[str, float] = {}
         if _init_setup_model:
             self._setup_model()
 
@@ -397,10 +396,23 @@ class CCFPG(OffPolicyAlgorithm):
                 stats.setdefault(key, []).append(value)
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         diagnostics = {key: th.stack(values).mean().item() for key, values in stats.items()}
-        diagnostics.update({f"{name}_moved": moved for name, moved in self.communication_moved().items()})
         for key, value in diagnostics.items():
             self.logger.record(f"train/{key}", value)
-        self.last_diagnostics.update(diagnostics)  # with policy_delay, the actors' from their last update
+        self._last_update_stats.update(diagnostics)  # with policy_delay, the actors' from their last update
+
+    @property
+    def last_diagnostics(self) -> dict[str, float]:
+        """What the last ``train()`` logged under ``train/`` (means over its updates), with how far
+        the encoders and the aggregator have moved now."""
+        moved = {f"{name}_moved": value for name, value in self.communication_moved().items()}
+        return {**self._last_update_stats, **moved}
+
+    def dump_logs(self) -> None:
+        # the weights' moves are read here, when the logger writes, not after every update: a
+        # copy of every communication weight per env step would be work nobody reads
+        for name, value in self.communication_moved().items():
+            self.logger.record(f"train/{name}_moved", value)
+        super().dump_logs()
 
     def _actors_turn(self) -> bool:
         """Whether this update trains actors and encoders (every ``policy_delay``-th, TD3's delay)."""

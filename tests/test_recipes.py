@@ -213,12 +213,19 @@ def test_target_noise_is_clipped_and_keeps_actions_in_bounds_and_padding_empty()
 def test_the_diagnostics_are_logged_and_the_messages_can_be_zeroed(tmp_path):
     import ccfpg_envs
 
+    from stable_baselines3.common.logger import configure
+
     model = small(env="PredatorPrey-3")
+    model.set_logger(configure(str(tmp_path / "log"), ["csv"]))
     evaluation = PaperEvaluation(
         ccfpg_envs.make("PredatorPrey-3"), tmp_path, every_steps=100, n_episodes=2,
         zeroed_env=ccfpg_envs.make("PredatorPrey-3"),
     )  # fmt: skip
-    model.learn(200, callback=evaluation)
+    model.learn(200, callback=evaluation, log_interval=1)
+    header = (tmp_path / "log" / "progress.csv").read_text().splitlines()[0].split(",")
+    assert {"train/actions_at_bounds", "train/pre_tanh_abs", "train/encoder_moved", "train/aggregator_moved"} <= set(
+        header
+    )
     assert {"actions_at_bounds", "pre_tanh_abs", "attention_entropy", "encoder_moved", "aggregator_moved"} <= set(
         model.last_diagnostics
     )
