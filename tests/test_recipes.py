@@ -211,9 +211,9 @@ def test_target_noise_is_clipped_and_keeps_actions_in_bounds_and_padding_empty()
 
 
 def test_the_diagnostics_are_logged_and_the_messages_can_be_zeroed(tmp_path):
-    import ccfpg_envs
-
     from stable_baselines3.common.logger import configure
+
+    import ccfpg_envs
 
     model = small(env="PredatorPrey-3")
     model.set_logger(configure(str(tmp_path / "log"), ["csv"]))
