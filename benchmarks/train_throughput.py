@@ -107,7 +107,9 @@ def bare_update_rate(model, updates: int) -> float:
     return updates / (time.perf_counter() - start)
 
 
-def predator_prey_rows(episodes: int, threads: int, rounds: int, n_envs_list: list[int]) -> list[tuple]:
+def predator_prey_rows(
+    episodes: int, threads: int, rounds: int, n_envs_list: list[int], algos: list[str]
+) -> list[tuple]:
     """Per algorithm and number of envs: env steps/s of ``learn()``, ms per update, ms to collect
     an episode with updates off, matmul GFLOP per update (counted, not timed) and the rate the
     update achieves. With n envs, n episodes are collected side by side and n updates follow."""
@@ -115,7 +117,7 @@ def predator_prey_rows(episodes: int, threads: int, rounds: int, n_envs_list: li
     from torch.utils.flop_counter import FlopCounterMode
 
     rows = []
-    for algo, n_envs in itertools.product(("ccfpg", "facmac"), n_envs_list):
+    for algo, n_envs in itertools.product(algos, n_envs_list):
         name = registry.label(algo)
         model = registry.get(algo).make(
             make_vec_env("PredatorPrey-6", n_envs=n_envs, seed=0), seed=0, n_threads=threads
@@ -184,14 +186,19 @@ def main() -> None:
     parser.add_argument(
         "--n-envs", type=int, nargs="+", default=[1, 8], help="envs collecting side by side (--predator-prey)"
     )
+    parser.add_argument(
+        "--algos", nargs="+", default=None, choices=registry.names(),
+        help="registered algorithms to time (default: every one; --predator-prey: ccfpg facmac g2anet)",
+    )  # fmt: skip
     args = parser.parse_args()
 
     if args.predator_prey:
-        rows = predator_prey_rows(args.episodes, args.threads, args.rounds, args.n_envs)
+        algos = args.algos or ["ccfpg", "facmac", "g2anet"]
+        rows = predator_prey_rows(args.episodes, args.threads, args.rounds, args.n_envs, algos)
         command = (
             f"python benchmarks/train_throughput.py --predator-prey --episodes {args.episodes} "
             f"--threads {args.threads} --rounds {args.rounds} --n-envs {' '.join(map(str, args.n_envs))}"
-        )
+        ) + (f" --algos {' '.join(args.algos)}" if args.algos else "")
         print(f"`{command}`")
         print()
         print("| PredatorPrey-6, recurrent | GRU and attention | envs | env steps/s | update (32 episodes) "
@@ -210,7 +217,7 @@ def main() -> None:
     kwargs = dict(seed=0, learning_starts=100, warmup_steps=100, n_threads=args.threads, buffer_size=20_000)
     rows = []
     for env_id in args.envs:
-        for algorithm in registry.algorithms():
+        for algorithm in map(registry.get, args.algos or registry.names()):
             name, model = algorithm.label, algorithm.make(env_id, **kwargs)
             warm_up(model)
             full, bare = [], []
@@ -226,7 +233,7 @@ def main() -> None:
 
     command = (
         f"python benchmarks/train_throughput.py --steps {args.steps} --threads {args.threads} --rounds {args.rounds}"
-    )
+    ) + (f" --algos {' '.join(args.algos)}" if args.algos else "")
     print(f"`{command}`")
     print()
     print("| task | algorithm | training steps/s | bare update/s | full / bare cost | vs TD3 |")

@@ -111,6 +111,8 @@ SPEC: dict[str, tuple[Check, str]] = {
     "policy_delay": _integer(1),
     "target_noise": _number(0.0),
     "target_noise_clip": _number(0.0, low_open=True),
+    "critic_attention_dim": _integer(1),  # G2ANet's
+    "gumbel_temperature": _number(0.0, low_open=True),
     "n_threads": _integer(1),
     "stats_window_size": _integer(1),
     "verbose": _integer(0, 2),

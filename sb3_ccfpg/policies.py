@@ -184,15 +184,15 @@ class CCFPGPolicy(BasePolicy):
         self.aggregated_dim = m_agg
         self.actor = Actor(n, features + m_agg + ids, arch["actor"], mask, shared)
         critic_in = self.obs_dim + a + m_agg + ids
-        self.critic = FactorizedCritic(n, critic_in, arch["critic"], shared, self.critic_layer_norm)
+        self.critic = self._make_critic(critic_in)
         self.mixer = self._make_mixer()
         # one set of statistics for the online and target mixers: the targets must see the same state
         self.state_norm = RunningNorm(self.state_dim) if self.mixer_state_norm else None
         online = {**representation, "actor": self.actor, "critic": self.critic, "mixer": self.mixer}
-        self.critic_2: FactorizedCritic | None = None
+        self.critic_2: nn.Module | None = None
         self.mixer_2: nn.Module | None = None
         if self.n_critics == 2:  # TD3's clipped double Q, here on Q_tot: a second critic and mixer
-            self.critic_2 = FactorizedCritic(n, critic_in, arch["critic"], shared, self.critic_layer_norm)
+            self.critic_2 = self._make_critic(critic_in)
             self.mixer_2 = self._make_mixer()
             online.update(critic_2=self.critic_2, mixer_2=self.mixer_2)
         if self.communicates:
@@ -212,6 +212,12 @@ class CCFPGPolicy(BasePolicy):
             comm_params = [*self.encoder.parameters(), *self.aggregator.parameters()]
             comm_kwargs = {**self.optimizer_kwargs, **({"eps": self.comm_eps} if self.comm_eps is not None else {})}
             self.comm_optimizer = opt(comm_params, lr=self.comm_lr, **comm_kwargs)
+
+    def _make_critic(self, in_features: int) -> nn.Module:
+        """One factorised critic: per-agent inputs ``(..., N, in_features)`` to ``Q_i`` ``(..., N)``."""
+        return FactorizedCritic(
+            self.n_agents, in_features, self.net_arch["critic"], self.share_parameters, self.critic_layer_norm
+        )
 
     def _make_mixer(self) -> nn.Module:
         if self.mixer_name == "qmix":

@@ -6,7 +6,7 @@ an algorithm added here is offered by every one of them, and one missing here by
 
     from sb3_ccfpg import registry
 
-    registry.names()                                    # ('ccfpg', 'ccfpg-concat', 'facmac')
+    registry.names()                                    # ('ccfpg', 'ccfpg-concat', 'facmac', 'g2anet')
     spec = registry.get("ccfpg-concat")                 # CCFPG with aggregator="concat"
     model = spec.make("PredatorPrey-6", seed=0)         # CCFPG("PredatorPrey-6", aggregator="concat", seed=0)
     registry.name_of(model)                             # 'ccfpg-concat'
@@ -31,6 +31,7 @@ from typing import Any
 
 from sb3_ccfpg.ccfpg import CCFPG, _saved_algorithm
 from sb3_ccfpg.facmac import COMMUNICATION_ARGS, FACMAC
+from sb3_ccfpg.g2anet import G2ANet
 
 #: constructor parameters that are not hyperparameters: the env is given apart, SB3 sets the last
 _NOT_SETTINGS = frozenset({"self", "env", "_init_setup_model"})
@@ -193,3 +194,4 @@ register(
     )
 )  # fmt: skip
 register(Algorithm("facmac", "FACMAC", FACMAC, absent=COMMUNICATION_ARGS))
+register(Algorithm("g2anet", "G2ANet", G2ANet, absent=COMMUNICATION_ARGS))

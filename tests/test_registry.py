@@ -152,8 +152,8 @@ def test_old_ccfpg_concat_saves_and_run_folders_load_as_ccfpg_concat(tmp_path):
 
 
 def test_the_registry_api():
-    assert NAMES == ("ccfpg", "ccfpg-concat", "facmac")
-    assert [registry.label(n) for n in NAMES] == ["CCFPG", "CCFPG w/o attention", "FACMAC"]
+    assert NAMES == ("ccfpg", "ccfpg-concat", "facmac", "g2anet")
+    assert [registry.label(n) for n in NAMES] == ["CCFPG", "CCFPG w/o attention", "FACMAC", "G2ANet"]
     assert registry.get("ccfpg-concat").constructor() == 'CCFPG(env, aggregator="concat", **params)'
     assert registry.get("ccfpg").constructor() == "CCFPG(env, **params)"  # attention is CCFPG's default
     assert registry.get("ccfpg-concat").kwargs({"gamma": 0.9}) == {"aggregator": "concat", "gamma": 0.9}

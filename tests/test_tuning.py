@@ -297,6 +297,12 @@ def test_the_search_space():
     }
     edited = search_space.build("ccfpg", True, overrides=overrides)
     assert "comm_lr" not in edited and edited["message_dim"].high == 12 and edited["tau"].low == 1e-3
+    g2anet = search_space.build("g2anet", True, tune=["critic_attention_dim", "gumbel_temperature"])
+    assert list(g2anet) == ["actor_lr", "critic_lr", "critic_attention_dim", "gumbel_temperature"]
+    assert "critic_attention_dim" not in search_space.build("ccfpg", True, overrides={"critic_attention_dim": {
+        "type": "categorical", "choices": [16]}})  # fmt: skip
+    with pytest.raises(ValueError, match=r"--space: no registered algorithm has \['gama'\]"):
+        search_space.build("ccfpg", True, overrides={"gama": {"type": "float", "low": 0.9, "high": 0.99}})
     with pytest.raises(ValueError, match="choose from"):
         search_space.build("ccfpg", True, tune=["gamma"])
     with pytest.raises(ValueError, match="low <= high"):
@@ -317,6 +323,7 @@ def test_the_search_space():
         (["--env", "PredatorPrey-3", "--timesteps", "10"], "must be a multiple of the evaluation interval (2000)"),
         (["--env", "PredatorPrey-3", "--timesteps", "4000", "--last", "3"], "--last 3 exceeds the 2 evaluations"),
         (["--env", "PredatorPrey-3", "--algo", "facmac", "--tune", "attention_dim"], "facmac has no such parameter"),
+        (["--env", "PredatorPrey-3", "--tune", "critic_attention_dim"], "ccfpg has no such parameter"),
         (["--env", "PredatorPrey-3", "--startup-trials", "-1"], "--startup-trials must be >= 0"),
     ],
 )

@@ -15,7 +15,7 @@ At the end: ``<out-dir>/<study>/best.yaml`` (for ``ccfpg train --config`` and
 ``CCFPG(..., **params)``), ``trials.csv``, and ``history.png``, ``importances.png``,
 ``message_dim.png``. Bad input ends with a one-line message and exit code 2, nothing written.
 
-``--algo`` is any algorithm of ``sb3_ccfpg.registry`` (``ccfpg``, ``ccfpg-concat``, ``facmac``);
+``--algo`` is any algorithm of ``sb3_ccfpg.registry`` (``ccfpg``, ``ccfpg-concat``, ``facmac``, ``g2anet``);
 the studies' storage is the library's (``sb3_ccfpg.studies``), shared with ``benchmarks/reproduce.py``.
 """
 
@@ -206,7 +206,7 @@ def make_task(args: argparse.Namespace) -> Task:
         raise UsageError(str(error)) from None
     recurrent = fixed.get("policy", preset_for(args.env)["policy"]) == "RecurrentPolicy"
     tune = [name for name in (args.tune or "").split(",") if name]
-    missing = sorted(set(tune) & registry.get(args.algo).absent)
+    missing = sorted(set(tune) - registry.get(args.algo).arguments)
     if missing:
         raise UsageError(f"--tune {','.join(missing)}: {args.algo} has no such parameter")
     try:

@@ -3,7 +3,8 @@
 Every name is an argument of the algorithms of ``sb3_ccfpg.registry`` (so the best trial's
 parameters are a YAML that ``CCFPG(..., **params)`` and ``ccfpg train --config`` accept); what an
 algorithm does not have (its registry entry's ``absent``: FACMAC has no message dimension) is
-never searched for it. The default space is the paper's hand-tuned quantities (section 5.3): the
+never searched for it, nor a name only another algorithm has (G2ANet's
+``critic_attention_dim``). The default space is the paper's hand-tuned quantities (section 5.3): the
 message dimension D and the three learning rates. ``OPTIONAL`` holds what ``--tune`` can add. A
 YAML file (``--space space.yaml``) edits either::
 
@@ -84,6 +85,9 @@ OPTIONAL = {
     "n_critics": Param("categorical", choices=(1, 2)),
     "policy_delay": Param("categorical", choices=(1, 2, 3)),
     "target_noise": Param("float", 0.0, 0.3),
+    # G2ANet's critic (refused for the algorithms that have none)
+    "critic_attention_dim": Param("categorical", choices=(16, 32, 64)),
+    "gumbel_temperature": Param("float", 0.1, 2.0, log=True),
 }
 EPISODE_BATCH_SIZES = Param("categorical", choices=(16, 32, 64))
 
@@ -120,8 +124,11 @@ def build(
             raise ValueError(f"--space {name}: expected a mapping like {{type: int, low: 1, high: 8}} or null")
     from sb3_ccfpg import registry
 
-    dropped = registry.get(algo).absent | set(fixed or ())
-    return {name: param for name, param in space.items() if name not in dropped}
+    unknown = sorted(set(space) - set().union(*(a.arguments for a in registry.algorithms())))
+    if unknown:
+        raise ValueError(f"--space: no registered algorithm has {unknown}")
+    spec = registry.get(algo)  # one space file serves every algorithm: what this one lacks is left out
+    return {name: param for name, param in space.items() if name in spec.arguments and name not in (fixed or {})}
 
 
 def _yaml_value(key: str, value: Any) -> Any:

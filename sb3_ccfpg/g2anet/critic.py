@@ -1,0 +1,121 @@
+"""G2ANet's critic (Liu et al., AAAI 2020, GA-AC): each agent's Q_i attends to the other agents'
+embeddings in two stages, a hard one deciding whether i and j interact, a soft one weighting
+those that do.
+
+The original has no public code; what is fixed here, and what is chosen, is in
+:class:`G2ANetCritic`'s docstring (and the README's section on the baselines).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch as th
+from torch import nn
+from torch.nn import functional as F
+
+from sb3_ccfpg.layers import AgentLinear, AgentMLP
+
+
+class G2ANetCritic(nn.Module):
+    """``Q_i = MLP([e_i, x_i])`` with ``e_i = ReLU(W_e [o_i, a_i, id_i])`` and ``x_i`` the two-stage
+    attention over the other agents' ``e_j``, a drop-in for the factorised critic (same inputs
+    ``(..., N, in)``, same output ``Q_i`` ``(..., N)``), so QMIX or VDN mixes the ``Q_i``.
+
+    - Hard attention: for receiver i, the pairs ``[e_i; e_j]`` over ``j != i`` (in agent order) run
+      through a bidirectional GRU; each output, through ``Linear(., 2)``, is a Gumbel-softmax whose
+      second component is ``w^h_ij``. Straight-through: the forward pass uses the one-hot sample,
+      exactly 0 or 1, the backward pass the gradient of the softmax at ``gumbel_temperature``.
+      In eval mode (``set_training_mode(False)``) the sample is the argmax, without noise.
+    - Soft attention: ``q_i = W_q e_i``, ``k_j = W_k e_j`` (no bias), ``v_j = ReLU(W_v e_j)``;
+      ``w^s_ij = w^h_ij exp(q_i.k_j / sqrt(d)) / sum_l w^h_il exp(q_i.k_l / sqrt(d))``, the
+      softmax over the senders the hard stage kept (the paper's formula; the public network of
+      starry-sky6688/MARL-Algorithms multiplies by ``w^h`` after a softmax over all senders, which
+      lets the weights sum below 1); ``x_i = sum_j w^s_ij v_j``, zero when no sender is kept.
+
+    Sizes as the issue and the paper fix them: ``e_i`` as wide as the factorised critic's first
+    layer, the Q head the rest of its layers (so the critic has FACMAC's widths), attention width
+    ``d`` (32). Chosen here: the bidirectional GRU's width is ``d`` too (the public network uses its
+    RNN width, 64), and the temperature is 1 (PyTorch's default; the public network's 0.01 is a
+    soft sample with no straight-through estimator).
+
+    :param n_agents: N (at least 2)
+    :param in_features: the width of ``[o_i, a_i, id_i]``
+    :param hidden: the factorised critic's hidden widths (at least one)
+    :param shared: one embedding and Q head for every agent (else one per agent); the attention's
+        matrices are shared either way, as in G2ANet
+    :param layer_norm: a LayerNorm after the embedding and every hidden layer of the Q head
+    :param attention_dim: d
+    :param gumbel_temperature: the temperature of the straight-through gradient
+    """
+
+    def __init__(
+        self,
+        n_agents: int,
+        in_features: int,
+        hidden: list[int],
+        shared: bool,
+        layer_norm: bool = False,
+        attention_dim: int = 32,
+        gumbel_temperature: float = 1.0,
+    ):
+        super().__init__()
+        if n_agents < 2:
+            raise ValueError(f"G2ANet's critic attends to other agents: it needs 2 agents or more, got {n_agents}")
+        if not hidden:
+            raise ValueError("G2ANet's critic needs at least one hidden layer in net_arch['critic'] (the embedding)")
+        self.n_agents, self.attention_dim, self.gumbel_temperature = n_agents, attention_dim, gumbel_temperature
+        width = hidden[0]
+        self.embed = AgentLinear(n_agents, in_features, width, shared)
+        self.embed_norm = nn.LayerNorm(width) if layer_norm else nn.Identity()
+        self.hard_rnn = nn.GRU(2 * width, attention_dim, batch_first=True, bidirectional=True)
+        self.hard_logits = nn.Linear(2 * attention_dim, 2)
+        self.w_q = nn.Linear(width, attention_dim, bias=False)
+        self.w_k = nn.Linear(width, attention_dim, bias=False)
+        self.w_v = nn.Linear(width, attention_dim)
+        self.head = AgentMLP(n_agents, width + attention_dim, hidden[1:], 1, shared, layer_norm=layer_norm)
+        senders = th.tensor([[j for j in range(n_agents) if j != i] for i in range(n_agents)])
+        self.register_buffer("senders", senders, persistent=False)  # (N, N - 1): receiver i's j != i
+
+    def forward(self, inputs: th.Tensor) -> th.Tensor:
+        """:param inputs: ``[o_i, a_i, id_i]`` ``(..., N, in)``; :return: ``Q_i`` ``(..., N)``."""
+        lead = inputs.shape[:-2]
+        e = self.embedding(inputs.reshape(-1, *inputs.shape[-2:]))
+        x, _ = self.soft_attention(e, self.hard_weights(e))
+        return self.head(th.cat([e, x], dim=-1)).squeeze(-1).view(*lead, self.n_agents)
+
+    def embedding(self, inputs: th.Tensor) -> th.Tensor:
+        """``e_i`` ``(B, N, width)`` of ``[o_i, a_i, id_i]`` ``(B, N, in)``."""
+        return F.relu(self.embed_norm(self.embed(inputs)))
+
+    def hard_weights(self, e: th.Tensor) -> th.Tensor:
+        """``w^h_ij`` ``(B, N, N - 1)`` over receiver i's senders ``j != i`` (in agent order): exactly
+        0 or 1, with the straight-through gradient of the Gumbel-softmax."""
+        batch, n, width = e.shape
+        pairs = th.cat([e.unsqueeze(2).expand(-1, -1, n - 1, -1), e[:, self.senders]], dim=-1)  # [e_i; e_j]
+        h, _ = self.hard_rnn(pairs.reshape(batch * n, n - 1, 2 * width))  # along j, both directions
+        logits = self.hard_logits(h).view(batch, n, n - 1, 2)
+        if self.training:
+            gumbel = -th.empty_like(logits).exponential_().log()
+            y_soft = F.softmax((logits + gumbel) / self.gumbel_temperature, dim=-1)
+        else:
+            y_soft = F.softmax(logits / self.gumbel_temperature, dim=-1)
+        y_hard = F.one_hot(y_soft.argmax(dim=-1), 2).to(y_soft.dtype)
+        # y_soft - y_soft is exactly zero, so the forward value is exactly the one-hot sample
+        # (torch's gumbel_softmax computes y_hard - y_soft + y_soft, which can miss 1 by an ulp)
+        return (y_hard + (y_soft - y_soft.detach()))[..., 1]
+
+    def soft_attention(self, e: th.Tensor, w_hard: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """``x_i`` ``(B, N, d)`` and ``w^s_ij`` ``(B, N, N - 1)``: the scaled dot-product attention of
+        receiver i over the senders it kept (``w_hard``)."""
+        q, k, v = self.w_q(e), self.w_k(e), F.relu(self.w_v(e))
+        k_j, v_j = k[:, self.senders], v[:, self.senders]  # (B, N, N - 1, d)
+        scores = (q.unsqueeze(2) * k_j).sum(-1) / math.sqrt(self.attention_dim)
+        # the softmax over kept senders, written out so that w_hard's gradient passes through it;
+        # shifting by the largest kept score keeps exp finite and the sum >= 1 (it cancels in the
+        # ratio); with no sender kept the sum is 0 and x_i = 0
+        kept_max = scores.detach().masked_fill(w_hard.detach() == 0, float("-inf")).amax(dim=-1, keepdim=True)
+        weights = w_hard * th.exp(scores - th.nan_to_num(kept_max, neginf=0.0))
+        total = weights.sum(dim=-1, keepdim=True)
+        w_soft = weights / th.where(total > 0, total, th.ones_like(total))
+        return (w_soft.unsqueeze(-1) * v_j).sum(dim=2), w_soft
