@@ -233,10 +233,12 @@ def grid(budget: str, envs=ENVS, algos=ALGOS, seeds=None, sweep: bool = True) ->
 
 
 def recipe_grid(budget: str, recipe: str, envs=ENVS, algos=ALGOS, seeds=None) -> list[Cell]:
-    """The comparison with a named recipe instead of the paper's settings, every algorithm alike."""
+    """The comparison with a named recipe instead of the paper's settings, every algorithm alike
+    that takes recipes (FCMNet, trained with its authors' PPO settings, has none)."""
+    takes = [a for a in algos if "recipe" in registry.get(a).arguments]
     return [
         Cell(c.env, c.algo, c.seed, c.timesteps, part=f"recipe_{recipe}", settings=(("recipe", recipe),))
-        for c in grid(budget, envs, algos, seeds, sweep=False)
+        for c in grid(budget, envs, takes, seeds, sweep=False)
     ]
 
 
@@ -652,11 +654,13 @@ def write_reliable(runs: list[Path], claims: list[tuple], out: Path) -> None:
             m = match.iloc[0]
             row.update(probability=m.probability, low=m.low, high=m.high, seeds=min(m.seeds_better, m.seeds_worse))
             row["improvement"] = _improvement_verdict(m.low, m.high, row["seeds"])
+            row["agree"] = row["improvement"] == row["bootstrap"]
         else:
             row["improvement"] = "not run"
-        row["agree"] = row["improvement"] == row["bootstrap"]
         rows.append(row)
     table = pd.DataFrame(rows)
+    if "seeds" in table:
+        table["seeds"] = table["seeds"].astype("Int64")  # integers, blank where a claim's runs are missing
     iqm.to_csv(out / "iqm.csv", index=False)
     table.to_csv(out / "reliable.csv", index=False)
     lines = [
@@ -678,8 +682,12 @@ def write_reliable(runs: list[Path], claims: list[tuple], out: Path) -> None:
         p = f"{row['probability']:.2f}" if "probability" in row else "—"
         bounds = f"({row['low']:.2f}, {row['high']:.2f})" if "low" in row and not np.isnan(row["low"]) else "—"
         lines.append(f"| {row['claim']} | {row['env']} | {p} | {bounds} | {row['improvement']} | {row['bootstrap']} "
-                     f"| {'yes' if row['agree'] else 'no'} |")  # fmt: skip
+                     f"| {_yes_no(row.get('agree'))} |")  # fmt: skip
     (out / "reliable.md").write_text("\n".join(lines) + "\n")
+
+
+def _yes_no(agree: bool | None) -> str:
+    return "—" if agree is None else "yes" if agree else "no"
 
 
 def _improvement_verdict(low: float, high: float, seeds: int) -> str:
@@ -766,6 +774,12 @@ CLAIMS = [
     ("CCFPG > FACMAC (Table 3)", "MultiAgentHalfCheetah-2x3", "ccfpg", "facmac", "final"),
     ("CCFPG > FACMAC, 486 vs 72 (Table 3)", "MultiAgentHalfCheetah-6x1", "ccfpg", "facmac", "final"),
     ("CCFPG > CCFPG w/o attention (Table 3)", "MultiAgentHalfCheetah-6x1", "ccfpg", "ccfpg-concat", "final"),
+    ("CCFPG > G2ANet (Table 2)", "PredatorPrey-6", "ccfpg", "g2anet", "final"),
+    ("CCFPG > FCMNet (Table 2)", "PredatorPrey-6", "ccfpg", "fcmnet", "final"),
+    ("CCFPG > G2ANet (Table 3, 2x3)", "MultiAgentHalfCheetah-2x3", "ccfpg", "g2anet", "final"),
+    ("CCFPG > FCMNet (Table 3, 2x3)", "MultiAgentHalfCheetah-2x3", "ccfpg", "fcmnet", "final"),
+    ("CCFPG > G2ANet (Table 3, 6x1)", "MultiAgentHalfCheetah-6x1", "ccfpg", "g2anet", "final"),
+    ("CCFPG > FCMNet (Table 3, 6x1)", "MultiAgentHalfCheetah-6x1", "ccfpg", "fcmnet", "final"),
 ]  # fmt: skip
 
 
@@ -795,6 +809,12 @@ PAPER = {
     ("MultiAgentHalfCheetah-6x1", "facmac"): (72.37, 129.53, 45),
     ("MultiAgentHalfCheetah-6x1", "ccfpg-concat"): (275.97, 228.49, 135),
     ("MultiAgentHalfCheetah-6x1", "ccfpg"): (486.46, 558.32, 281),
+    ("PredatorPrey-6", "g2anet"): (7.27, 2.64, 11),
+    ("MultiAgentHalfCheetah-2x3", "g2anet"): (831.64, 536.04, 749),
+    ("MultiAgentHalfCheetah-6x1", "g2anet"): (-73.65, 79.58, -64),
+    ("PredatorPrey-6", "fcmnet"): (9.40, 0.65, 9),
+    ("MultiAgentHalfCheetah-2x3", "fcmnet"): (-630.77, 87.24, -605),
+    ("MultiAgentHalfCheetah-6x1", "fcmnet"): (-681.02, 171.68, -611),
 }
 
 

@@ -1,6 +1,6 @@
 """CCFPG (Continuous Communication with Factorized Policy Gradients) for Stable-Baselines3.
 
->>> from sb3_ccfpg import CCFPG, FACMAC, G2ANet
+>>> from sb3_ccfpg import CCFPG, FACMAC, FCMNet, G2ANet
 >>> model = CCFPG("MultiAgentHalfCheetah-6x1", verbose=1, seed=0)
 >>> model.learn(total_timesteps=200_000)
 
@@ -13,6 +13,7 @@ from sb3_ccfpg.buffers import CommReplayBuffer
 from sb3_ccfpg.ccfpg import CCFPG
 from sb3_ccfpg.evaluation import PaperEvaluation, eval_interval, greedy_returns
 from sb3_ccfpg.facmac import FACMAC
+from sb3_ccfpg.fcmnet import FCMNet
 from sb3_ccfpg.g2anet import G2ANet
 from sb3_ccfpg.policies import CCFPGPolicy, Communication
 from sb3_ccfpg.presets import preset_for, preset_ids
@@ -20,6 +21,7 @@ from sb3_ccfpg.presets import preset_for, preset_ids
 __all__ = [
     "CCFPG",
     "FACMAC",
+    "FCMNet",
     "CCFPGPolicy",
     "CommReplayBuffer",
     "Communication",

@@ -37,6 +37,11 @@ def _rate() -> tuple[Check, str]:
     return (lambda v: callable(v) or number(v)), "a number >= 0 or a schedule (a callable of the progress left)"
 
 
+def _schedulable(low_open: bool) -> tuple[Check, str]:
+    number, accepted = _number(0.0, low_open=low_open)
+    return (lambda v: callable(v) or number(v)), f"{accepted} or a schedule (a callable of the progress left)"
+
+
 def _one_of(*allowed: Any) -> tuple[Check, str]:
     return (lambda v: not isinstance(v, bool) and v in allowed), f"one of {list(allowed)}"
 
@@ -111,6 +116,22 @@ SPEC: dict[str, tuple[Check, str]] = {
     "policy_delay": _integer(1),
     "target_noise": _number(0.0),
     "target_noise_clip": _number(0.0, low_open=True),
+    # FCMNet's (the on-policy baseline; None, where it takes one, means its default and is not checked)
+    "learning_rate": _rate(),
+    "n_steps": _integer(1),
+    "n_epochs": _integer(1),
+    "gae_lambda": _number(0.0, 1.0),
+    "clip_range": _schedulable(low_open=True),
+    "clip_range_vf": _schedulable(low_open=True),
+    "normalize_advantage": _boolean(),
+    "ent_coef": _number(0.0),
+    "vf_coef": _number(0.0),
+    "n_channels": _integer(1),
+    "channel_dim": _integer(1),
+    "encoder_dim": _integer(1),
+    "critic_encoder_dim": _integer(1),
+    "memory_dim": _integer(1),
+    "log_std_init": (_number(-math.inf)[0], "a finite number"),
     "critic_attention_dim": _integer(1),  # G2ANet's
     "gumbel_temperature": _number(0.0, low_open=True),
     "n_threads": _integer(1),

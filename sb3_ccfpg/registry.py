@@ -6,7 +6,7 @@ an algorithm added here is offered by every one of them, and one missing here by
 
     from sb3_ccfpg import registry
 
-    registry.names()                                    # ('ccfpg', 'ccfpg-concat', 'facmac', 'g2anet')
+    registry.names()                                    # ('ccfpg', 'ccfpg-concat', 'facmac', 'g2anet', 'fcmnet')
     spec = registry.get("ccfpg-concat")                 # CCFPG with aggregator="concat"
     model = spec.make("PredatorPrey-6", seed=0)         # CCFPG("PredatorPrey-6", aggregator="concat", seed=0)
     registry.name_of(model)                             # 'ccfpg-concat'
@@ -16,8 +16,8 @@ An entry is a class and the arguments it fixes, not a subclass per variant: a va
 differs only in settings (CCFPG w/o attention is CCFPG with ``aggregator="concat"``) is saved by
 its class, as every ``ccfpg-concat`` model and run folder so far was (``"algorithm": "CCFPG"`` in
 the zip), so ``CCFPG.load`` loads them all and :func:`name_of` tells the variant from its
-arguments. An algorithm whose maths differs is a class of its own (``FACMAC(CCFPG)``), registered
-with :func:`register`.
+arguments. An algorithm whose maths differs is a class of its own (``FACMAC(CCFPG)``,
+``G2ANet(FACMAC)``, the on-policy ``FCMNet``), registered with :func:`register`.
 """
 
 from __future__ import annotations
@@ -29,8 +29,11 @@ from functools import cached_property
 from types import MappingProxyType
 from typing import Any
 
+from stable_baselines3.common.base_class import BaseAlgorithm
+
 from sb3_ccfpg.ccfpg import CCFPG, _saved_algorithm
 from sb3_ccfpg.facmac import COMMUNICATION_ARGS, FACMAC
+from sb3_ccfpg.fcmnet import FCMNet
 from sb3_ccfpg.g2anet import G2ANet
 
 #: constructor parameters that are not hyperparameters: the env is given apart, SB3 sets the last
@@ -53,7 +56,7 @@ class Algorithm:
 
     name: str
     label: str
-    cls: type[CCFPG]
+    cls: type[BaseAlgorithm]
     fixed: Mapping[str, Any] = field(default_factory=dict)
     absent: frozenset[str] = frozenset()
 
@@ -82,8 +85,8 @@ class Algorithm:
             raise ValueError(f"unknown hyperparameters {unknown}; {self.name} takes {sorted(self.arguments)}")
         return {**self.fixed, **settings}
 
-    def make(self, env: Any, **settings: Any) -> CCFPG:
-        """A new model of this algorithm on ``env`` (anything ``CCFPG`` takes as its env)."""
+    def make(self, env: Any, **settings: Any) -> BaseAlgorithm:
+        """A new model of this algorithm on ``env`` (an id, a joint-view env or VecEnv, a PettingZoo env)."""
         return self.cls(env, **self.kwargs(settings))
 
     def constructor(self, params: str = "**params") -> str:
@@ -135,7 +138,7 @@ def label(name: str) -> str:
     return _REGISTRY[name].label if name in _REGISTRY else name
 
 
-def classes() -> dict[str, type[CCFPG]]:
+def classes() -> dict[str, type[BaseAlgorithm]]:
     """The registered classes by class name (the name a save records as its ``algorithm``)."""
     return {spec.cls.__name__: spec.cls for spec in _REGISTRY.values()}
 
@@ -151,7 +154,7 @@ def name_of(model: Any) -> str:
     raise ValueError(f"a {type(model).__name__} model is of no registered algorithm ({list(_REGISTRY)})")
 
 
-def saved_class(path: Any) -> type[CCFPG]:
+def saved_class(path: Any) -> type[BaseAlgorithm]:
     """The registered class that saved ``path`` (an SB3 zip, ``.zip`` optional).
 
     :raises ValueError: for no save there, a file that is no SB3 save, or another algorithm's save
@@ -164,7 +167,7 @@ def saved_class(path: Any) -> type[CCFPG]:
     return known[saved]
 
 
-def load(path: Any, env: Any = None, **kwargs: Any) -> CCFPG:
+def load(path: Any, env: Any = None, **kwargs: Any) -> BaseAlgorithm:
     """A saved model of any registered algorithm, loaded by the class that saved it
     (``kwargs``: those of SB3's ``load``, e.g. ``device``)."""
     return saved_class(path).load(path, env=env, **kwargs)
@@ -195,3 +198,4 @@ register(
 )  # fmt: skip
 register(Algorithm("facmac", "FACMAC", FACMAC, absent=COMMUNICATION_ARGS))
 register(Algorithm("g2anet", "G2ANet", G2ANet, absent=COMMUNICATION_ARGS))
+register(Algorithm("fcmnet", "FCMNet", FCMNet))

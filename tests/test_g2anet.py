@@ -4,13 +4,14 @@ two-stage attention, and how the algorithm sits on FACMAC's actors. The SB3 cont
 
 from __future__ import annotations
 
+import contextlib
 import math
 
 import numpy as np
 import pytest
 import torch as th
 
-from sb3_ccfpg import G2ANet, registry
+from sb3_ccfpg import G2ANet, kernels, registry
 from sb3_ccfpg.g2anet import G2ANetCritic, G2ANetPolicy, RecurrentG2ANetPolicy
 from sb3_ccfpg.policies import CCFPGPolicy
 
@@ -48,7 +49,7 @@ def test_the_hard_stage_samples_while_training_and_takes_the_argmax_in_eval_mode
     e = net.embedding(th.randn(256, N, IN))
     net.eval()
     assert th.equal(net.hard_weights(e), net.hard_weights(e))
-    logits = net.hard_logits(net.hard_rnn(_pairs(net, e))[0]).view(256, N, N - 1, 2)
+    logits = net.hard_logits(net.hard_rnn(e, net.senders))
     assert th.equal(net.hard_weights(e), (logits[..., 1] > logits[..., 0]).float())
     net.train()
     assert not th.equal(net.hard_weights(e), net.hard_weights(e))  # Gumbel noise
@@ -177,3 +178,18 @@ def test_a_policy_without_g2anet_s_critics_is_refused():
         G2ANet("PredatorPrey-3", policy=CCFPGPolicy)
     with pytest.raises(ValueError, match="critic"):
         G2ANet("PredatorPrey-3", policy_kwargs={"net_arch": {"critic": []}})
+
+
+@pytest.mark.parametrize("fused", [True, False])
+def test_the_pair_gru_is_a_bidirectional_gru_over_each_receiver_s_pairs(fused):
+    net = critic()
+    e = net.embedding(th.randn(3, N, IN)).detach().requires_grad_(True)
+    with contextlib.nullcontext() if fused else kernels.switched_off():
+        out = net.hard_rnn(e, net.senders)
+    expected, _ = net.hard_rnn.gru(_pairs(net, e))  # nn.GRU itself, on the pairs written out
+    assert th.allclose(out, expected.view(3, N, N - 1, -1), atol=1e-6)
+    weights = list(net.hard_rnn.parameters())
+    ours = th.autograd.grad(out.square().sum(), [e, *weights])
+    theirs = th.autograd.grad(expected.square().sum(), [e, *weights])
+    for a, b in zip(ours, theirs):
+        assert th.allclose(a, b, atol=1e-5)

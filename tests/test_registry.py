@@ -17,6 +17,7 @@ import pytest
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 import ccfpg_envs
 from ccfpg_envs import predator_prey_v0
@@ -26,11 +27,24 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 NAMES = registry.names()
 POLICIES = ("CCFPGPolicy", "RecurrentPolicy")
 NETS = {"net_arch": {"actor": [16], "critic": [16], "encoder": [8]}, "mixer_embed_dim": 8}
+RECURRENT = ("RecurrentPolicy", "FCMNetPolicy")
+
+
+def policies(name: str) -> tuple[str, ...]:
+    """The policies of a registered algorithm: MLP and recurrent actors off-policy, FCMNet's own."""
+    return POLICIES if issubclass(registry.get(name).cls, OffPolicyAlgorithm) else ("FCMNetPolicy",)
+
+
+CASES = [(name, policy) for name in NAMES for policy in policies(name)]
 
 
 def small(name: str, policy: str, env="PredatorPrey-3", **settings):
     """A fast model of a registered algorithm: tiny networks, updates after 4 episodes (on batches
-    of 4 transitions, or of 4 episodes for the recurrent policy)."""
+    of 4 transitions, or of 4 episodes for the recurrent policy); on-policy, rollouts of 50 steps."""
+    if policy == "FCMNetPolicy":
+        nets = {"encoder_dim": 16, "critic_encoder_dim": 16, "channel_dim": 8, "memory_dim": 8}
+        kwargs = {"policy": policy, "n_steps": 50, "batch_size": 25, "n_epochs": 2, **nets}
+        return registry.get(name).make(env, seed=0, **{**kwargs, **settings})
     nets = {**NETS, "rnn_hidden_dim": 16} if policy == "RecurrentPolicy" else NETS
     kwargs = {"policy": policy, "policy_kwargs": nets, "learning_starts": 100, "batch_size": 4, "warmup_steps": 0}
     kwargs["buffer_size"] = 50 if policy == "RecurrentPolicy" else 1000  # episodes or transitions
@@ -67,13 +81,12 @@ class CountCalls(BaseCallback):
         self.ended += 1
 
 
-@pytest.mark.parametrize("policy", POLICIES)
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize(("name", "policy"), CASES)
 def test_every_algorithm_keeps_the_sb3_contract(name, policy, tmp_path):
     spec = registry.get(name)
     model = small(name, policy)
     assert type(model) is spec.cls and registry.name_of(model) == name
-    assert model.recurrent == (policy == "RecurrentPolicy")
+    assert model.recurrent == (policy in RECURRENT)
     counter = CountCalls()
     checkpoints = CheckpointCallback(save_freq=150, save_path=str(tmp_path / "checkpoints"))
     model.learn(300, callback=CallbackList([counter, checkpoints]))
@@ -101,8 +114,7 @@ def test_every_algorithm_keeps_the_sb3_contract(name, policy, tmp_path):
     assert np.isfinite(mean) and np.isfinite(std)
 
 
-@pytest.mark.parametrize("policy", POLICIES)
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize(("name", "policy"), CASES)
 def test_every_algorithm_takes_a_pettingzoo_parallel_env(name, policy):
     model = small(name, policy, env=predator_prey_v0.parallel_env(n_predators=3))
     by_id = small(name, policy)
@@ -126,7 +138,7 @@ def test_every_algorithm_refuses_bad_input_naming_it(name):
         with pytest.raises(ValueError, match=rf"{name} \(.+\) has no \['{absent}'\]"):
             spec.make("PredatorPrey-3", **{absent: 1})
     with pytest.raises(ValueError, match="total_timesteps must be an integer >= 0"):
-        small(name, "CCFPGPolicy").learn(-1)
+        small(name, policies(name)[0]).learn(-1)
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -152,8 +164,8 @@ def test_old_ccfpg_concat_saves_and_run_folders_load_as_ccfpg_concat(tmp_path):
 
 
 def test_the_registry_api():
-    assert NAMES == ("ccfpg", "ccfpg-concat", "facmac", "g2anet")
-    assert [registry.label(n) for n in NAMES] == ["CCFPG", "CCFPG w/o attention", "FACMAC", "G2ANet"]
+    assert NAMES == ("ccfpg", "ccfpg-concat", "facmac", "g2anet", "fcmnet")
+    assert [registry.label(n) for n in NAMES] == ["CCFPG", "CCFPG w/o attention", "FACMAC", "G2ANet", "FCMNet"]
     assert registry.get("ccfpg-concat").constructor() == 'CCFPG(env, aggregator="concat", **params)'
     assert registry.get("ccfpg").constructor() == "CCFPG(env, **params)"  # attention is CCFPG's default
     assert registry.get("ccfpg-concat").kwargs({"gamma": 0.9}) == {"aggregator": "concat", "gamma": 0.9}

@@ -29,7 +29,8 @@ def test_the_grid_is_the_papers_comparison_and_sweep_at_each_budget():
     assert len(keys) == len(set(keys))
     main = [c for c in cells if c.message_dim is None]
     assert {(c.env, c.algo) for c in main} == {(e, a) for e in reproduce.ENVS for a in reproduce.ALGOS}
-    assert {c.seed for c in main} == {0, 1, 2} and len(main) == 27
+    assert set(reproduce.ALGOS) == {"ccfpg", "ccfpg-concat", "facmac", "g2anet", "fcmnet"}
+    assert {c.seed for c in main} == {0, 1, 2} and len(main) == 3 * 3 * 5
     assert {c.timesteps for c in main if c.env == "PredatorPrey-6"} == {300_000}
     assert {c.timesteps for c in main if c.env.startswith("MultiAgentHalfCheetah")} == {100_000}
     sweep = {(c.env, c.message_dim) for c in cells if c.message_dim is not None}
@@ -39,9 +40,12 @@ def test_the_grid_is_the_papers_comparison_and_sweep_at_each_budget():
     paper_sweep = {c.algo for c in reproduce.grid("paper") if c.message_dim is not None}
     assert paper_sweep == {"ccfpg", "ccfpg-concat"}  # Figures 7/8 sweep both methods with messages
     paper = reproduce.grid("paper", sweep=False)
-    assert {c.seed for c in paper} == set(range(9)) and len(paper) == 81
+    assert {c.seed for c in paper} == set(range(9)) and len(paper) == 9 * 3 * 5
     assert {c.timesteps for c in paper} == {3_000_000, 1_500_000}
-    assert [c.env for c in cells[:9]] == ["PredatorPrey-6"] * 9  # one task's comparison completes first
+    assert [c.env for c in cells[:15]] == ["PredatorPrey-6"] * 15  # one task's comparison completes first
+    # a recipe is given to every algorithm that takes one: FCMNet trains with its authors' settings
+    trainable = reproduce.recipe_grid("machine", "trainable")
+    assert {c.algo for c in trainable} == {"ccfpg", "ccfpg-concat", "facmac", "g2anet"} and len(trainable) == 36
 
 
 def test_cells_are_queued_once_and_claimed_once(tmp_path):
@@ -413,7 +417,7 @@ def test_the_ablation_and_recipe_grids_train_their_settings_in_folders_of_their_
     training, _ = reproduce._training(next(c for c in cells if c.part == "ablation_layer_norm"), tmp_path / "run")
     assert training.args[0]["settings"] == {"critic_layer_norm": True}
     recipe = reproduce.recipe_grid("machine", "trainable")
-    assert len(recipe) == 27 and {c.settings for c in recipe} == {(("recipe", "trainable"),)}
+    assert len(recipe) == 36 and {c.settings for c in recipe} == {(("recipe", "trainable"),)}
     assert recipe[0].run_dir(tmp_path).parent.name == "recipe_trainable"
 
 

@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 import optuna
 from optuna.trial import TrialState
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 from sb3_ccfpg import registry, studies
 
@@ -96,8 +97,9 @@ def train_and_score(trial: optuna.Trial, task: Task) -> float:
     trial.set_user_attr("curve", curve)  # a retried trial starts with its predecessor's
     steps = range(task.eval_every, task.timesteps + 1, task.eval_every)
     for step in steps:
-        for model in models:
-            model.learn(step - model.num_timesteps, reset_num_timesteps=False)
+        for model in models:  # an on-policy model learns whole rollouts, so it may be past ``step`` already
+            if step > model.num_timesteps:
+                model.learn(step - model.num_timesteps, reset_num_timesteps=False)
         value = float(np.mean([greedy_returns(m, e, task.eval_episodes).mean() for m, e in zip(models, eval_envs)]))
         curve.append([step, value])
         trial.set_user_attr("curve", curve)
@@ -204,7 +206,9 @@ def make_task(args: argparse.Namespace) -> Task:
         overrides = runs.read_yaml(Path(args.space), "--space") if args.space else {}
     except runs.UsageError as error:
         raise UsageError(str(error)) from None
-    recurrent = fixed.get("policy", preset_for(args.env)["policy"]) == "RecurrentPolicy"
+    # batch sizes count episodes where an off-policy algorithm trains the recurrent setup on whole episodes
+    off_policy = issubclass(registry.get(args.algo).cls, OffPolicyAlgorithm)
+    recurrent = off_policy and fixed.get("policy", preset_for(args.env)["policy"]) == "RecurrentPolicy"
     tune = [name for name in (args.tune or "").split(",") if name]
     missing = sorted(set(tune) - registry.get(args.algo).arguments)
     if missing:

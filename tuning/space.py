@@ -3,10 +3,10 @@
 Every name is an argument of the algorithms of ``sb3_ccfpg.registry`` (so the best trial's
 parameters are a YAML that ``CCFPG(..., **params)`` and ``ccfpg train --config`` accept); what an
 algorithm does not have (its registry entry's ``absent``: FACMAC has no message dimension) is
-never searched for it, nor a name only another algorithm has (G2ANet's
-``critic_attention_dim``). The default space is the paper's hand-tuned quantities (section 5.3): the
-message dimension D and the three learning rates. ``OPTIONAL`` holds what ``--tune`` can add. A
-YAML file (``--space space.yaml``) edits either::
+never searched for it, nor a name only another algorithm has (G2ANet's ``critic_attention_dim``).
+The default space is the paper's hand-tuned quantities (section 5.3): the message dimension D and
+the three learning rates (FCMNet, which has neither: ``ON_POLICY_DEFAULT``). ``OPTIONAL`` holds
+what ``--tune`` can add. A YAML file (``--space space.yaml``) edits either::
 
     message_dim: {type: int, low: 1, high: 12}
     actor_lr: {type: float, low: 1.0e-4, high: 1.0e-2, log: true}
@@ -67,6 +67,13 @@ DEFAULT = {
     "comm_lr": LEARNING_RATE,
 }
 
+#: searched by default for the on-policy FCMNet, which the paper trains with its authors' settings
+#: (no hand-tuned quantities to search): PPO's step size and entropy bonus, around the authors' values
+ON_POLICY_DEFAULT = {
+    "learning_rate": Param("float", 3e-5, 3e-3, log=True),
+    "ent_coef": Param("float", 1e-4, 5e-2, log=True),
+}
+
 #: added by ``--tune NAME[,NAME]``; batch sizes count episodes under the recurrent setup
 OPTIONAL = {
     "tau": Param("float", 1e-3, 5e-2, log=True),
@@ -88,6 +95,10 @@ OPTIONAL = {
     # G2ANet's critic (refused for the algorithms that have none)
     "critic_attention_dim": Param("categorical", choices=(16, 32, 64)),
     "gumbel_temperature": Param("float", 0.1, 2.0, log=True),
+    # FCMNet's PPO
+    "clip_range": Param("float", 0.1, 0.3),
+    "gae_lambda": Param("float", 0.9, 0.99),
+    "n_steps": Param("categorical", choices=(128, 256, 512)),
 }
 EPISODE_BATCH_SIZES = Param("categorical", choices=(16, 32, 64))
 
@@ -111,7 +122,7 @@ def build(
     unknown = sorted(set(tune or ()) - set(optional))
     if unknown:
         raise ValueError(f"--tune: unknown parameters {unknown}; choose from {sorted(optional)}")
-    space = {**DEFAULT, **{name: optional[name] for name in tune or ()}}
+    space = {**DEFAULT, **ON_POLICY_DEFAULT, **{name: optional[name] for name in tune or ()}}
     for name, spec in (overrides or {}).items():
         if spec is None:
             space.pop(name, None)

@@ -14,6 +14,7 @@ import torch as th
 from torch import nn
 from torch.nn import functional as F
 
+from sb3_ccfpg import kernels
 from sb3_ccfpg.layers import AgentLinear, AgentMLP
 
 
@@ -68,7 +69,7 @@ class G2ANetCritic(nn.Module):
         width = hidden[0]
         self.embed = AgentLinear(n_agents, in_features, width, shared)
         self.embed_norm = nn.LayerNorm(width) if layer_norm else nn.Identity()
-        self.hard_rnn = nn.GRU(2 * width, attention_dim, batch_first=True, bidirectional=True)
+        self.hard_rnn = PairGRU(width, attention_dim)
         self.hard_logits = nn.Linear(2 * attention_dim, 2)
         self.w_q = nn.Linear(width, attention_dim, bias=False)
         self.w_k = nn.Linear(width, attention_dim, bias=False)
@@ -91,10 +92,7 @@ class G2ANetCritic(nn.Module):
     def hard_weights(self, e: th.Tensor) -> th.Tensor:
         """``w^h_ij`` ``(B, N, N - 1)`` over receiver i's senders ``j != i`` (in agent order): exactly
         0 or 1, with the straight-through gradient of the Gumbel-softmax."""
-        batch, n, width = e.shape
-        pairs = th.cat([e.unsqueeze(2).expand(-1, -1, n - 1, -1), e[:, self.senders]], dim=-1)  # [e_i; e_j]
-        h, _ = self.hard_rnn(pairs.reshape(batch * n, n - 1, 2 * width))  # along j, both directions
-        logits = self.hard_logits(h).view(batch, n, n - 1, 2)
+        logits = self.hard_logits(self.hard_rnn(e, self.senders))  # (B, N, N - 1, 2)
         if self.training:
             gumbel = -th.empty_like(logits).exponential_().log()
             y_soft = F.softmax((logits + gumbel) / self.gumbel_temperature, dim=-1)
@@ -119,3 +117,54 @@ class G2ANetCritic(nn.Module):
         total = weights.sum(dim=-1, keepdim=True)
         w_soft = weights / th.where(total > 0, total, th.ones_like(total))
         return (w_soft.unsqueeze(-1) * v_j).sum(dim=2), w_soft
+
+
+class PairGRU(nn.Module):
+    """The hard attention's bidirectional GRU: for each receiver i, ``nn.GRU(bidirectional=True)``
+    run along the sequence ``[e_i; e_j]`` over its senders ``j != i`` in agent order.
+
+    The parameters are ``nn.GRU``'s (``self.gru``) and so is the maths, but the input projection
+    ``W_ih [e_i; e_j] = W_ih^recv e_i + W_ih^send e_j`` is computed once per agent and added up per
+    pair, instead of once per pair: N times less of the layer's largest product, which otherwise
+    makes G2ANet's critic several times slower than FACMAC's. On CPU the recurrence over the
+    precomputed gates runs in the fused GRU kernel (:func:`sb3_ccfpg.kernels.gru`, given the
+    identity as its input weight), elsewhere as PyTorch operations.
+
+    :param width: the width of ``e_i``
+    :param hidden: each direction's width
+    """
+
+    def __init__(self, width: int, hidden: int):
+        super().__init__()
+        self.width, self.hidden = width, hidden
+        self.gru = nn.GRU(2 * width, hidden, batch_first=True, bidirectional=True)
+        self.register_buffer("identity", th.eye(3 * hidden), persistent=False)
+        self.register_buffer("no_bias", th.zeros(3 * hidden), persistent=False)
+
+    def forward(self, e: th.Tensor, senders: th.Tensor) -> th.Tensor:
+        """:param e: ``(B, N, width)``; :param senders: ``(N, N - 1)``, receiver i's senders
+        :return: both directions' outputs at every pair ``(B, N, N - 1, 2 hidden)``"""
+        batch, n, _ = e.shape
+        outputs = []
+        for suffix, backwards in (("", False), ("_reverse", True)):
+            w_ih, b_ih = getattr(self.gru, f"weight_ih_l0{suffix}"), getattr(self.gru, f"bias_ih_l0{suffix}")
+            w_hh, b_hh = getattr(self.gru, f"weight_hh_l0{suffix}"), getattr(self.gru, f"bias_hh_l0{suffix}")
+            receiver = F.linear(e, w_ih[:, : self.width], b_ih)  # (B, N, 3H): W_ih^recv e_i + b_ih
+            sender = F.linear(e, w_ih[:, self.width :])  # W_ih^send e_j
+            gx = (receiver.unsqueeze(2) + sender[:, senders]).view(batch * n, n - 1, -1).transpose(0, 1)
+            h = self._recurrence(gx.flip(0) if backwards else gx.contiguous(), w_hh, b_hh)  # (N - 1, B N, H)
+            outputs.append(h.flip(0) if backwards else h)
+        return th.cat(outputs, dim=-1).transpose(0, 1).reshape(batch, n, n - 1, 2 * self.hidden)
+
+    def _recurrence(self, gx: th.Tensor, w_hh: th.Tensor, b_hh: th.Tensor) -> th.Tensor:
+        """``h_t`` for every step from the input gates ``gx`` ``(T, rows, 3H)`` (PyTorch's r, z, n order)."""
+        if kernels.applies(gx, w_hh):
+            return kernels.gru(gx, None, self.identity, w_hh, self.no_bias, b_hh)[0]
+        h, steps = gx.new_zeros(gx.shape[1], self.hidden), []
+        for gx_t in gx:
+            r_x, z_x, n_x = gx_t.chunk(3, dim=-1)
+            r_h, z_h, n_h = F.linear(h, w_hh, b_hh).chunk(3, dim=-1)
+            r, z = th.sigmoid(r_x + r_h), th.sigmoid(z_x + z_h)
+            h = (1 - z) * th.tanh(n_x + r * n_h) + z * h
+            steps.append(h)
+        return th.stack(steps)
