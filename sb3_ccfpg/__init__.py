@@ -21,10 +21,10 @@ from sb3_ccfpg.presets import preset_for, preset_ids
 __all__ = [
     "CCFPG",
     "FACMAC",
-    "FCMNet",
     "CCFPGPolicy",
     "CommReplayBuffer",
     "Communication",
+    "FCMNet",
     "G2ANet",
     "PaperEvaluation",
     "eval_interval",
