@@ -56,7 +56,8 @@ def communication_stats(model) -> dict[str, float]:
 
 
 def train_arm(env_id: str, eps: float | None, timesteps: int, every: int, seed: int) -> list[dict]:
-    from sb3_ccfpg import greedy_returns, registry, runs
+    from sb3_ccfpg import greedy_returns, registry
+    from sb3_ccfpg.experiment import runs
 
     model = registry.get("ccfpg").make(env_id, seed=seed)
     if eps is not None:

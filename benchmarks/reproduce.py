@@ -11,7 +11,7 @@ and a message-dimension sweep on PredatorPrey-6 and -2x3 (the paper's Figures 7/
 machine's budget, CCFPG and CCFPG w/o attention at the paper's),
 each over the budget's seeds (the algorithms: every one of ``sb3_ccfpg.registry``). Every cell is
 an Optuna trial queued in advance in one study (the storage code the tuner uses too,
-``sb3_ccfpg/studies.py``): a worker claims a queued trial atomically,
+``sb3_ccfpg/experiment/studies.py``): a worker claims a queued trial atomically,
 trains its run, and takes the next, so any number of workers on any number of machines share the
 grid. A run that stops (Ctrl-C, a killed worker, the end of a session) keeps its checkpoints;
 the cell goes back to the queue (at once on Ctrl-C or SIGTERM, after the heartbeat's grace period
@@ -45,7 +45,8 @@ import optuna
 from optuna.storages import RDBStorage
 from optuna.trial import TrialState
 
-from sb3_ccfpg import registry, studies
+from sb3_ccfpg import registry
+from sb3_ccfpg.experiment import studies
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 ALGOS = registry.names()
@@ -62,7 +63,7 @@ BUDGETS = {  # env steps per family, seeds, and the sweep's algorithms (the pape
     ),
 }
 LAST = 10  # evaluations that make a run's final return, as ``ccfpg compare``
-#: the ablation: CCFPG with each ingredient of the ``trainable`` recipe (``sb3_ccfpg/presets.yml``)
+#: the ablation: CCFPG with each ingredient of the ``trainable`` recipe (``sb3_ccfpg/ccfpg/presets.yml``)
 #: alone over the paper's settings, and the recipe whole; each arm's ``--set`` overrides
 ABLATION = {  # in the order workers take them: the paper and the whole recipe first
     "paper": {},
@@ -109,7 +110,7 @@ class Cell:
         return self.part if self.message_dim is None else f"message_dim_{self.message_dim}"
 
     def run_dir(self, runs: Path) -> Path:
-        from sb3_ccfpg.runs import run_name
+        from sb3_ccfpg.experiment.runs import run_name
 
         return runs / self.group / run_name(self.env, self.algo, self.seed)
 
@@ -262,8 +263,8 @@ def train_cell(cell: Cell, runs: Path, published: Path | None = None) -> float:
     :param published: a ``results/`` folder: a run finished and published there, with no copy of
         it in ``runs``, is taken as it is, so that a fresh clone does not train it again
     """
-    from sb3_ccfpg import analysis
-    from sb3_ccfpg.runs import UsageError
+    from sb3_ccfpg.experiment import analysis
+    from sb3_ccfpg.experiment.runs import UsageError
 
     run = cell.run_dir(runs)
     budget = _budget(run)
@@ -289,7 +290,7 @@ def _training(cell: Cell, run: Path) -> tuple[functools.partial[Path], int]:
     """What continues the run from its newest whole checkpoint, or starts it afresh when it has
     none (stopped before the first, or every one cut short), as ``ccfpg train`` would; and the
     step it starts from."""
-    from sb3_ccfpg import runs
+    from sb3_ccfpg.experiment import runs
 
     resume_from = runs.resumable_checkpoint(run) if (run / runs.CONFIG).exists() else None
     if resume_from is not None:
@@ -569,7 +570,7 @@ def write_frames(runs: Path, results: Path) -> None:
     (published runs keep only CSVs, so a part trained elsewhere keeps the frames published then)."""
     from PIL import Image
 
-    from sb3_ccfpg import analysis
+    from sb3_ccfpg.experiment import analysis
 
     for part in [runs / "main", *sorted(runs.glob("recipe_*"))]:
         found = [analysis.load_run(c.parent) for c in sorted(part.glob("MultiAgentHalfCheetah*/config.yaml"))]
@@ -636,7 +637,7 @@ def write_reliable(runs: list[Path], claims: list[tuple], out: Path) -> None:
     ``verdicts.csv`` (which must exist) and whether the two agree."""
     import pandas as pd
 
-    from sb3_ccfpg import analysis, reliable
+    from sb3_ccfpg.experiment import analysis, reliable
 
     found = analysis.find_runs(runs)
     iqm = reliable.iqm_table(found, last=LAST, reps=RELIABLE_REPS)
@@ -731,8 +732,8 @@ ABLATION_AFTER = 20_000
 def report_ablation(results: Path) -> None:
     """``results/ablation/``: the arms' curves (``ccfpg compare``) and the table of final returns
     beside the diagnostics, from ``results/runs/ablation_<arm>``."""
-    from sb3_ccfpg import ablation, analysis
     from sb3_ccfpg.cli import main as ccfpg
+    from sb3_ccfpg.experiment import ablation, analysis
 
     folders = {arm: results / "runs" / f"ablation_{arm}" for arm in ABLATION}
     arms = {arm: analysis.find_runs([folder]) for arm, folder in folders.items() if list(folder.glob("*/config.yaml"))}
@@ -755,7 +756,7 @@ def report_ablation(results: Path) -> None:
 
 
 def _settings_text(settings: dict) -> str:
-    from sb3_ccfpg import presets
+    from sb3_ccfpg.ccfpg import presets
 
     if set(settings) == {"recipe"}:  # a recipe: what it sets
         return f"(recipe {settings['recipe']}: {_settings_text(presets.recipe(settings['recipe']))})"
@@ -929,7 +930,7 @@ def _cpu_model() -> str:
 def _in_progress(folder: Path) -> list[str]:
     import yaml
 
-    from sb3_ccfpg import analysis
+    from sb3_ccfpg.experiment import analysis
 
     lines = ["", "## Still training (in no table above)", "", "| run | steps done | of |", "|---|---:|---:|"]
     for config in sorted(folder.glob("*/*/config.yaml")):
@@ -977,7 +978,7 @@ def _covers(starts: list[int], ends: list[int], budget: int) -> bool:
 
 def write_verdicts(runs: list[Path], claims: list[tuple], out: Path) -> None:
     """``verdicts.md`` and ``.csv`` in ``out``: each claim judged on the published ``runs``."""
-    from sb3_ccfpg import analysis
+    from sb3_ccfpg.experiment import analysis
 
     table = analysis.judge(analysis.find_runs(runs), [analysis.Claim(*claim) for claim in claims], last=LAST)
     table.to_csv(out / "verdicts.csv", index=False)
@@ -995,7 +996,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--recipe",
         default="paper",
-        help="the comparison with this recipe of sb3_ccfpg/presets.yml "
+        help="the comparison with this recipe of sb3_ccfpg/ccfpg/presets.yml "
         "(default paper: the paper's settings, with the sweep; another recipe: no sweep)",
     )
     p.add_argument("--ablation", action="store_true", help="the ablation grid instead of the comparison: CCFPG "
@@ -1018,7 +1019,7 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> None:
     from sb3_ccfpg.cli import parse_seeds
-    from sb3_ccfpg.runs import UsageError
+    from sb3_ccfpg.experiment.runs import UsageError
 
     args = parser().parse_args(argv)
     optuna.logging.set_verbosity(optuna.logging.ERROR)  # a failed cell is reported in one line, by us
@@ -1076,8 +1077,8 @@ def main(argv: list[str] | None = None) -> None:
 
 def _cells_and_study(args: argparse.Namespace, envs, algos, seeds) -> tuple[list[Cell], str]:
     """The grid the arguments choose and its queue's study name (each part of the grid has its own)."""
-    from sb3_ccfpg.presets import recipe_names
-    from sb3_ccfpg.runs import UsageError
+    from sb3_ccfpg.ccfpg.presets import recipe_names
+    from sb3_ccfpg.experiment.runs import UsageError
 
     if args.ablation:
         if args.recipe != "paper":
@@ -1138,7 +1139,7 @@ def spawn_workers(n: int, argv: list[str]) -> int:
 
 
 def _subset(text: str, allowed: tuple[str, ...], flag: str) -> tuple[str, ...]:
-    from sb3_ccfpg.runs import UsageError
+    from sb3_ccfpg.experiment.runs import UsageError
 
     chosen = tuple(x for x in text.split(",") if x)
     unknown = [x for x in chosen if x not in allowed]

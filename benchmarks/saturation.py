@@ -24,7 +24,7 @@ import pandas as pd
 
 def checkpoints(run: Path, every: int) -> list[tuple[int, Path]]:
     """Every ``every``-th checkpoint of ``run`` from the first, and the last, oldest first."""
-    from sb3_ccfpg.runs import checkpoint_step, checkpoints_newest_first
+    from sb3_ccfpg.experiment.runs import checkpoint_step, checkpoints_newest_first
 
     found = [(checkpoint_step(path), path) for path in reversed(checkpoints_newest_first(run))]
     return found[::every] + ([found[-1]] if found and (len(found) - 1) % every else [])
@@ -63,7 +63,8 @@ def attention_entropy(run: Path, step: int) -> float:
 def trained_checkpoints(folders: list[Path], env_id: str, every: int) -> Iterator[tuple[Path, str, int, Any]]:
     """``(run, algo, step, model)`` for every ``every``-th checkpoint (and the last) of every run of
     ``env_id`` under ``folders``, in run order."""
-    from sb3_ccfpg import registry, runs
+    from sb3_ccfpg import registry
+    from sb3_ccfpg.experiment import runs
 
     for folder in folders:
         for config in sorted(folder.glob(f"{env_id}__*/{runs.CONFIG}")):

@@ -1,4 +1,4 @@
-"""Training throughput of every registered algorithm (CCFPG, CCFPG w/o attention, FACMAC) at the paper's sizes.
+"""Training throughput of every registered algorithm (``sb3_ccfpg.registry``) at the paper's sizes.
 
     python benchmarks/train_throughput.py [--steps 100] [--rounds 3] [--threads 1]
     python benchmarks/train_throughput.py --predator-prey [--episodes 40] [--threads 1]
@@ -10,7 +10,9 @@ update: the same networks' forward and backward passes on a random batch of the 
 written out below with no framework around them (no buffer, no env, no logging, no callbacks).
 The ratio full / bare is what the framework adds. Full and bare rounds alternate and the best
 round of each counts, as timeit does. SB3's TD3 on single-agent HalfCheetah-v5 with
-(400, 400) and batch 100 is measured in the same run, for orientation.
+(400, 400) and batch 100 is measured in the same run, for orientation. The on-policy FCMNet learns
+from whole rollouts (512 steps per env, then 10 epochs of minibatches): its rate is env steps per
+second of ``learn()`` over whole rollouts and their updates, with no bare twin.
 
 ``--predator-prey``: the paper's recurrent protocol on PredatorPrey-6: GRU(64) actors, one update
 per 25-step episode on a batch of 32 whole episodes, once the buffer holds 32 episodes;
@@ -20,7 +22,7 @@ so the ratio of updates to episodes stays the paper's. Reported as env steps per
 ``learn()``, the time of one update and of collecting one episode with updates off (best rounds),
 and the update's matrix-product work (counted by ``torch.utils.flop_counter``) with the rate it
 achieves. Each configuration runs twice, alternating within every round: with the fused CPU
-kernels for the GRU and the attention (``sb3_ccfpg.kernels``) and with the same maths as PyTorch
+kernels for the GRU and the attention (``sb3_ccfpg.common.kernels``) and with the same maths as PyTorch
 operations (``kernels.switched_off()``), so their ratio is measured side by side.
 """
 
@@ -33,10 +35,12 @@ import time
 
 import torch as th
 from stable_baselines3 import TD3
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from torch.nn import functional as F
 
 import ccfpg_envs  # noqa: F401  (registers the ids make_vec_env makes)
-from sb3_ccfpg import kernels, registry
+from sb3_ccfpg import registry
+from sb3_ccfpg.common import kernels
 
 
 def learn_rate(model, steps: int) -> float:
@@ -46,8 +50,13 @@ def learn_rate(model, steps: int) -> float:
     return (model.num_timesteps - before) / (time.perf_counter() - start)
 
 
+def off_policy(model) -> bool:
+    return isinstance(model, OffPolicyAlgorithm)
+
+
 def warm_up(model) -> None:
-    model.learn(model.learning_starts + 20)  # fill past learning_starts, warm the update path
+    """Fill past ``learning_starts`` and warm the update path (on-policy: one rollout and its update)."""
+    model.learn(model.learning_starts + 20 if off_policy(model) else model.n_steps)
 
 
 def bare_update_rate(model, updates: int) -> float:
@@ -122,6 +131,11 @@ def predator_prey_rows(
         model = registry.get(algo).make(
             make_vec_env("PredatorPrey-6", n_envs=n_envs, seed=0), seed=0, n_threads=threads
         )
+        if not off_policy(model):  # on-policy: env steps/s over whole rollouts and their updates
+            warm_up(model)
+            rate = max(learn_rate(model, episodes * 25) for _ in range(rounds))
+            rows.append((name, "PyTorch ops", n_envs, rate, None, None, None, None))
+            continue
         model.learn(model.learning_starts + 25 * n_envs)  # past 32 episodes: updates are running
         batch = model.replay_buffer.sample(model.batch_size)
         with FlopCounterMode(display=False) as flops:
@@ -188,12 +202,12 @@ def main() -> None:
     )
     parser.add_argument(
         "--algos", nargs="+", default=None, choices=registry.names(),
-        help="registered algorithms to time (default: every one; --predator-prey: ccfpg facmac g2anet)",
+        help="registered algorithms to time (default: every one; --predator-prey: all but ccfpg-concat)",
     )  # fmt: skip
     args = parser.parse_args()
 
     if args.predator_prey:
-        algos = args.algos or ["ccfpg", "facmac", "g2anet"]
+        algos = args.algos or ["ccfpg", "facmac", "g2anet", "fcmnet"]
         rows = predator_prey_rows(args.episodes, args.threads, args.rounds, args.n_envs, algos)
         command = (
             f"python benchmarks/train_throughput.py --predator-prey --episodes {args.episodes} "
@@ -205,6 +219,9 @@ def main() -> None:
               "| collect one episode | matmul GFLOP / update | GFLOP/s in updates | vs reference |")  # fmt: skip
         print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
         for name, way, n_envs, rate, update_ms, collect_ms, gflop, gflops in rows:
+            if update_ms is None:  # on-policy: no update per episode to time apart
+                print(f"| {name} | {way} | {n_envs} | {rate:.0f} | — | — | — | — | {rate / 110:.1f}x |")
+                continue
             print(f"| {name} | {way} | {n_envs} | {rate:.0f} | {update_ms:.0f} ms | {collect_ms:.1f} ms "
                   f"| {gflop:.2f} | {gflops:.0f} | {rate / 110:.1f}x |")  # fmt: skip
         print("| FACMAC reference code (issue #4) | PyTorch ops | 1 | 69-110 | 130-250 ms | 85-100 ms | — | — | 1.0x |")
@@ -223,8 +240,9 @@ def main() -> None:
             full, bare = [], []
             for _ in range(args.rounds):  # alternate, so both see the same machine load
                 full.append(learn_rate(model, args.steps))
-                bare.append(bare_update_rate(model, args.steps))
-            rows.append((env_id, name, max(full), max(bare)))
+                if off_policy(model):  # an on-policy update is a different structure: no bare twin
+                    bare.append(bare_update_rate(model, args.steps))
+            rows.append((env_id, name, max(full), max(bare) if bare else None))
     td3 = TD3(
         "MlpPolicy", "HalfCheetah-v5", policy_kwargs={"net_arch": [400, 400]}, batch_size=100, learning_starts=100
     )
@@ -239,7 +257,9 @@ def main() -> None:
     print("| task | algorithm | training steps/s | bare update/s | full / bare cost | vs TD3 |")
     print("|---|---|---:|---:|---:|---:|")
     for env_id, name, full, bare in rows:
-        print(f"| {env_id} | {name} | {full:.1f} | {bare:.1f} | {bare / full:.2f}x | {full / td3_rate:.2f}x |")
+        ratio = "—" if bare is None else f"{bare / full:.2f}x"
+        bare_text = "—" if bare is None else f"{bare:.1f}"
+        print(f"| {env_id} | {name} | {full:.1f} | {bare_text} | {ratio} | {full / td3_rate:.2f}x |")
     print(f"| HalfCheetah-v5 | SB3 TD3 (400, 400) | {td3_rate:.1f} | — | — | 1.00x |")
 
 

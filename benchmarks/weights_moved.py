@@ -30,7 +30,8 @@ COMPONENTS = ("trajectory", "actor", "encoder", "aggregator", "critic", "mixer")
 
 def moved(run: Path) -> dict[str, float] | None:
     """Relative distance from the initial weights per component, at the newest checkpoint."""
-    from sb3_ccfpg import registry, runs
+    from sb3_ccfpg import registry
+    from sb3_ccfpg.experiment import runs
 
     checkpoint = runs.latest_checkpoint(run)
     if checkpoint is None:

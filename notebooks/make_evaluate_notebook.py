@@ -12,14 +12,14 @@ cells = [
         "# Evaluating CCFPG runs\n\n"
         "Point `RUNS` at a folder of runs made by `ccfpg train` (or set the `CCFPG_RUNS` environment "
         "variable; a relative path there counts from the folder Jupyter was started in, as in the shell). "
-        "Everything below uses the functions of `sb3_ccfpg.analysis`, the same ones as `ccfpg compare`."
+        "Everything below uses the functions of `sb3_ccfpg.experiment.analysis`, the same ones as `ccfpg compare`."
     ),
     nbf.v4.new_code_cell(
         "import os\n"
         "from pathlib import Path\n\n"
         "import matplotlib.pyplot as plt\n"
         "from IPython.display import Image, display\n\n"
-        "from sb3_ccfpg import CCFPG, FACMAC, analysis\n\n"
+        "from sb3_ccfpg import CCFPG, FACMAC\nfrom sb3_ccfpg.experiment import analysis\n\n"
         "# Jupyter runs this kernel in the notebook's folder, but a relative path in the environment was\n"
         "# meant from the folder Jupyter was started in, which the shell left in $PWD.\n"
         'LAUNCHED_IN = Path(os.environ.get("PWD", "."))\n\n\n'

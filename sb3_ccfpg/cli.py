@@ -11,7 +11,7 @@ SB3's logs (``progress.csv`` and tensorboard events), ``checkpoints/`` (a model 
 paper's protocol (``evaluations.npz`` and ``.csv``) and, when the run finishes, ``model.zip``.
 Bad input ends with a one-line message and exit code 2.
 
-This module parses the commands; :mod:`sb3_ccfpg.runs` makes, continues and reads the run folders
+This module parses the commands; :mod:`sb3_ccfpg.experiment.runs` makes, continues and reads the run folders
 (the tuner and ``benchmarks/reproduce.py`` call it too), and ``--algo`` offers the algorithms of
 :mod:`sb3_ccfpg.registry`.
 """
@@ -28,11 +28,13 @@ import time
 from pathlib import Path
 from typing import Any
 
-from sb3_ccfpg import registry, runs
+from sb3_ccfpg import registry
 
-# The run-folder machinery lives in sb3_ccfpg.runs; checkpoint_step, make_model, resumable_checkpoint,
+# The run-folder machinery lives in sb3_ccfpg.experiment.runs; checkpoint_step, make_model, resumable_checkpoint,
+from sb3_ccfpg.experiment import runs
+
 # run_name and trim_evaluations stay importable from here, as before it moved.
-from sb3_ccfpg.runs import (  # noqa: F401
+from sb3_ccfpg.experiment.runs import (  # noqa: F401
     DEFAULT_CHECKPOINT_EVERY,
     DEFAULT_TIMESTEPS,
     UsageError,
@@ -88,7 +90,7 @@ def check_train_args(args: argparse.Namespace) -> None:
 def check_steps_fit_envs(args: argparse.Namespace) -> None:
     """With N envs the step counter moves N at a time: every step count must be a multiple of N,
     or evaluations and the run's end land off the grid that runs are compared on."""
-    from sb3_ccfpg.evaluation import eval_interval
+    from sb3_ccfpg.experiment.evaluation import eval_interval
 
     counts = {
         "--timesteps": args.timesteps or DEFAULT_TIMESTEPS,
@@ -206,7 +208,7 @@ def _render_gif(model, env_id: str, seed: int, out: Path) -> None:
 
 def compare(args: argparse.Namespace) -> None:
     """The paper's curves and tables for every run under the given paths."""
-    from sb3_ccfpg import analysis
+    from sb3_ccfpg.experiment import analysis
 
     if args.last < 1:
         raise UsageError(f"--last must be >= 1, got {args.last}")

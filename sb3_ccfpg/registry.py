@@ -31,8 +31,9 @@ from typing import Any
 
 from stable_baselines3.common.base_class import BaseAlgorithm
 
-from sb3_ccfpg.ccfpg import CCFPG, _saved_algorithm
-from sb3_ccfpg.facmac import COMMUNICATION_ARGS, FACMAC
+from sb3_ccfpg.ccfpg.ccfpg import CCFPG
+from sb3_ccfpg.ccfpg.facmac import COMMUNICATION_ARGS, FACMAC
+from sb3_ccfpg.common.saves import saved_algorithm
 from sb3_ccfpg.fcmnet import FCMNet
 from sb3_ccfpg.g2anet import G2ANet
 
@@ -159,7 +160,7 @@ def saved_class(path: Any) -> type[BaseAlgorithm]:
 
     :raises ValueError: for no save there, a file that is no SB3 save, or another algorithm's save
     """
-    saved = _saved_algorithm(path)
+    saved = saved_algorithm(path)
     known = classes()
     if saved not in known:
         expected = " or ".join(known)

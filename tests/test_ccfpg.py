@@ -21,8 +21,8 @@ from toy_envs import DiscreteTeam, HeterogeneousTeam, PrivateBitGame
 import ccfpg_envs
 from ccfpg_envs import JointView, predator_prey_v0
 from sb3_ccfpg import CCFPG, FACMAC
-from sb3_ccfpg.aggregator import AttentionAggregator
-from sb3_ccfpg.mixers import QMixer
+from sb3_ccfpg.common.aggregator import AttentionAggregator
+from sb3_ccfpg.common.mixers import QMixer
 
 SMALL = {"net_arch": {"actor": [16], "critic": [16], "encoder": [8]}, "mixer_embed_dim": 8}
 

@@ -7,7 +7,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 import ccfpg_envs
 from sb3_ccfpg import CCFPG
-from sb3_ccfpg.evaluation import PaperEvaluation, eval_interval
+from sb3_ccfpg.experiment.evaluation import PaperEvaluation, eval_interval
 
 
 def test_the_papers_intervals():

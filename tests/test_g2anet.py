@@ -4,16 +4,15 @@ two-stage attention, and how the algorithm sits on FACMAC's actors. The SB3 cont
 
 from __future__ import annotations
 
-import contextlib
 import math
 
 import numpy as np
 import pytest
 import torch as th
 
-from sb3_ccfpg import G2ANet, kernels, registry
+from sb3_ccfpg import G2ANet, registry
+from sb3_ccfpg.ccfpg.policies import CCFPGPolicy
 from sb3_ccfpg.g2anet import G2ANetCritic, G2ANetPolicy, RecurrentG2ANetPolicy
-from sb3_ccfpg.policies import CCFPGPolicy
 
 N, IN = 4, 7
 
@@ -180,12 +179,10 @@ def test_a_policy_without_g2anet_s_critics_is_refused():
         G2ANet("PredatorPrey-3", policy_kwargs={"net_arch": {"critic": []}})
 
 
-@pytest.mark.parametrize("fused", [True, False])
-def test_the_pair_gru_is_a_bidirectional_gru_over_each_receiver_s_pairs(fused):
+def test_the_pair_gru_is_a_bidirectional_gru_over_each_receiver_s_pairs():
     net = critic()
     e = net.embedding(th.randn(3, N, IN)).detach().requires_grad_(True)
-    with contextlib.nullcontext() if fused else kernels.switched_off():
-        out = net.hard_rnn(e, net.senders)
+    out = net.hard_rnn(e, net.senders)
     expected, _ = net.hard_rnn.gru(_pairs(net, e))  # nn.GRU itself, on the pairs written out
     assert th.allclose(out, expected.view(3, N, N - 1, -1), atol=1e-6)
     weights = list(net.hard_rnn.parameters())

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 import ccfpg_envs
-from sb3_ccfpg import CCFPG, FACMAC, hyperparameters
+from sb3_ccfpg import CCFPG, FACMAC
+from sb3_ccfpg.common import hyperparameters
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
@@ -54,7 +55,7 @@ def test_the_preset_only_values_have_rules_too(name, value, message):
 
 
 def test_every_preset_value_passes_its_own_rules():
-    from sb3_ccfpg import presets
+    from sb3_ccfpg.ccfpg import presets
 
     for env_id in [*presets.preset_ids(), None]:
         for recipe in presets.recipe_names():

@@ -10,9 +10,9 @@ import sys
 import pytest
 import torch as th
 
-from sb3_ccfpg import kernels
-from sb3_ccfpg.aggregator import AttentionAggregator, sender_entropy
-from sb3_ccfpg.trajectory import TrajectoryEncoder
+from sb3_ccfpg.common import kernels
+from sb3_ccfpg.common.aggregator import AttentionAggregator, sender_entropy
+from sb3_ccfpg.common.trajectory import TrajectoryEncoder
 
 needs_kernels = pytest.mark.skipif(
     not kernels.available() and os.environ.get("CCFPG_REQUIRE_KERNELS") != "1",
@@ -265,8 +265,8 @@ def _python(code: str, **env: str) -> subprocess.CompletedProcess:
 
 TRAIN_WITHOUT_KERNELS = """
 import torch as th
-from sb3_ccfpg import kernels
-from sb3_ccfpg.trajectory import TrajectoryEncoder
+from sb3_ccfpg.common import kernels
+from sb3_ccfpg.common.trajectory import TrajectoryEncoder
 h, _ = TrajectoryEncoder(3, 4)(th.randn(2, 5, 2, 3))
 h.sum().backward()
 print("available", kernels.available(), "h", tuple(h.shape))
@@ -293,18 +293,18 @@ def test_a_failing_compiler_falls_back_with_a_warning_that_says_why(tmp_path):
 
 @needs_kernels
 def test_the_library_is_built_once_and_then_loaded_from_the_cache(tmp_path):
-    first = _python("from sb3_ccfpg import kernels; kernels.require()", SB3_CCFPG_CACHE=str(tmp_path))
+    first = _python("from sb3_ccfpg.common import kernels; kernels.require()", SB3_CCFPG_CACHE=str(tmp_path))
     assert first.returncode == 0, first.stderr
     (built,) = tmp_path.glob("kernels-*.so")
     stamp = built.stat().st_mtime_ns
-    second = _python("from sb3_ccfpg import kernels; kernels.require()", SB3_CCFPG_CACHE=str(tmp_path))
+    second = _python("from sb3_ccfpg.common import kernels; kernels.require()", SB3_CCFPG_CACHE=str(tmp_path))
     assert second.returncode == 0, second.stderr
     assert list(tmp_path.glob("kernels-*")) == [built] and built.stat().st_mtime_ns == stamp  # not rebuilt
 
 
 @needs_kernels
 def test_a_damaged_cached_library_is_built_again_and_cc_may_carry_flags(tmp_path):
-    require = "from sb3_ccfpg import kernels; kernels.require()"
+    require = "from sb3_ccfpg.common import kernels; kernels.require()"
     assert _python(require, SB3_CCFPG_CACHE=str(tmp_path), CC="cc -Wall").returncode == 0
     (built,) = tmp_path.glob("kernels-*.so")
     built.write_bytes(b"not a library")

@@ -27,7 +27,7 @@ def test_drawing_the_curves_leaves_the_backend_to_the_caller(tmp_path):
         import matplotlib
         import pandas as pd
 
-        from sb3_ccfpg import analysis
+        from sb3_ccfpg.experiment import analysis
 
         curves = pd.DataFrame({"env": "E", "algo": "a", "timesteps": [1, 2], "mean": [0.0, 1.0], "min": [0.0, 0.5],
                                "max": [0.0, 1.5], "seeds": 2})

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import torch as th
 
-from sb3_ccfpg import CCFPG, FACMAC, PaperEvaluation, greedy_returns, presets
+from sb3_ccfpg import CCFPG, FACMAC, PaperEvaluation, greedy_returns
+from sb3_ccfpg.ccfpg import presets
 
 SMALL = {"net_arch": {"actor": [16], "critic": [16], "encoder": [8]}, "mixer_embed_dim": 8}
 

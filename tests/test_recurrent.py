@@ -10,7 +10,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 import ccfpg_envs
 from sb3_ccfpg import CCFPG, FACMAC
-from sb3_ccfpg.buffers import EpisodeReplayBuffer
+from sb3_ccfpg.common.buffers import EpisodeReplayBuffer
 
 TINY = {"net_arch": {"actor": [], "critic": [16], "encoder": [8]}, "rnn_hidden_dim": 16, "mixer_embed_dim": 8}
 

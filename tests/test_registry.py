@@ -21,7 +21,8 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 import ccfpg_envs
 from ccfpg_envs import predator_prey_v0
-from sb3_ccfpg import CCFPG, cli, registry, runs
+from sb3_ccfpg import CCFPG, cli, registry
+from sb3_ccfpg.experiment import runs
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 NAMES = registry.names()
@@ -191,3 +192,15 @@ def test_every_command_offers_the_registered_algorithms(tmp_path):
     import reproduce
 
     assert tuple(reproduce.ALGOS) == NAMES
+
+
+@pytest.mark.parametrize(("saved", "policy", "buffer"), [
+    ("mlp", "CCFPGPolicy", "CommReplayBuffer"), ("recurrent", "RecurrentCCFPGPolicy", "EpisodeReplayBuffer"),
+])  # fmt: skip
+def test_models_saved_before_the_algorithms_had_folders_still_load_and_train(saved, policy, buffer):
+    # saved by commit 8636989, when the policies and buffers were sb3_ccfpg.policies and sb3_ccfpg.buffers
+    model = registry.load(REPO_ROOT / "tests" / "data" / f"flat_layout_ccfpg_{saved}.zip", env="PredatorPrey-3")
+    assert type(model) is CCFPG and registry.name_of(model) == "ccfpg"
+    assert type(model.policy).__name__ == policy and type(model.replay_buffer).__name__ == buffer
+    model.learn(300)
+    assert model.num_timesteps == 300

@@ -1,4 +1,5 @@
-"""``sb3_ccfpg.reliable``: IQM and probability of improvement with rliable's stratified-bootstrap intervals."""
+"""``sb3_ccfpg.experiment.reliable``: IQM and probability of improvement, with rliable's stratified-bootstrap
+intervals."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import pytest
 import scipy.stats
 import yaml
 
-from sb3_ccfpg import analysis, reliable
+from sb3_ccfpg.experiment import analysis, reliable
 
 REPS = 200  # enough for the bounds' order, few enough for a fast file (rliable resamples in a Python loop)
 

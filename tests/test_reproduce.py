@@ -17,8 +17,8 @@ sys.path.insert(0, str(REPO_ROOT / "benchmarks"))
 
 import reproduce  # noqa: E402
 
-from sb3_ccfpg import analysis  # noqa: E402
 from sb3_ccfpg.cli import main as ccfpg  # noqa: E402
+from sb3_ccfpg.experiment import analysis  # noqa: E402
 
 REPRODUCE = [sys.executable, str(REPO_ROOT / "benchmarks" / "reproduce.py")]
 
@@ -336,7 +336,7 @@ def test_a_resumed_call_counts_only_its_own_progress(tmp_path):
     (run / "model.zip").unlink()
     with (run / "evaluations.csv").open("a") as f:
         f.write("300,1,0,1,1,1\n400,1,0,1,1,1\n")
-    from sb3_ccfpg.runs import resume
+    from sb3_ccfpg.experiment.runs import resume
 
     training, start_step = reproduce._training(cell, run)
     assert training.func is resume and start_step == 200  # the run continues from its whole checkpoint

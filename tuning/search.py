@@ -16,7 +16,7 @@ At the end: ``<out-dir>/<study>/best.yaml`` (for ``ccfpg train --config`` and
 ``message_dim.png``. Bad input ends with a one-line message and exit code 2, nothing written.
 
 ``--algo`` is any algorithm of ``sb3_ccfpg.registry`` (``ccfpg``, ``ccfpg-concat``, ``facmac``, ``g2anet``);
-the studies' storage is the library's (``sb3_ccfpg.studies``), shared with ``benchmarks/reproduce.py``.
+the studies' storage is the library's (``sb3_ccfpg.experiment.studies``), shared with ``benchmarks/reproduce.py``.
 """
 
 from __future__ import annotations
@@ -35,7 +35,8 @@ import optuna
 from optuna.trial import TrialState
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
-from sb3_ccfpg import registry, studies
+from sb3_ccfpg import registry
+from sb3_ccfpg.experiment import studies
 
 if __package__:  # imported as tuning.search (the tests, python -m tuning.search)
     from tuning import report
@@ -86,7 +87,8 @@ class Task:
 
 def train_and_score(trial: optuna.Trial, task: Task) -> float:
     """Train the trial's seeds in lockstep, report each evaluation, return the final return."""
-    from sb3_ccfpg import greedy_returns, runs
+    from sb3_ccfpg import greedy_returns
+    from sb3_ccfpg.experiment import runs
 
     params = search_space.suggest(trial, task.space)
     algorithm = registry.get(task.algo)
@@ -183,7 +185,8 @@ def _stop_after_repeated_failures(mine: list[optuna.trial.FrozenTrial]) -> None:
 def make_task(args: argparse.Namespace) -> Task:
     """Every argument checked, nothing written yet."""
     import ccfpg_envs
-    from sb3_ccfpg import eval_interval, preset_for, runs
+    from sb3_ccfpg import eval_interval, preset_for
+    from sb3_ccfpg.experiment import runs
 
     if args.env not in ccfpg_envs.ENV_IDS:
         raise UsageError(f"unknown env {args.env!r}; registered ids are {list(ccfpg_envs.ENV_IDS)}")

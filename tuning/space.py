@@ -80,7 +80,7 @@ OPTIONAL = {
     "action_noise_std": Param("float", 0.05, 0.5),
     "attention_dim": Param("categorical", choices=(8, 16, 32, 64)),
     "batch_size": Param("categorical", choices=(64, 100, 256)),
-    # the recipes' ingredients (sb3_ccfpg/presets.yml): how the networks are trained
+    # the recipes' ingredients (sb3_ccfpg/ccfpg/presets.yml): how the networks are trained
     "recipe": Param("categorical", choices=("paper", "trainable")),
     "pre_tanh_l2": Param("float", 1e-4, 1e-1, log=True),
     "action_l2": Param("float", 1e-4, 1e-1, log=True),

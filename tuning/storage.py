@@ -1,7 +1,7 @@
-"""Where the tuner's studies live: the storage code is the library's (:mod:`sb3_ccfpg.studies`),
+"""Where the tuner's studies live: the storage code is the library's (:mod:`sb3_ccfpg.experiment.studies`),
 which ``benchmarks/reproduce.py`` shares; this module keeps its names importable from here."""
 
-from sb3_ccfpg.studies import (
+from sb3_ccfpg.experiment.studies import (
     DRIVERS,
     StorageError,
     check_url,

@@ -23,8 +23,9 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.utils import FloatSchedule, explained_variance, obs_as_tensor
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_ccfpg import hyperparameters
-from sb3_ccfpg.ccfpg import _action_dims, _as_joint_env, _check_observation, _saved_algorithm
+from sb3_ccfpg.common import hyperparameters
+from sb3_ccfpg.common.joint_view import action_dims, as_joint_env, check_observation
+from sb3_ccfpg.common.saves import check_saved_by
 from sb3_ccfpg.fcmnet.buffers import FCMNetRolloutBuffer
 from sb3_ccfpg.fcmnet.network import channel_orders
 from sb3_ccfpg.fcmnet.policies import FCMNetPolicy, fcmnet_dims
@@ -131,7 +132,7 @@ class FCMNet(OnPolicyAlgorithm):
         )
         if n_threads is not None:
             th.set_num_threads(n_threads)
-        env, env_id = _as_joint_env(env)
+        env, env_id = as_joint_env(env)
         if env is not None:
             n_agents = fcmnet_dims(env.observation_space, env.action_space)[0]
             channel_orders(n_agents, n_channels)  # n_channels in [1, N], or an error that says so
@@ -146,7 +147,7 @@ class FCMNet(OnPolicyAlgorithm):
             "channel_dim": channel_dim,
             "memory_dim": memory_dim,
             "log_std_init": log_std_init,
-            "action_dims": _action_dims(env),
+            "action_dims": action_dims(env),
             "optimizer_kwargs": {"eps": adam_eps},
             **(policy_kwargs or {}),
         }
@@ -360,9 +361,7 @@ class FCMNet(OnPolicyAlgorithm):
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfFCMNet:
-        steps = total_timesteps
-        if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 0:
-            raise ValueError(f"total_timesteps must be an integer >= 0 (env steps to train), got {total_timesteps!r}")
+        hyperparameters.check_total_timesteps(total_timesteps)
         return super().learn(
             total_timesteps=total_timesteps,
             callback=callback,
@@ -381,13 +380,13 @@ class FCMNet(OnPolicyAlgorithm):
     ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
         """Actions and the actor's next memory ``(h, c)``, each ``(n_envs, N, H)``: SB3's recurrent
         contract (pass ``state`` back with ``episode_start``; greedy is the Gaussian's mean)."""
-        _check_observation(observation, self.observation_space)  # type: ignore[arg-type]
+        check_observation(observation, self.observation_space)  # type: ignore[arg-type]
         return self.policy.predict(observation, state, episode_start, deterministic)  # type: ignore[arg-type]
 
     @staticmethod
     def _wrap_env(env: GymEnv, verbose: int = 0, monitor_wrapper: bool = True) -> VecEnv:
         # set_env() and load(env=...) accept what the constructor accepts (ParallelEnv, ids).
-        return OnPolicyAlgorithm._wrap_env(_as_joint_env(env)[0], verbose, monitor_wrapper)
+        return OnPolicyAlgorithm._wrap_env(as_joint_env(env)[0], verbose, monitor_wrapper)
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_last_states"]
@@ -396,10 +395,7 @@ class FCMNet(OnPolicyAlgorithm):
     def load(  # type: ignore[override]
         cls, path, env=None, device="auto", custom_objects=None, print_system_info=False, force_reset=True, **kwargs
     ):
-        saved = _saved_algorithm(path)
-        if saved != cls.__name__:
-            hint = f"load it with {saved}.load" if saved else "it was not saved by sb3_ccfpg"
-            raise ValueError(f"{path} is not a {cls.__name__} save ({hint})")
+        check_saved_by(cls, path)
         return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
 
 
@@ -409,6 +405,6 @@ _OPTIONAL = frozenset({"batch_size", "clip_range_vf", "n_channels"})
 
 def check_settings(settings: dict[str, Any]) -> None:
     """Raise ``ValueError`` naming the first setting out of range and what it accepts (the rules
-    are :mod:`sb3_ccfpg.hyperparameters`', which the CLI and the tuner check too)."""
+    are :mod:`sb3_ccfpg.common.hyperparameters`', which the CLI and the tuner check too)."""
     given = {name: value for name, value in settings.items() if not (value is None and name in _OPTIONAL)}
     hyperparameters.check_all(given, skip_none=False)

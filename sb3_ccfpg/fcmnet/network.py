@@ -21,7 +21,7 @@ import torch as th
 from torch import nn
 from torch.nn import functional as F
 
-from sb3_ccfpg.layers import AgentLinear
+from sb3_ccfpg.common.layers import AgentLinear
 
 
 def channel_orders(n_agents: int, n_channels: int | None = None) -> np.ndarray:

@@ -23,9 +23,9 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
+from sb3_ccfpg.common.joint_view import joint_view_dims
 from sb3_ccfpg.fcmnet.network import FCMNetwork
 from sb3_ccfpg.fcmnet.type_aliases import RNNStates
-from sb3_ccfpg.policies import joint_view_dims
 
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 

@@ -14,8 +14,7 @@ import torch as th
 from torch import nn
 from torch.nn import functional as F
 
-from sb3_ccfpg import kernels
-from sb3_ccfpg.layers import AgentLinear, AgentMLP
+from sb3_ccfpg.common.layers import AgentLinear, AgentMLP
 
 
 class G2ANetCritic(nn.Module):
@@ -126,9 +125,9 @@ class PairGRU(nn.Module):
     The parameters are ``nn.GRU``'s (``self.gru``) and so is the maths, but the input projection
     ``W_ih [e_i; e_j] = W_ih^recv e_i + W_ih^send e_j`` is computed once per agent and added up per
     pair, instead of once per pair: N times less of the layer's largest product, which otherwise
-    makes G2ANet's critic several times slower than FACMAC's. On CPU the recurrence over the
-    precomputed gates runs in the fused GRU kernel (:func:`sb3_ccfpg.kernels.gru`, given the
-    identity as its input weight), elsewhere as PyTorch operations.
+    makes G2ANet's critic several times slower than FACMAC's. The recurrence over the N - 1 senders
+    then runs as PyTorch operations on the precomputed gates (the fused GRU kernel takes inputs,
+    not gates: fed the gates through an identity weight it was slower than these few steps).
 
     :param width: the width of ``e_i``
     :param hidden: each direction's width
@@ -138,8 +137,6 @@ class PairGRU(nn.Module):
         super().__init__()
         self.width, self.hidden = width, hidden
         self.gru = nn.GRU(2 * width, hidden, batch_first=True, bidirectional=True)
-        self.register_buffer("identity", th.eye(3 * hidden), persistent=False)
-        self.register_buffer("no_bias", th.zeros(3 * hidden), persistent=False)
 
     def forward(self, e: th.Tensor, senders: th.Tensor) -> th.Tensor:
         """:param e: ``(B, N, width)``; :param senders: ``(N, N - 1)``, receiver i's senders
@@ -152,14 +149,12 @@ class PairGRU(nn.Module):
             receiver = F.linear(e, w_ih[:, : self.width], b_ih)  # (B, N, 3H): W_ih^recv e_i + b_ih
             sender = F.linear(e, w_ih[:, self.width :])  # W_ih^send e_j
             gx = (receiver.unsqueeze(2) + sender[:, senders]).view(batch * n, n - 1, -1).transpose(0, 1)
-            h = self._recurrence(gx.flip(0) if backwards else gx.contiguous(), w_hh, b_hh)  # (N - 1, B N, H)
+            h = self._recurrence(gx.flip(0) if backwards else gx, w_hh, b_hh)  # (N - 1, B N, H)
             outputs.append(h.flip(0) if backwards else h)
         return th.cat(outputs, dim=-1).transpose(0, 1).reshape(batch, n, n - 1, 2 * self.hidden)
 
     def _recurrence(self, gx: th.Tensor, w_hh: th.Tensor, b_hh: th.Tensor) -> th.Tensor:
         """``h_t`` for every step from the input gates ``gx`` ``(T, rows, 3H)`` (PyTorch's r, z, n order)."""
-        if kernels.applies(gx, w_hh):
-            return kernels.gru(gx, None, self.identity, w_hh, self.no_bias, b_hh)[0]
         h, steps = gx.new_zeros(gx.shape[1], self.hidden), []
         for gx_t in gx:
             r_x, z_x, n_x = gx_t.chunk(3, dim=-1)

@@ -7,8 +7,8 @@ from typing import Any, ClassVar
 
 from stable_baselines3.common.policies import BasePolicy
 
-from sb3_ccfpg import hyperparameters
-from sb3_ccfpg.facmac import FACMAC
+from sb3_ccfpg.ccfpg.facmac import FACMAC
+from sb3_ccfpg.common import hyperparameters
 from sb3_ccfpg.g2anet.policies import G2ANetPolicy, RecurrentG2ANetPolicy, _G2ANetCritics
 
 #: G2ANet's own hyperparameters and their defaults (the attention width of the issue and of the

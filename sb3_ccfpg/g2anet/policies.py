@@ -6,8 +6,8 @@ from typing import Any
 
 from torch import nn
 
+from sb3_ccfpg.ccfpg.policies import CCFPGPolicy, RecurrentCCFPGPolicy
 from sb3_ccfpg.g2anet.critic import G2ANetCritic
-from sb3_ccfpg.policies import CCFPGPolicy, RecurrentCCFPGPolicy
 
 
 class _G2ANetCritics:

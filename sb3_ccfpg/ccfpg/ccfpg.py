@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import pathlib
-import zipfile
 from collections.abc import Iterator
 from typing import Any, ClassVar, TypeVar
 
@@ -27,10 +25,13 @@ from stable_baselines3.common.utils import FloatSchedule, update_learning_rate
 from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
 
-from sb3_ccfpg import hyperparameters, presets
-from sb3_ccfpg.aggregator import sender_entropy
-from sb3_ccfpg.buffers import CommReplayBuffer, EpisodeBatch, EpisodeReplayBuffer
-from sb3_ccfpg.policies import CCFPGPolicy, Communication, RecurrentCCFPGPolicy, check_choice, joint_view_dims
+from sb3_ccfpg.ccfpg import presets
+from sb3_ccfpg.ccfpg.policies import CCFPGPolicy, Communication, RecurrentCCFPGPolicy, check_choice
+from sb3_ccfpg.common import hyperparameters
+from sb3_ccfpg.common.aggregator import sender_entropy
+from sb3_ccfpg.common.buffers import CommReplayBuffer, EpisodeBatch, EpisodeReplayBuffer
+from sb3_ccfpg.common.joint_view import action_dims, as_joint_env, check_observation, max_episode_steps
+from sb3_ccfpg.common.saves import check_saved_by
 
 SelfCCFPG = TypeVar("SelfCCFPG", bound="CCFPG")
 _DEFAULT_NOISE = "default"
@@ -154,7 +155,7 @@ class CCFPG(OffPolicyAlgorithm):
         )
         if n_threads is not None:
             th.set_num_threads(n_threads)
-        env, env_id = _as_joint_env(env)
+        env, env_id = as_joint_env(env)
         explicit = dict(
             message_dim=message_dim, attention_dim=attention_dim, actor_lr=actor_lr, critic_lr=critic_lr,
             comm_lr=comm_lr, buffer_size=buffer_size, learning_starts=learning_starts, warmup_steps=warmup_steps,
@@ -238,7 +239,7 @@ class CCFPG(OffPolicyAlgorithm):
         freq = hp["train_freq"]
         if n_envs == 1 or not (isinstance(freq, tuple) and freq[1] == "episode"):
             return
-        steps = _max_episode_steps(env)
+        steps = max_episode_steps(env)
         hp["train_freq"], hp["gradient_steps"] = (freq[0] * steps, "step"), hp["gradient_steps"] * n_envs
         if verbose >= 1:
             print(f"{n_envs} envs: training every {freq[0] * steps} steps, {hp['gradient_steps']} updates each")
@@ -262,7 +263,7 @@ class CCFPG(OffPolicyAlgorithm):
             message_noise_std=hp["message_noise_std"],
             actor_lr=self.actor_lr_schedule(1.0),
             comm_lr=self.comm_lr_schedule(1.0),
-            action_dims=_action_dims(env),
+            action_dims=action_dims(env),
             critic_layer_norm=hp["critic_layer_norm"],
             n_critics=hp["n_critics"],
             mixer_state_norm=hp["mixer_state_norm"],
@@ -288,7 +289,7 @@ class CCFPG(OffPolicyAlgorithm):
         per_agent = {"attention": hp["message_dim"], "concat": (n_agents - 1) * hp["message_dim"], "none": 0}
         kwargs = {"aggregated_dim": n_agents * per_agent[aggregator]}
         if self.recurrent:
-            kwargs["max_episode_steps"] = _max_episode_steps(env)
+            kwargs["max_episode_steps"] = max_episode_steps(env)
         elif aggregator == "none":
             return None
         return kwargs
@@ -653,9 +654,7 @@ class CCFPG(OffPolicyAlgorithm):
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfCCFPG:
-        steps = total_timesteps
-        if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 0:
-            raise ValueError(f"total_timesteps must be an integer >= 0 (env steps to train), got {total_timesteps!r}")
+        hyperparameters.check_total_timesteps(total_timesteps)
         return super().learn(
             total_timesteps=total_timesteps,
             callback=callback,
@@ -672,13 +671,13 @@ class CCFPG(OffPolicyAlgorithm):
         episode_start: np.ndarray | None = None,
         deterministic: bool = False,
     ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
-        _check_observation(observation, self.observation_space)
+        check_observation(observation, self.observation_space)
         return super().predict(observation, state, episode_start, deterministic)
 
     @staticmethod
     def _wrap_env(env: GymEnv, verbose: int = 0, monitor_wrapper: bool = True) -> VecEnv:
         # set_env() and load(env=...) accept what the constructor accepts (ParallelEnv, ids).
-        return OffPolicyAlgorithm._wrap_env(_as_joint_env(env)[0], verbose, monitor_wrapper)
+        return OffPolicyAlgorithm._wrap_env(as_joint_env(env)[0], verbose, monitor_wrapper)
 
     def _excluded_save_params(self) -> list[str]:
         transient = ["_online", "_targets", "_action_mask", "_last_aggregated", "_recurrent_state", "_episode_start"]
@@ -694,10 +693,7 @@ class CCFPG(OffPolicyAlgorithm):
     def load(
         cls, path, env=None, device="auto", custom_objects=None, print_system_info=False, force_reset=True, **kwargs
     ):  # type: ignore[override]
-        saved = _saved_algorithm(path)
-        if saved != cls.__name__:
-            hint = f"load it with {saved}.load" if saved else "it was not saved by sb3_ccfpg"
-            raise ValueError(f"{path} is not a {cls.__name__} save ({hint})")
+        check_saved_by(cls, path)
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
         if "recipe" not in (model.hyperparameters or {}):
             # Saved before recipes existed, so trained with the paper's settings: what the save does not
@@ -709,113 +705,5 @@ class CCFPG(OffPolicyAlgorithm):
         return model
 
 
-def _as_joint_env(env: Any) -> tuple[Any, str | None]:
-    """The env as SB3 should receive it, and the id whose preset applies (if any)."""
-    if env is None:
-        return None, None
-    if isinstance(env, str):
-        import ccfpg_envs  # noqa: F401  (registers the package's ids with Gymnasium)
-
-        env_id = env.split(":")[-1]
-        env = gymnasium.make(env)
-    else:
-        env_id = _registered_id(env)
-    if _is_parallel_env(env):
-        from ccfpg_envs import JointView
-
-        env = JointView(env)
-    joint_view_dims(env.observation_space, env.action_space)
-    return env, env_id
-
-
-def _check_observation(observation: Any, space: gymnasium.spaces.Dict) -> None:
-    """A joint-view observation, one or a batch, or an error saying what ``predict`` expects."""
-    expected = (
-        f"predict expects a joint-view observation: a dict with 'obs' of shape {space['obs'].shape} and 'state' of "
-        f"shape {space['state'].shape}, or a batch of them (a leading n_envs axis), as the env's reset and step give"
-    )
-    if not isinstance(observation, dict) or set(observation) != {"obs", "state"}:
-        got = f"a dict with keys {sorted(observation)}" if isinstance(observation, dict) else type(observation).__name__
-        shape = getattr(observation, "shape", None)
-        raise ValueError(f"{expected}; got {got}" + (f" of shape {shape}" if shape is not None else ""))
-    for key in ("obs", "state"):
-        shape, want = np.shape(observation[key]), space[key].shape
-        if tuple(shape[-len(want) :]) != want or len(shape) not in (len(want), len(want) + 1):
-            raise ValueError(f"{expected}; got '{key}' of shape {shape}")
-
-
-def _registered_id(env: Any) -> str | None:
-    """The registered id an env was made from (a VecEnv's first env's), if any."""
-    try:
-        if isinstance(env, VecEnv):
-            ids = env.get_attr("registered_id")
-            spec = env.get_attr("spec")[0]
-            return ids[0] or (spec.id if spec is not None else None)
-        spec = getattr(env, "spec", None)
-        if spec is not None:
-            return spec.id
-        return env.get_wrapper_attr("registered_id") if isinstance(env, gymnasium.Env) else None
-    except AttributeError:
-        return None
-
-
-def _is_parallel_env(env: Any) -> bool:
-    return not isinstance(env, (gymnasium.Env, VecEnv)) and hasattr(env, "possible_agents")
-
-
-def _max_episode_steps(env: Any) -> int:
-    """The longest episode of a joint view (its env's ``max_cycles``), for the episode buffer."""
-    try:
-        steps = (
-            env.get_attr("max_episode_steps")
-            if isinstance(env, VecEnv)
-            else [env.get_wrapper_attr("max_episode_steps")]
-        )
-    except AttributeError:
-        steps = [None]
-    if None in steps:
-        raise ValueError(
-            "the recurrent policy stores whole episodes and needs the env's longest episode: give the joint "
-            "view's env a max_cycles attribute, or use policy='CCFPGPolicy'"
-        )
-    return int(max(steps))
-
-
-def _action_dims(env: Any) -> list[int] | None:
-    """Each agent's real action width, from a ``JointView`` (None: every entry is real)."""
-    if env is None:
-        return None
-    try:
-        dims = env.get_attr("action_dims")[0] if isinstance(env, VecEnv) else env.get_wrapper_attr("action_dims")
-    except AttributeError:
-        return None
-    return list(dims)
-
-
 def _flat(module: th.nn.Module) -> np.ndarray:
     return th.nn.utils.parameters_to_vector(module.parameters()).detach().cpu().numpy().copy()
-
-
-def _saved_algorithm(path: Any) -> str | None:
-    """The algorithm name stored in an SB3 zip save, or None when there is none."""
-    candidates = [path]
-    if isinstance(path, (str, pathlib.Path)) and not str(path).endswith(".zip"):
-        candidates.append(f"{path}.zip")
-    for candidate in candidates:
-        try:
-            with zipfile.ZipFile(candidate) as archive:
-                data = json.loads(archive.read("data"))
-        except FileNotFoundError:
-            continue
-        except (KeyError, zipfile.BadZipFile, json.JSONDecodeError) as error:
-            raise ValueError(f"{path} is not a Stable-Baselines3 save ({error})") from None
-        finally:
-            if hasattr(candidate, "seek"):
-                candidate.seek(0)
-        if "algorithm" in data:
-            return data["algorithm"]
-        module = (
-            data.get("policy_class", {}).get("__module__", "") if isinstance(data.get("policy_class"), dict) else ""
-        )
-        return module.split(".")[1].upper() if module.startswith("stable_baselines3.") else None
-    raise ValueError(f"no saved model at {path}")

@@ -12,6 +12,8 @@ import math
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
+
 Check = Callable[[Any], bool]
 
 
@@ -76,7 +78,7 @@ def _policy() -> tuple[Check, str]:
 
 
 def _recipe() -> tuple[Check, str]:
-    from sb3_ccfpg.presets import recipe_names
+    from sb3_ccfpg.ccfpg.presets import recipe_names
 
     names = recipe_names()
     return (lambda v: v in names), f"one of {names}"
@@ -163,3 +165,10 @@ def check_all(values: dict[str, Any], skip_none: bool = True) -> None:
         if value is None and skip_none:
             continue
         check(name, value)
+
+
+def check_total_timesteps(total_timesteps: Any) -> None:
+    """What ``learn`` takes: env steps to train, an integer >= 0 (SB3 would return silently on a negative)."""
+    steps = total_timesteps
+    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 0:
+        raise ValueError(f"total_timesteps must be an integer >= 0 (env steps to train), got {total_timesteps!r}")

@@ -13,7 +13,7 @@ from torch import nn
 from torch.autograd.function import once_differentiable
 from torch.nn import functional as F
 
-from sb3_ccfpg import kernels
+from sb3_ccfpg.common import kernels
 
 
 class AttentionAggregator(nn.Module):
@@ -64,7 +64,7 @@ class _SenderAttention(th.autograd.Function):
     Autograd's graph of the same three broadcasts makes about twice as many passes over the
     ``(B, N, N, D')`` tensors, which are most of the attention's time on CPU; this is 1.5-1.7x
     faster forward and backward (``benchmarks/train_throughput.py --predator-prey`` times the
-    update). On CPU both passes run fused in :mod:`sb3_ccfpg.kernels` (one pass over the senders
+    update). On CPU both passes run fused in :mod:`sb3_ccfpg.common.kernels` (one pass over the senders
     instead of several over ``(B, N, N, D')`` tensors, 3x faster again). It is differentiable once:
     nothing here takes second derivatives.
     With ``g`` the gradient of ``u``, the softmax's Jacobian gives

@@ -19,12 +19,13 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
-from sb3_ccfpg.actor import Actor
-from sb3_ccfpg.aggregator import AttentionAggregator, ConcatAggregator
-from sb3_ccfpg.critic import FactorizedCritic
-from sb3_ccfpg.encoder import MessageEncoder
-from sb3_ccfpg.mixers import QMixer, RunningNorm, VDNMixer
-from sb3_ccfpg.trajectory import TrajectoryEncoder
+from sb3_ccfpg.ccfpg.actor import Actor
+from sb3_ccfpg.ccfpg.critic import FactorizedCritic
+from sb3_ccfpg.ccfpg.encoder import MessageEncoder
+from sb3_ccfpg.common.aggregator import AttentionAggregator, ConcatAggregator
+from sb3_ccfpg.common.joint_view import joint_view_dims
+from sb3_ccfpg.common.mixers import QMixer, RunningNorm, VDNMixer
+from sb3_ccfpg.common.trajectory import TrajectoryEncoder
 
 AGGREGATORS = ("attention", "concat", "none")
 MIXERS = ("qmix", "vdn")
@@ -38,30 +39,6 @@ class Communication(NamedTuple):
     messages: th.Tensor
     aggregated: th.Tensor
     alpha: th.Tensor | None
-
-
-def joint_view_dims(observation_space: spaces.Space, action_space: spaces.Space) -> tuple[int, int, int, int]:
-    """``(N, d, a_max, S)`` of a joint view's spaces, or an error saying what CCFPG needs."""
-    needs = (
-        "CCFPG needs a multi-agent joint view: a Dict observation with 'obs' (the N agents' observations, "
-        "zero-padded and flattened) and 'state', and a Box action of shape (N, a_max); wrap a PettingZoo "
-        "ParallelEnv with ccfpg_envs.JointView"
-    )
-    if not isinstance(observation_space, spaces.Dict) or not {"obs", "state"} <= set(observation_space.spaces):
-        raise TypeError(f"{needs}; got observation space {observation_space}")
-    if not all(isinstance(observation_space[k], spaces.Box) for k in ("obs", "state")):
-        raise TypeError(f"{needs}; 'obs' and 'state' must be Box spaces, got {observation_space}")
-    if not isinstance(action_space, spaces.Box):
-        raise TypeError(f"CCFPG needs continuous (Box) actions; got {action_space}")
-    if len(action_space.shape) != 2:
-        raise TypeError(f"{needs}; got action space of shape {action_space.shape}")
-    n_agents, action_width = action_space.shape
-    if n_agents < 2:
-        raise ValueError(f"CCFPG needs at least 2 agents to communicate and mix; this env has {n_agents}")
-    obs_size = int(np.prod(observation_space["obs"].shape))
-    if obs_size % n_agents:
-        raise TypeError(f"{needs}; 'obs' has {obs_size} entries, not a multiple of N = {n_agents}")
-    return n_agents, obs_size // n_agents, action_width, int(np.prod(observation_space["state"].shape))
 
 
 class CCFPGPolicy(BasePolicy):

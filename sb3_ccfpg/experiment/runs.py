@@ -7,7 +7,7 @@ and every resolved hyperparameter), SB3's logs (``progress.csv`` and tensorboard
 the evaluation curve under the paper's protocol (``evaluations.npz`` and ``.csv``,
 ``diagnostics.csv``) and, when the run finishes, ``model.zip``::
 
-    from sb3_ccfpg import runs
+    from sb3_ccfpg.experiment import runs
 
     config = runs.new_config("PredatorPrey-6", "ccfpg", seed=0, timesteps=20_000)
     run_dir = runs.start(config, "runs")        # runs/PredatorPrey-6__ccfpg__seed0
@@ -94,7 +94,7 @@ def algorithm_kwargs(algo: str, settings: Mapping[str, Any]) -> dict[str, Any]:
 def check_values(settings: Mapping[str, Any]) -> None:
     """Every value's type and range, as the algorithm's constructor checks them: before a run
     folder exists, in one line."""
-    from sb3_ccfpg import hyperparameters
+    from sb3_ccfpg.common import hyperparameters
 
     try:
         hyperparameters.check_all(dict(settings))
@@ -216,8 +216,8 @@ def callbacks(model, config: Mapping[str, Any], run_dir: Path):
     checkpoints, and a progress bar on a terminal."""
     from stable_baselines3.common.callbacks import CallbackList, ProgressBarCallback
 
-    from sb3_ccfpg.checkpoints import LatestBufferCheckpoint
-    from sb3_ccfpg.evaluation import PaperEvaluation
+    from sb3_ccfpg.experiment.checkpoints import LatestBufferCheckpoint
+    from sb3_ccfpg.experiment.evaluation import PaperEvaluation
 
     eval_env = evaluation_env(config["env"], config["seed"])
     zeroed_env = evaluation_env(config["env"], config["seed"], ZEROED_SEED)  # its own: eval_env's stay the paper's

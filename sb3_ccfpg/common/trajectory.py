@@ -3,7 +3,7 @@
 One GRU for every agent (parameters shared, agent id in the input), as FACMAC's predator-prey
 actor: Linear(in, H) -> ReLU -> GRU(H). The same module unrolls whole episodes in training and
 steps once per env step while collecting, so both compute the same h. On CPU the recurrence runs
-in :mod:`sb3_ccfpg.kernels` (one fused pass per step), elsewhere in ``nn.GRU``: the same parameters
+in :mod:`sb3_ccfpg.common.kernels` (one fused pass per step), elsewhere in ``nn.GRU``: the same parameters
 and the same maths.
 """
 
@@ -13,7 +13,7 @@ import torch as th
 from torch import nn
 from torch.nn import functional as F
 
-from sb3_ccfpg import kernels
+from sb3_ccfpg.common import kernels
 
 
 class TrajectoryEncoder(nn.Module):

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from sb3_ccfpg.analysis import Run
+from sb3_ccfpg.experiment.analysis import Run
 
 #: the columns of :func:`ablation_table`, in order
 COLUMNS = [

@@ -8,8 +8,9 @@ Edge of the Statistical Precipice", NeurIPS 2021), computed by their own package
   above a run of ``worse``, with its confidence interval.
 - :func:`iqm_markdown`, :func:`improvement_markdown`: both tables in Markdown, saying what the numbers are.
 
-A run's final return is the mean of its last ``last`` evaluations (:func:`sb3_ccfpg.analysis.final_return_per_run`)
-and runs are grouped by :func:`sb3_ccfpg.analysis.grouped_runs`, as in the other tables. Each env is its own task:
+A run's final return is the mean of its last ``last`` evaluations
+(:func:`sb3_ccfpg.experiment.analysis.final_return_per_run`) and runs are grouped by
+:func:`sb3_ccfpg.experiment.analysis.grouped_runs`, as in the other tables. Each env is its own task:
 the seeds of one (env, algorithm) are the runs of one task, so the stratified bootstrap resamples seeds within that
 task and nothing is aggregated across envs (their returns are on different scales).
 
@@ -34,7 +35,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from sb3_ccfpg import analysis
+from sb3_ccfpg.experiment import analysis
 
 
 def _import_arch_under_pandas_3() -> None:
@@ -89,7 +90,7 @@ def iqm_table(
     seed (with 4, the mean of the middle two, i.e. the median); with 8, the two lowest and two highest. Every
     bootstrap resample is trimmed the same way, so below 4 seeds the interval is that of the mean.
 
-    :param runs: runs from :func:`sb3_ccfpg.analysis.find_runs`
+    :param runs: runs from :func:`sb3_ccfpg.experiment.analysis.find_runs`
     :param last: a run's final return is the mean of its last ``last`` evaluations
     :param confidence: coverage of the percentile interval, in (0, 1)
     :param reps: bootstrap resamples per group; rliable's default of 50,000 takes about 20 s per group, as each
@@ -130,7 +131,7 @@ def probability_of_improvement(
     0.5 is no difference, 1 means every run of ``better`` beat every run of ``worse``. Agarwal et al. call an
     improvement meaningful when the interval lies wholly above 0.5.
 
-    :param runs: runs from :func:`sb3_ccfpg.analysis.find_runs`
+    :param runs: runs from :func:`sb3_ccfpg.experiment.analysis.find_runs`
     :param pairs: ``(env, better, worse)``, the labels as :func:`iqm_table` prints them (the algorithm's name, with
         its D or settings where its runs differ in them)
     :param last: a run's final return is the mean of its last ``last`` evaluations

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch as th
 from torch import nn
 
-from sb3_ccfpg.layers import AgentMLP
+from sb3_ccfpg.common.layers import AgentMLP
 
 
 class MessageEncoder(nn.Module):

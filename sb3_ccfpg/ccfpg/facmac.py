@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from sb3_ccfpg.ccfpg import CCFPG
+from sb3_ccfpg.ccfpg.ccfpg import CCFPG
 
 #: CCFPG's arguments that FACMAC does not have (``sb3_ccfpg.registry`` lists them as absent)
 COMMUNICATION_ARGS = frozenset(
