@@ -231,10 +231,13 @@ def main() -> None:
         print(f"One (4800 x 192)(192 x 64) matmul alone: {matmul_gflops():.0f} GFLOP/s on this core.")
         return
 
-    kwargs = dict(seed=0, learning_starts=100, warmup_steps=100, n_threads=args.threads, buffer_size=20_000)
+    off_policy_kwargs = dict(learning_starts=100, warmup_steps=100, buffer_size=20_000)
     rows = []
     for env_id in args.envs:
         for algorithm in map(registry.get, args.algos or registry.names()):
+            kwargs = {"seed": 0, "n_threads": args.threads}
+            if issubclass(algorithm.cls, OffPolicyAlgorithm):
+                kwargs.update(off_policy_kwargs)
             name, model = algorithm.label, algorithm.make(env_id, **kwargs)
             warm_up(model)
             full, bare = [], []
