@@ -189,9 +189,9 @@ def test_every_command_offers_the_registered_algorithms(tmp_path):
     assert tuner.returncode == 0, tuner.stderr
     assert f"one of {', '.join(NAMES)}" in " ".join(tuner.stdout.split())
     sys.path.insert(0, str(REPO_ROOT / "benchmarks"))
-    import reproduce
+    from reproduction import grid
 
-    assert tuple(reproduce.ALGOS) == NAMES
+    assert tuple(grid.ALGOS) == NAMES
 
 
 @pytest.mark.parametrize(("saved", "policy", "buffer"), [

@@ -15,21 +15,21 @@ import yaml
 REPO_ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO_ROOT / "benchmarks"))
 
-import reproduce  # noqa: E402
+from reproduction import grid, paper, publishing, queue, runner  # noqa: E402
 
 from sb3_ccfpg.cli import main as ccfpg  # noqa: E402
-from sb3_ccfpg.experiment import analysis  # noqa: E402
+from sb3_ccfpg.experiment import analysis, studies  # noqa: E402
 
 REPRODUCE = [sys.executable, str(REPO_ROOT / "benchmarks" / "reproduce.py")]
 
 
 def test_the_grid_is_the_papers_comparison_and_sweep_at_each_budget():
-    cells = reproduce.grid("machine")
+    cells = grid.grid("machine")
     keys = [c.key for c in cells]
     assert len(keys) == len(set(keys))
     main = [c for c in cells if c.message_dim is None]
-    assert {(c.env, c.algo) for c in main} == {(e, a) for e in reproduce.ENVS for a in reproduce.ALGOS}
-    assert set(reproduce.ALGOS) == {"ccfpg", "ccfpg-concat", "facmac", "g2anet", "fcmnet"}
+    assert {(c.env, c.algo) for c in main} == {(e, a) for e in grid.ENVS for a in grid.ALGOS}
+    assert set(grid.ALGOS) == {"ccfpg", "ccfpg-concat", "facmac", "g2anet", "fcmnet"}
     assert {c.seed for c in main} == {0, 1, 2} and len(main) == 3 * 3 * 5
     assert {c.timesteps for c in main if c.env == "PredatorPrey-6"} == {300_000}
     assert {c.timesteps for c in main if c.env.startswith("MultiAgentHalfCheetah")} == {100_000}
@@ -37,33 +37,33 @@ def test_the_grid_is_the_papers_comparison_and_sweep_at_each_budget():
     # the preset's own D (2 on predator-prey, 3 on HalfCheetah) is the comparison's CCFPG run
     assert sweep == {("PredatorPrey-6", d) for d in (1, 3, 6)} | {("MultiAgentHalfCheetah-2x3", d) for d in (1, 2, 6)}
     assert all(c.algo == "ccfpg" for c in cells if c.message_dim is not None)
-    paper_sweep = {c.algo for c in reproduce.grid("paper") if c.message_dim is not None}
+    paper_sweep = {c.algo for c in grid.grid("paper") if c.message_dim is not None}
     assert paper_sweep == {"ccfpg", "ccfpg-concat"}  # Figures 7/8 sweep both methods with messages
-    paper = reproduce.grid("paper", sweep=False)
+    paper = grid.grid("paper", sweep=False)
     assert {c.seed for c in paper} == set(range(9)) and len(paper) == 9 * 3 * 5
     assert {c.timesteps for c in paper} == {3_000_000, 1_500_000}
     assert [c.env for c in cells[:15]] == ["PredatorPrey-6"] * 15  # one task's comparison completes first
     # a recipe is given to every algorithm that takes one: FCMNet trains with its authors' settings
-    trainable = reproduce.recipe_grid("machine", "trainable")
+    trainable = grid.recipe_grid("machine", "trainable")
     assert {c.algo for c in trainable} == {"ccfpg", "ccfpg-concat", "facmac", "g2anet"} and len(trainable) == 36
 
 
 def test_cells_are_queued_once_and_claimed_once(tmp_path):
-    cells = reproduce.grid("smoke", envs=("PredatorPrey-6",), algos=("ccfpg", "facmac"), sweep=False)
+    cells = grid.grid("smoke", envs=("PredatorPrey-6",), algos=("ccfpg", "facmac"), sweep=False)
     url = f"sqlite:///{tmp_path / 'q.db'}"
-    study = reproduce.open_queue(url, "q", cells, heartbeat=5)
-    again = reproduce.open_queue(url, "q", cells, heartbeat=5)  # a second worker joins, queues nothing
+    study = queue.open_queue(url, "q", cells, heartbeat=5)
+    again = queue.open_queue(url, "q", cells, heartbeat=5)  # a second worker joins, queues nothing
     assert len(again.trials) == 2 and {t.state for t in study.trials} == {optuna.trial.TrialState.WAITING}
-    with pytest.raises(reproduce.studies.StorageError, match="other settings"):
-        reproduce.open_queue(url, "q", cells[:1], heartbeat=5)
+    with pytest.raises(studies.StorageError, match="other settings"):
+        queue.open_queue(url, "q", cells[:1], heartbeat=5)
 
 
 @pytest.mark.filterwarnings("ignore:Heartbeat of storage:UserWarning")
 def test_only_claims_the_matching_cells_and_leaves_the_rest_queued_in_order(tmp_path):
-    cells = reproduce.grid("smoke", envs=("PredatorPrey-6",), algos=("ccfpg", "ccfpg-concat", "facmac"), sweep=False)
+    cells = grid.grid("smoke", envs=("PredatorPrey-6",), algos=("ccfpg", "ccfpg-concat", "facmac"), sweep=False)
     url = f"sqlite:///{tmp_path / 'q.db'}"
-    study = reproduce.open_queue(url, "q", cells, heartbeat=5)
-    picky = reproduce.ClaimMatching(study, "*/facmac/*,nothing/*", reproduce.studies.open_storage(url, heartbeat=5))
+    study = queue.open_queue(url, "q", cells, heartbeat=5)
+    picky = queue.ClaimMatching(study, "*/facmac/*,nothing/*", studies.open_storage(url, heartbeat=5))
     trial = picky.ask()
     assert trial.suggest_categorical("cell", [c.key for c in cells]) == "PredatorPrey-6/facmac/seed0"
     waiting = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.WAITING,))
@@ -107,11 +107,13 @@ def test_workers_share_the_grid(tmp_path):
     assert len(started) == 2  # each cell trained by one worker only
     log = (tmp_path / "runs/reproduce-smoke/commands.log").read_text()
     assert log.count("reproduce.py") == 3  # 3 workers, each with the code and versions it ran
-    assert log.count(f"commit {reproduce.code_version().split()[1]}") == 3 and log.count(f"torch {th.__version__}") == 3
+    assert (
+        log.count(f"commit {publishing.code_version().split()[1]}") == 3 and log.count(f"torch {th.__version__}") == 3
+    )
     for algo in ("ccfpg", "facmac"):
         run = tmp_path / f"runs/reproduce-smoke/main/PredatorPrey-6__{algo}__seed0"
         assert (run / "model.zip").exists() and (run / "timing.csv").exists()
-        assert reproduce._cpu_model() in (run / "timing.csv").read_text()  # which hardware timed it
+        assert runner._cpu_model() in (run / "timing.csv").read_text()  # which hardware timed it
 
 
 def test_a_stopped_cell_continues_from_its_checkpoint(tmp_path):
@@ -119,21 +121,21 @@ def test_a_stopped_cell_continues_from_its_checkpoint(tmp_path):
     small = ["--set", "batch_size=4", "--set", "learning_starts=100", "--set", "buffer_size=100"]
     ccfpg(["train", "--env", "PredatorPrey-3", "--timesteps", "200", "--eval-every", "100", "--eval-episodes", "2",
            "--checkpoint-every", "200", "--log-dir", str(runs / "main"), *small])  # fmt: skip
-    cell = reproduce.Cell("PredatorPrey-3", "ccfpg", 0, timesteps=400)
+    cell = grid.Cell("PredatorPrey-3", "ccfpg", 0, timesteps=400)
     run = cell.run_dir(runs)
     config = run / "config.yaml"  # as if stopped at 200 of its 400 steps
     config.write_text(config.read_text().replace("timesteps: 200", "timesteps: 400"))
     with pytest.raises(RuntimeError, match="was made for 400 steps, not 600"):  # never mix two budgets in one run
-        reproduce.train_cell(reproduce.Cell("PredatorPrey-3", "ccfpg", 0, timesteps=600), runs)
-    with reproduce._exclusive(run), pytest.raises(reproduce.CellBusy):  # another worker trains it
-        reproduce.train_cell(cell, runs)
-    value = reproduce.train_cell(cell, runs)
+        runner.train_cell(grid.Cell("PredatorPrey-3", "ccfpg", 0, timesteps=600), runs)
+    with runner._exclusive(run), pytest.raises(runner.CellBusy):  # another worker trains it
+        runner.train_cell(cell, runs)
+    value = runner.train_cell(cell, runs)
     curve = analysis.load_run(run)
     assert curve.timesteps.tolist() == [100, 200, 300, 400] and value == pytest.approx(curve.curve[-10:].mean())
     assert yaml.safe_load((run / "config.yaml").read_text())["settings"]["batch_size"] == 4  # the same run
     timing = (run / "timing.csv").read_text().splitlines()
     assert timing[1].startswith("200,400,")
-    assert reproduce.train_cell(cell, runs) == value  # a finished cell trains no further
+    assert runner.train_cell(cell, runs) == value  # a finished cell trains no further
     assert len((run / "timing.csv").read_text().splitlines()) == 2
 
 
@@ -142,14 +144,14 @@ def test_a_cell_whose_only_checkpoint_was_cut_short_starts_again(tmp_path, capsy
     small = ["--set", "batch_size=4", "--set", "learning_starts=100", "--set", "buffer_size=100"]
     ccfpg(["train", "--env", "PredatorPrey-3", "--timesteps", "200", "--eval-every", "100", "--eval-episodes", "2",
            "--checkpoint-every", "200", "--log-dir", str(runs / "main"), *small])  # fmt: skip
-    cell = reproduce.Cell("PredatorPrey-3", "ccfpg", 0, timesteps=2000)  # one evaluation
+    cell = grid.Cell("PredatorPrey-3", "ccfpg", 0, timesteps=2000)  # one evaluation
     run = cell.run_dir(runs)
     config = run / "config.yaml"
     config.write_text(config.read_text().replace("timesteps: 200", "timesteps: 2000"))
     (run / "model.zip").unlink()  # as if stopped at 200 of 2000 steps...
     buffer = run / "checkpoints" / "rl_model_replay_buffer_200_steps.pkl"
     buffer.write_bytes(buffer.read_bytes()[:1000])  # ...by a disk that filled while the buffer was written
-    reproduce.train_cell(cell, runs)
+    runner.train_cell(cell, runs)
     assert "no checkpoint to continue from" in capsys.readouterr().out
     assert analysis.load_run(run).timesteps.tolist() == [2000]
     assert "batch_size" not in yaml.safe_load(config.read_text())["settings"]  # started anew, as the grid starts it
@@ -158,19 +160,19 @@ def test_a_cell_whose_only_checkpoint_was_cut_short_starts_again(tmp_path, capsy
 
 @pytest.mark.filterwarnings("ignore:Heartbeat of storage:UserWarning")
 def test_interrupted_cells_are_queued_again_and_failed_ones_on_request(tmp_path):
-    cells = reproduce.grid("smoke", envs=("PredatorPrey-6",), algos=("ccfpg", "facmac"), sweep=False)
-    study = reproduce.open_queue(f"sqlite:///{tmp_path / 'q.db'}", "q", cells, heartbeat=5)
+    cells = grid.grid("smoke", envs=("PredatorPrey-6",), algos=("ccfpg", "facmac"), sweep=False)
+    study = queue.open_queue(f"sqlite:///{tmp_path / 'q.db'}", "q", cells, heartbeat=5)
     interrupted, broken = study.ask(), study.ask()
     broken.set_user_attr("error", "diverged")
     for trial in (interrupted, broken):
         trial.suggest_categorical("cell", [c.key for c in cells])
         study.tell(trial, state=optuna.trial.TrialState.FAIL)
-    assert reproduce.requeue_failed(study, errors=False) == 1
-    assert reproduce.requeue_failed(study, errors=False) == 0  # already queued again
-    assert reproduce.requeue_failed(study) == 1  # --retry-failed
+    assert queue.requeue_failed(study, errors=False) == 1
+    assert queue.requeue_failed(study, errors=False) == 0  # already queued again
+    assert queue.requeue_failed(study) == 1  # --retry-failed
     waiting = study.get_trials(states=(optuna.trial.TrialState.WAITING,))
     assert sorted(t.system_attrs["fixed_params"]["cell"] for t in waiting) == sorted(c.key for c in cells)
-    reproduce.requeue_trial(study, interrupted.number)  # what a worker does on its own Ctrl-C: its cell only
+    queue.requeue_trial(study, interrupted.number)  # what a worker does on its own Ctrl-C: its cell only
     waiting = study.get_trials(states=(optuna.trial.TrialState.WAITING,))
     assert len(waiting) == 3 and waiting[-1].system_attrs["fixed_params"]["cell"] == interrupted.params["cell"]
 
@@ -186,7 +188,7 @@ def test_published_runs_hold_only_csv_and_the_report_is_regenerated_from_them(tm
     unfinished = runs / "main/PredatorPrey-3__ccfpg-concat__seed0/config.yaml"  # as if stopped at 200 of 400 steps
     unfinished.write_text(unfinished.read_text().replace("timesteps: 200", "timesteps: 400"))
     results = tmp_path / "results"
-    reproduce.publish(runs, results)
+    publishing.publish(runs, results)
     assert (results / "in_progress/main/PredatorPrey-3__ccfpg-concat__seed0/evaluations.csv").exists()
     assert not (results / "runs/main/PredatorPrey-3__ccfpg-concat__seed0").exists()
     published = sorted(p.name for p in (results / "runs/main/PredatorPrey-3__ccfpg__seed0").iterdir())
@@ -203,7 +205,7 @@ def test_published_runs_hold_only_csv_and_the_report_is_regenerated_from_them(tm
     assert "- torch: " in (results / "environment.md").read_text()
     shutil.rmtree(runs)  # the committed CSVs alone remake every table and figure
     shutil.rmtree(results / "main")
-    reproduce.report(results)
+    publishing.report(results)
     assert (results / "main/final_returns.csv").read_text() == finals
 
 
@@ -230,7 +232,7 @@ def test_the_sweeps_claims_compare_ccfpg_by_its_message_dimension():
     runs = synthetic("ccfpg", [10, 11, 12], env=env) + synthetic("ccfpg", [1, 2, 3], env=env)
     for i, run in enumerate(runs):  # the first three with D = 1, the others with D = 6
         run.config = {"hyperparameters": {"message_dim": 1 if i < 3 else 6}}
-    claims = [analysis.Claim(*claim) for claim in reproduce.SWEEP_CLAIMS if claim[1] == env]
+    claims = [analysis.Claim(*claim) for claim in paper.SWEEP_CLAIMS if claim[1] == env]
     table = analysis.judge(runs, claims).set_index("claim")
     assert table.verdict.tolist() == ["supports", "not run", "not run"]  # only D = 1 and 6 were run
     assert table.iloc[0].better_mean == pytest.approx(11.0) and table.iloc[0].worse_mean == pytest.approx(2.0)
@@ -266,14 +268,14 @@ def test_a_published_finished_run_is_not_trained_again(tmp_path):
     small = ["--set", "batch_size=4", "--set", "learning_starts=100", "--set", "buffer_size=100"]
     ccfpg(["train", "--env", "PredatorPrey-3", "--timesteps", "200", "--eval-every", "100", "--eval-episodes", "2",
            "--log-dir", str(tmp_path / "old/main"), *small])  # fmt: skip
-    reproduce.publish(tmp_path / "old", tmp_path / "results")
+    publishing.publish(tmp_path / "old", tmp_path / "results")
     fresh = tmp_path / "fresh_clone_runs"  # the runs folder of another machine or session: empty
-    cell = reproduce.Cell("PredatorPrey-3", "ccfpg", 0, timesteps=200)
-    value = reproduce.train_cell(cell, fresh, published=tmp_path / "results")
+    cell = grid.Cell("PredatorPrey-3", "ccfpg", 0, timesteps=200)
+    value = runner.train_cell(cell, fresh, published=tmp_path / "results")
     assert not fresh.exists()
     assert value == pytest.approx(analysis.load_run(tmp_path / "old/main/PredatorPrey-3__ccfpg__seed0").curve.mean())
-    longer = reproduce.Cell("PredatorPrey-3", "ccfpg", 0, timesteps=2000)  # another budget: another run
-    reproduce.train_cell(longer, fresh, published=tmp_path / "results")
+    longer = grid.Cell("PredatorPrey-3", "ccfpg", 0, timesteps=2000)  # another budget: another run
+    runner.train_cell(longer, fresh, published=tmp_path / "results")
     assert analysis.load_run(longer.run_dir(fresh)).timesteps[-1] == 2000
 
 
@@ -284,7 +286,7 @@ def test_the_committed_results_are_what_the_committed_csvs_make(tmp_path):
     shutil.copytree(committed, results)
     shutil.rmtree(results / "main")
     shutil.rmtree(results / "message_dim", ignore_errors=True)
-    reproduce.report(results)
+    publishing.report(results)
     names = [
         "main/final_returns.csv",
         "main/bootstrap.csv",
@@ -305,7 +307,7 @@ def test_a_training_calls_time_is_on_disk_while_it_runs_not_only_when_it_ends(tm
 
     run = tmp_path / "fresh"  # ccfpg train has not made its folder yet
     evaluations = run / "evaluations.csv"
-    with reproduce._timed(run, 0, every=0.05):
+    with runner._timed(run, 0, every=0.05):
         assert (run / "timing.csv").read_text().splitlines()[1].startswith("0,0,")  # from the first moment
         evaluations.write_text("timesteps,mean,std,min,max,episodes\n4000,1,0,1,1,10\n8000,1,0,1,1,1")
         time.sleep(0.3)  # the last row is still being written: not counted
@@ -329,7 +331,7 @@ def test_a_resumed_call_counts_only_its_own_progress(tmp_path):
     small = ["--set", "batch_size=4", "--set", "learning_starts=100", "--set", "buffer_size=100"]
     ccfpg(["train", "--env", "PredatorPrey-3", "--timesteps", "200", "--eval-every", "100", "--eval-episodes", "1",
            "--checkpoint-every", "200", "--log-dir", str(runs / "main"), *small])  # fmt: skip
-    cell = reproduce.Cell("PredatorPrey-3", "ccfpg", 0, timesteps=400)
+    cell = grid.Cell("PredatorPrey-3", "ccfpg", 0, timesteps=400)
     run = cell.run_dir(runs)
     config = run / "config.yaml"  # as if stopped at 400 of its 400 steps with only the 200 checkpoint whole
     config.write_text(config.read_text().replace("timesteps: 200", "timesteps: 400"))
@@ -338,10 +340,10 @@ def test_a_resumed_call_counts_only_its_own_progress(tmp_path):
         f.write("300,1,0,1,1,1\n400,1,0,1,1,1\n")
     from sb3_ccfpg.experiment.runs import resume
 
-    training, start_step = reproduce._training(cell, run)
+    training, start_step = runner._training(cell, run)
     assert training.func is resume and start_step == 200  # the run continues from its whole checkpoint
     assert analysis.load_run(run).timesteps.tolist() == [100, 200]  # trimmed before the call is timed
-    with reproduce._timed(run, start_step):
+    with runner._timed(run, start_step):
         pass
     assert (run / "timing.csv").read_text().splitlines()[-1].startswith("200,200,")
 
@@ -352,7 +354,7 @@ def test_only_runs_timed_from_their_first_step_to_their_last_give_minutes_per_ru
         run.mkdir()
         (run / "config.yaml").write_text("timesteps: 100000\n")
         (run / "timing.csv").write_text("from_step,to_step,seconds,machine\n" + calls.replace("\n", ",m\n") + ",m\n")
-    (timings,) = reproduce._timings(tmp_path).values()
+    (timings,) = publishing._timings(tmp_path).values()
     assert [(t.budget, t.steps, t.seconds, t.whole) for t in timings] == [
         (100000, 120000, 300.0, True),  # 40,000 to 60,000 trained twice, both timed
         (100000, 40000, 300.0, False),  # its first 60,000 steps were never timed
@@ -399,24 +401,24 @@ def test_publishing_from_a_fresh_runs_folder_keeps_the_workers_already_logged(tm
     fresh.parent.mkdir()
     later = "2026-12-16 13:46:31 vm (x86_64, 2 cores) [commit 81f910b26b]: python benchmarks/reproduce.py --workers 1\n"
     fresh.write_text(later)
-    reproduce.publish(fresh.parent, published.parent)
+    publishing.publish(fresh.parent, published.parent)
     assert published.read_text() == earlier * 2 + later
     fresh.write_text(later + later.replace("13:46:31", "13:47:13"))  # the same folder, one more worker
-    reproduce.publish(fresh.parent, published.parent)
+    publishing.publish(fresh.parent, published.parent)
     assert published.read_text() == earlier * 2 + later + later.replace("13:46:31", "13:47:13")
 
 
 def test_the_ablation_and_recipe_grids_train_their_settings_in_folders_of_their_own(tmp_path):
-    cells = reproduce.ablation_grid("machine")
-    assert {c.part for c in cells} == {f"ablation_{arm}" for arm in reproduce.ABLATION}
+    cells = grid.ablation_grid("machine")
+    assert {c.part for c in cells} == {f"ablation_{arm}" for arm in grid.ABLATION}
     assert {(c.env, c.timesteps) for c in cells} == {("PredatorPrey-6", 100_000), ("MultiAgentHalfCheetah-2x3", 52_000)}
     assert {c.seed for c in cells} == {0, 1} and {c.algo for c in cells} == {"ccfpg"}
     assert [c.part for c in cells[:2]] == ["ablation_paper", "ablation_trainable"]  # compared first
     keys = {c.key for c in cells}
-    assert len(keys) == len(cells) and not keys & {c.key for c in reproduce.grid("machine")}
-    training, _ = reproduce._training(next(c for c in cells if c.part == "ablation_layer_norm"), tmp_path / "run")
+    assert len(keys) == len(cells) and not keys & {c.key for c in grid.grid("machine")}
+    training, _ = runner._training(next(c for c in cells if c.part == "ablation_layer_norm"), tmp_path / "run")
     assert training.args[0]["settings"] == {"critic_layer_norm": True}
-    recipe = reproduce.recipe_grid("machine", "trainable")
+    recipe = grid.recipe_grid("machine", "trainable")
     assert len(recipe) == 36 and {c.settings for c in recipe} == {(("recipe", "trainable"),)}
     assert recipe[0].run_dir(tmp_path).parent.name == "recipe_trainable"
 
@@ -428,7 +430,7 @@ def test_publish_draws_the_cheetah_of_the_best_run_of_each_method(tmp_path):
         ccfpg(["train", "--env", "MultiAgentHalfCheetah-2x3", "--seed", str(seed), "--timesteps", "200",
                "--eval-every", "200", "--eval-episodes", "1", "--log-dir", str(runs / "main"),
                "--set", "learning_starts=100", "--set", "warmup_steps=100", "--set", "batch_size=16"])  # fmt: skip
-    reproduce.write_frames(runs, tmp_path / "results")
+    publishing.write_frames(runs, tmp_path / "results")
     from PIL import Image
 
     strip = Image.open(tmp_path / "results" / "frames" / "main" / "MultiAgentHalfCheetah-2x3__ccfpg.png")

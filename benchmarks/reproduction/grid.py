@@ -1,0 +1,129 @@
+"""The grid: its tasks, budgets, seeds and cells (the comparison, the sweep, a recipe's, the ablation's)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from sb3_ccfpg import registry
+
+REPO_ROOT = Path(__file__).resolve().parents[2]  # benchmarks/reproduction/grid.py
+
+
+ALGOS = registry.names()
+
+
+ENVS = ("PredatorPrey-6", "MultiAgentHalfCheetah-2x3", "MultiAgentHalfCheetah-6x1")
+
+
+#: message-dimension sweep (section 5.3): D values per env, for CCFPG
+SWEEP = {"PredatorPrey-6": (1, 2, 3, 6), "MultiAgentHalfCheetah-2x3": (1, 2, 3, 6)}
+
+
+BUDGETS = {  # env steps per family, seeds, and the sweep's algorithms (the paper sweeps both with messages)
+    "smoke": ({"PredatorPrey": 2_000, "MultiAgentHalfCheetah": 8_000}, (0,), ("ccfpg",)),
+    "machine": ({"PredatorPrey": 300_000, "MultiAgentHalfCheetah": 100_000}, (0, 1, 2), ("ccfpg",)),
+    "paper": (
+        {"PredatorPrey": 3_000_000, "MultiAgentHalfCheetah": 1_500_000},
+        tuple(range(9)),
+        ("ccfpg", "ccfpg-concat"),
+    ),
+}
+
+
+LAST = 10  # evaluations that make a run's final return, as ``ccfpg compare``
+
+
+#: the ablation: CCFPG with each ingredient of the ``trainable`` recipe (``sb3_ccfpg/ccfpg/presets.yml``)
+#: alone over the paper's settings, and the recipe whole; each arm's ``--set`` overrides
+ABLATION = {  # in the order workers take them: the paper and the whole recipe first
+    "paper": {},
+    "trainable": {"recipe": "trainable"},
+    "pre_tanh": {"pre_tanh_l2": 0.01, "action_l2": 0.0},
+    "comm_eps": {"comm_adam_eps": 1e-08},
+    "state_norm": {"mixer_state_norm": True},
+    "td3": {"n_critics": 2, "policy_delay": 2, "target_noise": 0.2},
+    "layer_norm": {"critic_layer_norm": True},
+    "adam_eps": {"adam_eps": 1e-08},
+}
+
+
+ABLATION_ENVS = ("PredatorPrey-6", "MultiAgentHalfCheetah-2x3")
+
+
+ABLATION_BUDGETS = {  # long enough to see the saturation and the messages, 2 seeds
+    "smoke": ({"PredatorPrey": 2_000, "MultiAgentHalfCheetah": 8_000}, (0,)),
+    # 52,000: a multiple of the 4,000-step evaluation interval, so a run's last evaluation is at its end
+    "machine": ({"PredatorPrey": 100_000, "MultiAgentHalfCheetah": 52_000}, (0, 1)),
+    "paper": ({"PredatorPrey": 1_000_000, "MultiAgentHalfCheetah": 500_000}, (0, 1, 2)),
+}
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One run of the grid. ``message_dim`` is set for the sweep's runs only; ``part`` names the
+    grid a run belongs to (``main``: the comparison with the paper's settings; ``recipe_<name>``:
+    the comparison with a recipe; ``ablation_<arm>``) and ``settings`` are its ``--set`` overrides."""
+
+    env: str
+    algo: str
+    seed: int
+    timesteps: int
+    message_dim: int | None = None
+    part: str = "main"
+    settings: tuple[tuple[str, object], ...] = ()
+
+    @property
+    def key(self) -> str:
+        d = f"/D{self.message_dim}" if self.message_dim is not None else ""
+        part = f"/{self.part}" if self.part != "main" else ""
+        return f"{self.env}/{self.algo}{d}{part}/seed{self.seed}"
+
+    @property
+    def group(self) -> str:
+        """Runs folder of its part of the grid: the comparison, one D of the sweep, a recipe or an arm."""
+        return self.part if self.message_dim is None else f"message_dim_{self.message_dim}"
+
+    def run_dir(self, runs: Path) -> Path:
+        from sb3_ccfpg.experiment.runs import run_name
+
+        return runs / self.group / run_name(self.env, self.algo, self.seed)
+
+
+def grid(budget: str, envs=ENVS, algos=ALGOS, seeds=None, sweep: bool = True) -> list[Cell]:
+    """Every cell, in the order workers take them: the comparison task by task, then the sweep."""
+    steps, default_seeds, sweep_algos = BUDGETS[budget]
+    seeds = default_seeds if seeds is None else seeds
+    cells = [Cell(e, a, s, steps[e.split("-")[0]]) for e in envs for s in seeds for a in algos]
+    if sweep:
+        from sb3_ccfpg import preset_for
+
+        for env, dims in SWEEP.items():
+            default = preset_for(env)["message_dim"]  # that run is the comparison's own
+            for algo in (a for a in sweep_algos if a in algos and env in envs):
+                cells += [Cell(env, algo, s, steps[env.split("-")[0]], d) for d in dims if d != default for s in seeds]
+    return cells
+
+
+def recipe_grid(budget: str, recipe: str, envs=ENVS, algos=ALGOS, seeds=None) -> list[Cell]:
+    """The comparison with a named recipe instead of the paper's settings, every algorithm alike
+    that takes recipes (FCMNet, trained with its authors' PPO settings, has none)."""
+    takes = [a for a in algos if "recipe" in registry.get(a).arguments]
+    return [
+        Cell(c.env, c.algo, c.seed, c.timesteps, part=f"recipe_{recipe}", settings=(("recipe", recipe),))
+        for c in grid(budget, envs, takes, seeds, sweep=False)
+    ]
+
+
+def ablation_grid(budget: str, envs=ABLATION_ENVS, seeds=None) -> list[Cell]:
+    """CCFPG with each arm of :data:`ABLATION`: seed by seed, every task's arms before the next seed's,
+    so that a grid stopped early has compared every arm on every task once."""
+    steps, default_seeds = ABLATION_BUDGETS[budget]
+    seeds = default_seeds if seeds is None else seeds
+    ordered = sorted(envs, key=lambda e: not e.startswith("MultiAgentHalfCheetah"))
+    return [
+        Cell(env, "ccfpg", seed, steps[env.split("-")[0]], part=f"ablation_{arm}", settings=tuple(overrides.items()))
+        for seed in seeds
+        for env in ordered
+        for arm, overrides in ABLATION.items()
+    ]
