@@ -35,7 +35,6 @@ import time
 
 import torch as th
 from stable_baselines3 import TD3
-from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from torch.nn import functional as F
 
 import ccfpg_envs  # noqa: F401  (registers the ids make_vec_env makes)
@@ -51,7 +50,7 @@ def learn_rate(model, steps: int) -> float:
 
 
 def off_policy(model) -> bool:
-    return isinstance(model, OffPolicyAlgorithm)
+    return registry.get(registry.name_of(model)).off_policy
 
 
 def warm_up(model) -> None:
@@ -236,7 +235,7 @@ def main() -> None:
     for env_id in args.envs:
         for algorithm in map(registry.get, args.algos or registry.names()):
             kwargs = {"seed": 0, "n_threads": args.threads}
-            if issubclass(algorithm.cls, OffPolicyAlgorithm):
+            if algorithm.off_policy:
                 kwargs.update(off_policy_kwargs)
             name, model = algorithm.label, algorithm.make(env_id, **kwargs)
             warm_up(model)

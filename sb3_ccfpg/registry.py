@@ -30,6 +30,7 @@ from types import MappingProxyType
 from typing import Any
 
 from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 from sb3_ccfpg.ccfpg.ccfpg import CCFPG
 from sb3_ccfpg.ccfpg.facmac import COMMUNICATION_ARGS, FACMAC
@@ -67,6 +68,11 @@ class Algorithm:
         unknown = sorted((set(self.fixed) | self.absent) - set(_parameters(self.cls)))
         if unknown:
             raise ValueError(f"{self.name}: {self.cls.__name__} takes no {unknown}")
+
+    @property
+    def off_policy(self) -> bool:
+        """Whether it learns from a replay buffer (CCFPG's family) rather than from rollouts (FCMNet)."""
+        return issubclass(self.cls, OffPolicyAlgorithm)
 
     @cached_property
     def arguments(self) -> frozenset[str]:

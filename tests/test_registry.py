@@ -17,7 +17,6 @@ import pytest
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
-from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 import ccfpg_envs
 from ccfpg_envs import predator_prey_v0
@@ -33,7 +32,7 @@ RECURRENT = ("RecurrentPolicy", "FCMNetPolicy")
 
 def policies(name: str) -> tuple[str, ...]:
     """The policies of a registered algorithm: MLP and recurrent actors off-policy, FCMNet's own."""
-    return POLICIES if issubclass(registry.get(name).cls, OffPolicyAlgorithm) else ("FCMNetPolicy",)
+    return POLICIES if registry.get(name).off_policy else ("FCMNetPolicy",)
 
 
 CASES = [(name, policy) for name in NAMES for policy in policies(name)]
@@ -167,6 +166,7 @@ def test_old_ccfpg_concat_saves_and_run_folders_load_as_ccfpg_concat(tmp_path):
 def test_the_registry_api():
     assert NAMES == ("ccfpg", "ccfpg-concat", "facmac", "g2anet", "fcmnet")
     assert [registry.label(n) for n in NAMES] == ["CCFPG", "CCFPG w/o attention", "FACMAC", "G2ANet", "FCMNet"]
+    assert [registry.get(n).off_policy for n in NAMES] == [True, True, True, True, False]
     assert registry.get("ccfpg-concat").constructor() == 'CCFPG(env, aggregator="concat", **params)'
     assert registry.get("ccfpg").constructor() == "CCFPG(env, **params)"  # attention is CCFPG's default
     assert registry.get("ccfpg-concat").kwargs({"gamma": 0.9}) == {"aggregator": "concat", "gamma": 0.9}

@@ -33,7 +33,6 @@ from typing import Any
 import numpy as np
 import optuna
 from optuna.trial import TrialState
-from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 from sb3_ccfpg import registry
 from sb3_ccfpg.experiment import studies
@@ -210,8 +209,9 @@ def make_task(args: argparse.Namespace) -> Task:
     except runs.UsageError as error:
         raise UsageError(str(error)) from None
     # batch sizes count episodes where an off-policy algorithm trains the recurrent setup on whole episodes
-    off_policy = issubclass(registry.get(args.algo).cls, OffPolicyAlgorithm)
-    recurrent = off_policy and fixed.get("policy", preset_for(args.env)["policy"]) == "RecurrentPolicy"
+    recurrent = (
+        registry.get(args.algo).off_policy and fixed.get("policy", preset_for(args.env)["policy"]) == "RecurrentPolicy"
+    )
     tune = [name for name in (args.tune or "").split(",") if name]
     missing = sorted(set(tune) - registry.get(args.algo).arguments)
     if missing:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import contextlib
 import json
 from collections.abc import Iterator
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar
 
 import gymnasium
 import numpy as np
@@ -29,15 +29,14 @@ from sb3_ccfpg.ccfpg import presets
 from sb3_ccfpg.ccfpg.policies import CCFPGPolicy, Communication, RecurrentCCFPGPolicy, check_choice
 from sb3_ccfpg.common import hyperparameters
 from sb3_ccfpg.common.aggregator import sender_entropy
+from sb3_ccfpg.common.algorithm import JointViewAlgorithm
 from sb3_ccfpg.common.buffers import CommReplayBuffer, EpisodeBatch, EpisodeReplayBuffer
-from sb3_ccfpg.common.joint_view import action_dims, as_joint_env, check_observation, max_episode_steps
-from sb3_ccfpg.common.saves import check_saved_by
+from sb3_ccfpg.common.joint_view import action_dims, as_joint_env, max_episode_steps
 
-SelfCCFPG = TypeVar("SelfCCFPG", bound="CCFPG")
 _DEFAULT_NOISE = "default"
 
 
-class CCFPG(OffPolicyAlgorithm):
+class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
     """Continuous Communication with Factorized Policy Gradients.
 
     Every hyperparameter left at ``None`` takes the value of the env's preset (``presets.yml``:
@@ -645,40 +644,6 @@ class CCFPG(OffPolicyAlgorithm):
 
     # ------------------------------------------------------------------ SB3 plumbing
 
-    def learn(
-        self: SelfCCFPG,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        log_interval: int = 4,
-        tb_log_name: str | None = None,
-        reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
-    ) -> SelfCCFPG:
-        hyperparameters.check_total_timesteps(total_timesteps)
-        return super().learn(
-            total_timesteps=total_timesteps,
-            callback=callback,
-            log_interval=log_interval,
-            tb_log_name=tb_log_name or type(self).__name__,
-            reset_num_timesteps=reset_num_timesteps,
-            progress_bar=progress_bar,
-        )
-
-    def predict(
-        self,
-        observation: np.ndarray | dict[str, np.ndarray],
-        state: tuple[np.ndarray, ...] | None = None,
-        episode_start: np.ndarray | None = None,
-        deterministic: bool = False,
-    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
-        check_observation(observation, self.observation_space)
-        return super().predict(observation, state, episode_start, deterministic)
-
-    @staticmethod
-    def _wrap_env(env: GymEnv, verbose: int = 0, monitor_wrapper: bool = True) -> VecEnv:
-        # set_env() and load(env=...) accept what the constructor accepts (ParallelEnv, ids).
-        return OffPolicyAlgorithm._wrap_env(as_joint_env(env)[0], verbose, monitor_wrapper)
-
     def _excluded_save_params(self) -> list[str]:
         transient = ["_online", "_targets", "_action_mask", "_last_aggregated", "_recurrent_state", "_episode_start"]
         return [*super()._excluded_save_params(), *transient]
@@ -693,7 +658,6 @@ class CCFPG(OffPolicyAlgorithm):
     def load(
         cls, path, env=None, device="auto", custom_objects=None, print_system_info=False, force_reset=True, **kwargs
     ):  # type: ignore[override]
-        check_saved_by(cls, path)
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
         if "recipe" not in (model.hyperparameters or {}):
             # Saved before recipes existed, so trained with the paper's settings: what the save does not

@@ -114,6 +114,11 @@ def sender_entropy(alpha: th.Tensor) -> th.Tensor:
     return -alpha.clamp_min(1e-30).log_().mul_(alpha).sum(dim=-2)
 
 
+def senders_of(n_agents: int) -> th.Tensor:
+    """``(N, N - 1)``: row i holds receiver i's senders ``j != i``, in agent order."""
+    return th.tensor([[j for j in range(n_agents) if j != i] for i in range(n_agents)])
+
+
 class ConcatAggregator(nn.Module):
     """``m_i^agg = [m^j for j != i]``, in agent order: the receiver sees every other message.
 
@@ -124,8 +129,7 @@ class ConcatAggregator(nn.Module):
     def __init__(self, n_agents: int, message_dim: int):
         super().__init__()
         self.output_dim = (n_agents - 1) * message_dim
-        senders = th.tensor([[j for j in range(n_agents) if j != i] for i in range(n_agents)])
-        self.register_buffer("senders", senders, persistent=False)
+        self.register_buffer("senders", senders_of(n_agents), persistent=False)
 
     def forward(self, m: th.Tensor) -> tuple[th.Tensor, None]:
         """:param m: messages ``(B, N, D)``; :return: ``m_agg`` ``(B, N, (N - 1) * D)`` and no weights."""

@@ -33,15 +33,14 @@ def _number(low: float, high: float = math.inf, low_open: bool = False) -> tuple
     return check, f"a number in {'(' if low_open else '['}{low:g}, {high:g}]"
 
 
-def _rate() -> tuple[Check, str]:
-    # 0 is allowed: a component that does not learn (a control in benchmarks and tests)
-    number, _ = _number(0.0)
-    return (lambda v: callable(v) or number(v)), "a number >= 0 or a schedule (a callable of the progress left)"
-
-
 def _schedulable(low_open: bool) -> tuple[Check, str]:
     number, accepted = _number(0.0, low_open=low_open)
     return (lambda v: callable(v) or number(v)), f"{accepted} or a schedule (a callable of the progress left)"
+
+
+def _rate() -> tuple[Check, str]:
+    # 0 is allowed: a component that does not learn (a control in benchmarks and tests)
+    return _schedulable(low_open=False)
 
 
 def _one_of(*allowed: Any) -> tuple[Check, str]:

@@ -12,10 +12,12 @@ from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv
 
 
-def joint_view_dims(observation_space: spaces.Space, action_space: spaces.Space) -> tuple[int, int, int, int]:
-    """``(N, d, a_max, S)`` of a joint view's spaces, or an error saying what CCFPG needs."""
+def joint_view_dims(
+    observation_space: spaces.Space, action_space: spaces.Space, algorithm: str = "CCFPG"
+) -> tuple[int, int, int, int]:
+    """``(N, d, a_max, S)`` of a joint view's spaces, or an error saying what ``algorithm`` needs."""
     needs = (
-        "CCFPG needs a multi-agent joint view: a Dict observation with 'obs' (the N agents' observations, "
+        f"{algorithm} needs a multi-agent joint view: a Dict observation with 'obs' (the N agents' observations, "
         "zero-padded and flattened) and 'state', and a Box action of shape (N, a_max); wrap a PettingZoo "
         "ParallelEnv with ccfpg_envs.JointView"
     )
@@ -24,20 +26,21 @@ def joint_view_dims(observation_space: spaces.Space, action_space: spaces.Space)
     if not all(isinstance(observation_space[k], spaces.Box) for k in ("obs", "state")):
         raise TypeError(f"{needs}; 'obs' and 'state' must be Box spaces, got {observation_space}")
     if not isinstance(action_space, spaces.Box):
-        raise TypeError(f"CCFPG needs continuous (Box) actions; got {action_space}")
+        raise TypeError(f"{algorithm} needs continuous (Box) actions; got {action_space}")
     if len(action_space.shape) != 2:
         raise TypeError(f"{needs}; got action space of shape {action_space.shape}")
     n_agents, action_width = action_space.shape
     if n_agents < 2:
-        raise ValueError(f"CCFPG needs at least 2 agents to communicate and mix; this env has {n_agents}")
+        raise ValueError(f"{algorithm} needs at least 2 agents, a team to communicate in; this env has {n_agents}")
     obs_size = int(np.prod(observation_space["obs"].shape))
     if obs_size % n_agents:
         raise TypeError(f"{needs}; 'obs' has {obs_size} entries, not a multiple of N = {n_agents}")
     return n_agents, obs_size // n_agents, action_width, int(np.prod(observation_space["state"].shape))
 
 
-def as_joint_env(env: Any) -> tuple[Any, str | None]:
-    """The env as SB3 should receive it, and the id whose preset applies (if any)."""
+def as_joint_env(env: Any, algorithm: str = "CCFPG") -> tuple[Any, str | None]:
+    """The env as SB3 should receive it, and the id whose preset applies (if any); an env that is
+    no joint view fails with what ``algorithm`` needs."""
     if env is None:
         return None, None
     if isinstance(env, str):
@@ -51,7 +54,7 @@ def as_joint_env(env: Any) -> tuple[Any, str | None]:
         from ccfpg_envs import JointView
 
         env = JointView(env)
-    joint_view_dims(env.observation_space, env.action_space)
+    joint_view_dims(env.observation_space, env.action_space, algorithm)
     return env, env_id
 
 

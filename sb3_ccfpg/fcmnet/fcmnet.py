@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar
 
 import gymnasium
 import numpy as np
@@ -19,26 +19,25 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.utils import FloatSchedule, explained_variance, obs_as_tensor
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_ccfpg.common import hyperparameters
-from sb3_ccfpg.common.joint_view import action_dims, as_joint_env, check_observation
-from sb3_ccfpg.common.saves import check_saved_by
+from sb3_ccfpg.common.algorithm import JointViewAlgorithm
+from sb3_ccfpg.common.joint_view import action_dims, as_joint_env
 from sb3_ccfpg.fcmnet.buffers import FCMNetRolloutBuffer
 from sb3_ccfpg.fcmnet.network import channel_orders
-from sb3_ccfpg.fcmnet.policies import FCMNetPolicy, fcmnet_dims
+from sb3_ccfpg.fcmnet.policies import FCMNetPolicy
 from sb3_ccfpg.fcmnet.type_aliases import RNNStates
 
-SelfFCMNet = TypeVar("SelfFCMNet", bound="FCMNet")
 Check = Callable[[Any], bool]
 
 #: the authors' minibatches per epoch (``alg_parameters.py``: ``N_MINIBATCHES = 16``)
 N_MINIBATCHES = 16
 
 
-class FCMNet(OnPolicyAlgorithm):
+class FCMNet(JointViewAlgorithm, OnPolicyAlgorithm):
     """FCMNet: message channels along the team, a memory cell per agent, trained with PPO.
 
     Defaults are the authors' (marmotlab/FCMNet, ``alg_parameters.py`` unless said otherwise);
@@ -132,9 +131,9 @@ class FCMNet(OnPolicyAlgorithm):
         )
         if n_threads is not None:
             th.set_num_threads(n_threads)
-        env, env_id = as_joint_env(env)
+        env, env_id = as_joint_env(env, "FCMNet")
         if env is not None:
-            n_agents = fcmnet_dims(env.observation_space, env.action_space)[0]
+            n_agents = env.action_space.shape[0]  # a joint view: as_joint_env checked it
             channel_orders(n_agents, n_channels)  # n_channels in [1, N], or an error that says so
             settings["n_channels"] = n_agents if n_channels is None else n_channels
         self.algorithm = type(self).__name__  # saved with the model: load() checks it
@@ -352,51 +351,8 @@ class FCMNet(OnPolicyAlgorithm):
 
     # ------------------------------------------------------------------ SB3 plumbing
 
-    def learn(
-        self: SelfFCMNet,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        log_interval: int = 1,
-        tb_log_name: str = "FCMNet",
-        reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
-    ) -> SelfFCMNet:
-        hyperparameters.check_total_timesteps(total_timesteps)
-        return super().learn(
-            total_timesteps=total_timesteps,
-            callback=callback,
-            log_interval=log_interval,
-            tb_log_name=tb_log_name,
-            reset_num_timesteps=reset_num_timesteps,
-            progress_bar=progress_bar,
-        )
-
-    def predict(
-        self,
-        observation: np.ndarray | dict[str, np.ndarray],
-        state: tuple[np.ndarray, ...] | None = None,
-        episode_start: np.ndarray | None = None,
-        deterministic: bool = False,
-    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
-        """Actions and the actor's next memory ``(h, c)``, each ``(n_envs, N, H)``: SB3's recurrent
-        contract (pass ``state`` back with ``episode_start``; greedy is the Gaussian's mean)."""
-        check_observation(observation, self.observation_space)  # type: ignore[arg-type]
-        return self.policy.predict(observation, state, episode_start, deterministic)  # type: ignore[arg-type]
-
-    @staticmethod
-    def _wrap_env(env: GymEnv, verbose: int = 0, monitor_wrapper: bool = True) -> VecEnv:
-        # set_env() and load(env=...) accept what the constructor accepts (ParallelEnv, ids).
-        return OnPolicyAlgorithm._wrap_env(as_joint_env(env)[0], verbose, monitor_wrapper)
-
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_last_states"]
-
-    @classmethod
-    def load(  # type: ignore[override]
-        cls, path, env=None, device="auto", custom_objects=None, print_system_info=False, force_reset=True, **kwargs
-    ):
-        check_saved_by(cls, path)
-        return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
 
 
 #: FCMNet's settings whose ``None`` means a default of their own (checked as given otherwise)

@@ -30,14 +30,6 @@ from sb3_ccfpg.fcmnet.type_aliases import RNNStates
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 
 
-def fcmnet_dims(observation_space: spaces.Space, action_space: spaces.Space) -> tuple[int, int, int, int]:
-    """``(N, d, a_max, S)`` of a joint view, or an error saying what FCMNet needs."""
-    try:
-        return joint_view_dims(observation_space, action_space)
-    except (TypeError, ValueError) as error:  # the project's check, told in FCMNet's name
-        raise type(error)(str(error).replace("CCFPG", "FCMNet")) from None
-
-
 class FCMNetPolicy(BasePolicy):
     """Actor and critic of FCMNet (marmotlab/FCMNet, ``FCMNet.py`` and ``policy.py``).
 
@@ -77,7 +69,7 @@ class FCMNetPolicy(BasePolicy):
         super().__init__(
             observation_space, action_space, optimizer_class=optimizer_class, optimizer_kwargs=optimizer_kwargs
         )
-        n, d, a_max, s = fcmnet_dims(observation_space, action_space)
+        n, d, a_max, s = joint_view_dims(observation_space, action_space, "FCMNet")
         self.n_agents, self.obs_dim, self.action_width, self.state_dim = n, d, a_max, s
         self.n_channels = n if n_channels is None else n_channels
         self.encoder_dim, self.critic_encoder_dim = encoder_dim, critic_encoder_dim

@@ -14,6 +14,7 @@ import torch as th
 from torch import nn
 from torch.nn import functional as F
 
+from sb3_ccfpg.common.aggregator import senders_of
 from sb3_ccfpg.common.layers import AgentLinear, AgentMLP
 
 
@@ -74,8 +75,7 @@ class G2ANetCritic(nn.Module):
         self.w_k = nn.Linear(width, attention_dim, bias=False)
         self.w_v = nn.Linear(width, attention_dim)
         self.head = AgentMLP(n_agents, width + attention_dim, hidden[1:], 1, shared, layer_norm=layer_norm)
-        senders = th.tensor([[j for j in range(n_agents) if j != i] for i in range(n_agents)])
-        self.register_buffer("senders", senders, persistent=False)  # (N, N - 1): receiver i's j != i
+        self.register_buffer("senders", senders_of(n_agents), persistent=False)
 
     def forward(self, inputs: th.Tensor) -> th.Tensor:
         """:param inputs: ``[o_i, a_i, id_i]`` ``(..., N, in)``; :return: ``Q_i`` ``(..., N)``."""

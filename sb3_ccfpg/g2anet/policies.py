@@ -21,9 +21,15 @@ class _G2ANetCritics:
         # set before the parent builds the networks, which reads them in _make_critic
         self.critic_attention_dim, self.gumbel_temperature = critic_attention_dim, gumbel_temperature
         super().__init__(*args, **kwargs)
-        # the critics sample the hard attention in training mode only: set_training_mode must
-        # reach every module (CCFPGPolicy skips the walk when no module depends on the mode)
-        self._mode_dependent = True
+        names = [name for name in ("critic", "critic_2") if name in self.target]
+        self._g2anet_critics = [*(getattr(self, name) for name in names), *(self.target[name] for name in names)]
+
+    def set_training_mode(self, mode: bool) -> None:
+        # The critics sample the hard attention in training mode only, and they are the only
+        # modules whose mode matters: switch them, not the whole tree (SB3 calls this every step).
+        super().set_training_mode(mode)
+        for critic in self._g2anet_critics:
+            critic.train(mode)
 
     def _make_critic(self, in_features: int) -> nn.Module:
         return G2ANetCritic(

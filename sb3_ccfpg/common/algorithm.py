@@ -1,0 +1,63 @@
+"""What every sb3_ccfpg algorithm adds to its SB3 base class, whatever the family."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_ccfpg.common import hyperparameters
+from sb3_ccfpg.common.joint_view import as_joint_env, check_observation
+from sb3_ccfpg.common.saves import check_saved_by
+
+
+class JointViewAlgorithm:
+    """Listed before SB3's base class (``class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm)``):
+    ``learn`` refuses a negative step count (SB3 returns silently), ``predict`` says what a
+    joint-view observation is instead of failing on its shape, ``set_env`` and
+    ``load(env=...)`` take what the constructor takes (ids, PettingZoo envs), and ``load``
+    refuses another algorithm's save, naming the class that loads it."""
+
+    def learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int | None = None,
+        tb_log_name: str | None = None,
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> Any:
+        """SB3's ``learn``; ``log_interval`` ``None``: the base class's (4 off-policy, 1 on-policy);
+        ``tb_log_name`` ``None``: the class's name."""
+        hyperparameters.check_total_timesteps(total_timesteps)
+        interval = {} if log_interval is None else {"log_interval": log_interval}
+        return super().learn(  # type: ignore[misc]
+            total_timesteps=total_timesteps,
+            callback=callback,
+            tb_log_name=tb_log_name or type(self).__name__,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+            **interval,
+        )
+
+    def predict(
+        self,
+        observation: Any,
+        state: tuple[Any, ...] | None = None,
+        episode_start: Any = None,
+        deterministic: bool = False,
+    ) -> tuple[Any, tuple[Any, ...] | None]:
+        check_observation(observation, self.observation_space)  # type: ignore[attr-defined]
+        return super().predict(observation, state, episode_start, deterministic)  # type: ignore[misc]
+
+    @classmethod
+    def _wrap_env(cls, env: GymEnv, verbose: int = 0, monitor_wrapper: bool = True) -> VecEnv:
+        return BaseAlgorithm._wrap_env(as_joint_env(env, cls.__name__)[0], verbose, monitor_wrapper)
+
+    @classmethod
+    def load(cls, path: Any, env: Any = None, device: Any = "auto", custom_objects: Any = None,
+             print_system_info: bool = False, force_reset: bool = True, **kwargs: Any) -> Any:  # fmt: skip
+        check_saved_by(cls, path)
+        return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)  # type: ignore[misc]
