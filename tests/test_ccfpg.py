@@ -443,11 +443,11 @@ def test_the_critics_gradients_are_eq1s_alone_and_they_stay_trainable(policy):
     p = model.policy
     critics = [*p.critic.parameters(), *p.mixer.parameters()]
     if model.recurrent:
-        td_loss = model._episode_critic_loss(batch)[0]
+        td_loss = model._critic_loss(model._steps(batch))[0]
     else:
         o, s = p.split(batch.observations)
         q = p.q_values(o, batch.actions.view(-1, p.n_agents, p.action_width), batch.aggregated_messages.view(4, 3, -1))
-        td_loss = th.nn.functional.mse_loss(p.mix(q, s), model._td_target(batch))
+        td_loss = th.nn.functional.mse_loss(p.mix(q, s), model._td_target(model._steps(batch)))
     expected = th.autograd.grad(td_loss, critics)
     model.train(gradient_steps=1, batch_size=4)
     for grad, param in zip(expected, critics):
@@ -459,7 +459,7 @@ def test_td_target_bootstraps_truncations_but_not_terminations():
     terminating = small(env=PrivateBitGame(), learning_starts=1000)
     terminating.learn(20)
     batch = terminating.replay_buffer.sample(20)
-    th.testing.assert_close(terminating._td_target(batch), batch.rewards)  # y = r
+    th.testing.assert_close(terminating._td_target(terminating._steps(batch)), batch.rewards)  # y = r
     truncating = small(learning_starts=1000)
     truncating.learn(50)
     batch = truncating.replay_buffer.sample(50)
@@ -468,7 +468,7 @@ def test_td_target_bootstraps_truncations_but_not_terminations():
         o2, s2 = p.split(batch.next_observations)
         comm = p.communicate(batch.next_observations, target=True)
         q2 = p.mix(p.q_values(o2, p.act(o2, comm.aggregated, True), comm.aggregated, True), s2, True)
-    th.testing.assert_close(truncating._td_target(batch), batch.rewards + truncating.gamma * q2)
+    th.testing.assert_close(truncating._td_target(truncating._steps(batch)), batch.rewards + truncating.gamma * q2)
 
 
 def test_every_target_network_moves_tau_towards_its_online_network():

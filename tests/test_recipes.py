@@ -126,14 +126,14 @@ def test_the_pre_tanh_penalty_pulls_saturated_actors_back_where_the_tanh_penalty
     assert pulled["pre_tanh"] > 1.0
 
 
-def test_the_pre_tanh_penalty_enters_the_actor_loss_of_both_update_paths():
+def test_the_pre_tanh_penalty_enters_the_actor_loss_of_mlp_and_recurrent_actors():
     for policy, env in [("CCFPGPolicy", "MultiAgentHalfCheetah-2x3"), ("RecurrentPolicy", "PredatorPrey-3")]:
         model = small(env=env, policy=policy, action_l2=0.0, pre_tanh_l2=1.0, batch_size=4)
         model.learn(100)
         _saturate(model, 5.0)
         batch = model.replay_buffer.sample(4)
         model._n_updates = 0
-        stats = (model._update_episodes if policy == "RecurrentPolicy" else model._update)(batch)
+        stats = model._update(model._steps(batch))
         # loss = -Q_tot + 1.0 * mean(x^2) with x = 5 everywhere: the penalty alone is 25
         assert stats["pre_tanh_abs"].item() == pytest.approx(5.0, abs=1e-4)
         assert stats["actions_at_bounds"].item() == 1.0
@@ -166,7 +166,7 @@ def test_twin_critics_take_the_smaller_target_q_tot():
         a = p.act(o, m, target=True)
         q1 = p.mix(p.q_values(o, a, m, target=True), s, target=True)
         q2 = p.mix(p.q_values(o, a, m, target=True, twin=True), s, target=True, twin=True)
-        y = model._td_target(batch)
+        y = model._td_target(model._steps(batch))
     assert not th.allclose(q1, q2)  # two critics, initialised apart
     th.testing.assert_close(y, batch.rewards + (1 - batch.dones) * model.gamma * th.minimum(q1, q2))
     assert set(p.target) >= {"critic_2", "mixer_2"}
@@ -182,7 +182,7 @@ def test_policy_delay_trains_the_actors_and_moves_the_targets_every_kth_update_o
     for n_update in (1, 2, 3):
         model._n_updates = n_update
         actor, target, critic = (displacement_of(m) for m in (p.actor, p.target, p.critic))
-        stats = model._update(batch)
+        stats = model._update(model._steps(batch))
         changed = [not th.equal(before, displacement_of(m)) for before, m in [(actor, p.actor), (target, p.target)]]
         assert changed == [n_update == 3] * 2
         assert not th.equal(critic, displacement_of(p.critic))  # the critic learns on every update

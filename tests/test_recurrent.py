@@ -134,8 +134,8 @@ def test_padding_contributes_nothing_to_any_loss():
     params = [q for q in model.policy.parameters() if q.requires_grad]
 
     def gradients(b):
-        critic_loss = model._episode_critic_loss(b)[0]
-        actor_loss = model._episode_actor_loss(b)[0]
+        critic_loss = model._critic_loss(model._steps(b))[0]
+        actor_loss = model._actor_loss(model._steps(b))[0]
         return [g for loss in (critic_loss, actor_loss) for g in th.autograd.grad(loss, params, allow_unused=True)]
 
     clean = gradients(batch)
@@ -259,10 +259,12 @@ def test_a_callback_stopping_mid_episode_leaves_no_broken_episode():
         th.testing.assert_close(recomputed, a, atol=1e-5, rtol=1e-5)
 
 
-def test_episode_tensors_feed_the_previous_action():
+def test_the_unrolled_history_feeds_the_previous_action():
     model = recurrent(learning_starts=10_000)
     model.learn(50)
     batch = model.replay_buffer.sample(2)
-    x = model._episode_tensors(batch)
-    th.testing.assert_close(x["prev"][:, 1:], x["a"])
-    assert (x["prev"][:, 0] == 0).all()
+    x = model._steps(batch)
+    o_all, prev = x.history
+    th.testing.assert_close(prev[:, 1:], x.a)
+    assert (prev[:, 0] == 0).all()
+    th.testing.assert_close(o_all[:, 1:], x.o_next)  # step t's next observation is step t + 1's

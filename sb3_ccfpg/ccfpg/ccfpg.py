@@ -23,15 +23,15 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import FloatSchedule, update_learning_rate
 from stable_baselines3.common.vec_env import VecEnv
-from torch.nn import functional as F
 
 from sb3_ccfpg.ccfpg import presets
 from sb3_ccfpg.ccfpg.policies import CCFPGPolicy, Communication, RecurrentCCFPGPolicy, check_choice
 from sb3_ccfpg.common import hyperparameters
 from sb3_ccfpg.common.aggregator import sender_entropy
 from sb3_ccfpg.common.algorithm import JointViewAlgorithm
-from sb3_ccfpg.common.buffers import CommReplayBuffer, EpisodeBatch, EpisodeReplayBuffer
+from sb3_ccfpg.common.buffers import CommReplayBuffer, EpisodeReplayBuffer
 from sb3_ccfpg.common.joint_view import action_dims, as_joint_env, max_episode_steps
+from sb3_ccfpg.common.steps import Steps, mean_over_steps, steps_of
 
 _DEFAULT_NOISE = "default"
 
@@ -391,8 +391,7 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         for _ in range(gradient_steps):
             self._n_updates += 1
             batch = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
-            update = self._update_episodes if isinstance(batch, EpisodeBatch) else self._update
-            for key, value in update(batch).items():
+            for key, value in self._update(self._steps(batch)).items():
                 stats.setdefault(key, []).append(value)
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         diagnostics = {key: th.stack(values).mean().item() for key, values in stats.items()}
@@ -418,17 +417,47 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         """Whether this update trains actors and encoders (every ``policy_delay``-th, TD3's delay)."""
         return self._n_updates % self.policy_delay == 0
 
-    @th.no_grad()
-    def _td_target(self, batch: Any) -> th.Tensor:
-        """``y = r + gamma (1 - terminated) Q_tot^-(s', {Q_i^-(o'_i, mu_i^-(o'_i, m'^agg_i))})`` (Eq. 1)."""
+    def _steps(self, batch: Any) -> Steps:
         p = self.policy
-        o_next, s_next = p.split(batch.next_observations)
-        comm_next = p.communicate(batch.next_observations, target=True)
-        a_next = self._target_actions(o_next, comm_next.aggregated)
+        return steps_of(batch, p.n_agents, p.obs_dim, p.state_dim, p.action_width)
+
+    def _update(self, x: Steps) -> dict[str, th.Tensor]:
+        """One update of every component on a batch of (episodes, steps)."""
+        p = self.policy
+        critic_loss, q, q_tot = self._critic_loss(x)
+        self._step(critic_loss, "critic_loss", p.critic_optimizer)
+        stats = self._critic_diagnostics(critic_loss, q, q_tot, x.mask)
+        if not self._actors_turn():
+            return stats
+        with self._critics_frozen():
+            actor_loss, comm, a_pi, pre_tanh = self._actor_loss(x)
+            self._step(actor_loss, "actor_loss", *self._actor_optimizers())
+        with th.no_grad():  # line 27, every component: target <- (1 - tau) target + tau online
+            th._foreach_lerp_(self._targets, self._online, self.tau)
+        return {**stats, **self._actor_diagnostics(actor_loss, comm, a_pi, pre_tanh, x.mask)}
+
+    def _features(self, x: Steps, target: bool = False) -> th.Tensor:
+        """What the actors and encoders see of each agent at every step ``(E, T, N, F)``: ``o_t``,
+        or with GRU actors ``h_t``, their summary of ``tau_t``; ``target``: at ``t + 1``, from the
+        target networks (for y)."""
+        if x.history is None:
+            return x.o_next if target else x.o
+        o_all, prev = x.history
+        if target:
+            return self.policy.unroll(o_all, prev, target=True)[0][:, 1:]
+        return self.policy.unroll(o_all[:, :-1], prev[:, :-1])[0]
+
+    @th.no_grad()
+    def _td_target(self, x: Steps) -> th.Tensor:
+        """``y = r + gamma (1 - terminated) Q_tot^-(s', {Q_i^-(o'_i, mu_i^-(tau'_i, m'^agg_i))})`` (Eq. 1)."""
+        p = self.policy
+        features_next = self._features(x, target=True)
+        m_agg_next = p.communicate_from(features_next, target=True).aggregated
+        a_next = self._target_actions(features_next, m_agg_next)
         q_tot_next = self._target_q_tot(
-            lambda twin: p.mix(p.q_values(o_next, a_next, comm_next.aggregated, True, twin), s_next, True, twin)
+            lambda twin: self._mix_steps(p.q_values(x.o_next, a_next, m_agg_next, True, twin), x.s_next, True, twin)
         )
-        return batch.rewards + (1.0 - batch.dones) * self.gamma * q_tot_next
+        return x.rewards + (1.0 - x.terminated) * self.gamma * q_tot_next
 
     def _target_q_tot(self, q_tot_of: Any) -> th.Tensor:
         """The target Q_tot of y: the first critic's, or with twin critics the smaller of the two."""
@@ -444,110 +473,42 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
             a = (a + noise).clamp_(-1.0, 1.0) * p.actor.action_mask
         return a
 
-    def _update(self, batch: Any) -> dict[str, th.Tensor]:
+    def _critic_loss(self, x: Steps) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """Eq. 1 over the real steps (padding masked out), every component's target network for y;
+        the loss, Q and Q_tot. Critics see the messages stored at collection."""
         p = self.policy
-        o, s = p.split(batch.observations)
-        a = batch.actions.view(-1, p.n_agents, p.action_width)
-        m_agg_stored = getattr(batch, "aggregated_messages", o.new_zeros(o.shape[0], 0)).view(
-            o.shape[0], p.n_agents, -1
-        )
-
-        # Critic and mixer: the TD loss of Eq. 1, every component's target network for y.
-        y = self._td_target(batch)
-        q = p.q_values(o, a, m_agg_stored)
-        q_tot = p.mix(q, s)
-        critic_loss = F.mse_loss(q_tot, y)  # Eq. 1
+        y = self._td_target(x)
+        q = p.q_values(x.o, x.a, x.m_agg)
+        q_tot = self._mix_steps(q, x.s)
+        loss = mean_over_steps((q_tot - y) ** 2, x.mask)  # Eq. 1
         if p.n_critics == 2:
-            critic_loss = critic_loss + F.mse_loss(p.mix(p.q_values(o, a, m_agg_stored, twin=True), s, twin=True), y)
-        self._step(critic_loss, "critic_loss", p.critic_optimizer)
-        stats = self._critic_diagnostics(critic_loss, q, q_tot)
-        if not self._actors_turn():
-            return stats
+            q_tot_2 = self._mix_steps(p.q_values(x.o, x.a, x.m_agg, twin=True), x.s, twin=True)
+            loss = loss + mean_over_steps((q_tot_2 - y) ** 2, x.mask)
+        return loss, q, q_tot
 
-        # Actors and communication: messages recomputed with the current encoders; all agents'
-        # actions from the current policy; -Q_tot's gradient reaches pi_i through Q_i and f_s
-        # (Eq. 3) and every sender j's encoder through the aggregator and pi_i (Eq. 5). The
-        # critic sees the messages detached: encoders learn only through what the actors do.
-        with self._critics_frozen():
-            comm = p.communicate(batch.observations)
-            a_pi, pre_tanh = p.act_and_pre_tanh(o, comm.aggregated)
-            q_pi = p.q_values(o, a_pi, comm.aggregated.detach())
-            actor_loss = -p.mix(q_pi, s).mean() + self.action_l2 * self._action_sq(a_pi).mean()  # Eq. 2-3, 5
-            if self.pre_tanh_l2 > 0:
-                actor_loss = actor_loss + self.pre_tanh_l2 * self._action_sq(pre_tanh).mean()
-            self._step(actor_loss, "actor_loss", *self._actor_optimizers())
+    def _actor_loss(self, x: Steps) -> tuple[th.Tensor, Communication, th.Tensor, th.Tensor]:
+        """Eq. 3 and 5 over the real steps; the loss, the communication, the actions and their
+        pre-tanh values.
 
-        with th.no_grad():  # line 27, every component: target <- (1 - tau) target + tau online
-            th._foreach_lerp_(self._targets, self._online, self.tau)
-        return {**stats, **self._actor_diagnostics(actor_loss, comm, a_pi, pre_tanh)}
-
-    def _update_episodes(self, batch: EpisodeBatch) -> dict[str, th.Tensor]:
-        """The same update on whole episodes: GRUs unrolled over time, every loss masked."""
+        Messages are recomputed with the current encoders and all agents' actions come from the
+        current policy; -Q_tot's gradient reaches pi_i through Q_i and f_s (Eq. 3) and every sender
+        j's encoder through the aggregator and pi_i (Eq. 5). The critic sees the messages detached:
+        encoders learn only through what the actors do.
+        """
         p = self.policy
-        critic_loss, q, q_tot = self._episode_critic_loss(batch)
-        self._step(critic_loss, "critic_loss", p.critic_optimizer)
-        stats = self._critic_diagnostics(critic_loss, q, q_tot, batch.mask)
-        if not self._actors_turn():
-            return stats
-        with self._critics_frozen():
-            actor_loss, comm, a_pi, pre_tanh = self._episode_actor_loss(batch)
-            self._step(actor_loss, "actor_loss", *self._actor_optimizers())
-        with th.no_grad():
-            th._foreach_lerp_(self._targets, self._online, self.tau)
-        return {**stats, **self._actor_diagnostics(actor_loss, comm, a_pi, pre_tanh, batch.mask)}
-
-    def _episode_tensors(self, batch: EpisodeBatch) -> dict[str, th.Tensor]:
-        p = self.policy
-        n_eps, steps = batch.rewards.shape
-        n, width = p.n_agents, p.action_width
-        a = batch.actions.view(n_eps, steps, n, width)
-        return {
-            "o": batch.observations["obs"].view(n_eps, steps + 1, n, p.obs_dim),
-            "s": batch.observations["state"].view(n_eps, steps + 1, p.state_dim),
-            "a": a,
-            "prev": th.cat([a.new_zeros(n_eps, 1, n, width), a], dim=1),  # a_{t-1}: what tau_i holds at t
-            "m_agg": batch.aggregated_messages.view(n_eps, steps, n, -1),
-        }
+        features = self._features(x)
+        comm = p.communicate_from(features)
+        a_pi, pre_tanh = p.act_and_pre_tanh(features, comm.aggregated)
+        q_pi = p.q_values(x.o, a_pi, comm.aggregated.detach())
+        per_step = -self._mix_steps(q_pi, x.s) + self.action_l2 * self._action_sq(a_pi)  # Eq. 2-3, 5
+        if self.pre_tanh_l2 > 0:
+            per_step = per_step + self.pre_tanh_l2 * self._action_sq(pre_tanh)
+        return mean_over_steps(per_step, x.mask), comm, a_pi, pre_tanh
 
     def _mix_steps(self, q: th.Tensor, state: th.Tensor, target: bool = False, twin: bool = False) -> th.Tensor:
         """Q_tot for every (episode, step): ``q`` ``(E, T, N)``, ``state`` ``(E, T, S)`` -> ``(E, T)``."""
         p = self.policy
         return p.mix(q.reshape(-1, p.n_agents), state.reshape(-1, p.state_dim), target, twin).view(q.shape[:2])
-
-    def _episode_critic_loss(self, batch: EpisodeBatch) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
-        """Eq. 1 over the real steps of whole episodes (padding masked out); the loss, Q and Q_tot."""
-        p, x = self.policy, self._episode_tensors(batch)
-        o, s = x["o"], x["s"]
-        with th.no_grad():  # y for every step, from the target networks' view of tau_{t+1}
-            h_target, _ = p.unroll(o, x["prev"], target=True)
-            comm_next = p.communicate_from(h_target[:, 1:], target=True)
-            a_next = self._target_actions(h_target[:, 1:], comm_next.aggregated)
-            m_next = comm_next.aggregated
-            q_tot_next = self._target_q_tot(
-                lambda twin: self._mix_steps(p.q_values(o[:, 1:], a_next, m_next, True, twin), s[:, 1:], True, twin)
-            )
-            y = batch.rewards + (1.0 - batch.terminated) * self.gamma * q_tot_next
-        q = p.q_values(o[:, :-1], x["a"], x["m_agg"])
-        q_tot = self._mix_steps(q, s[:, :-1])
-        loss = (((q_tot - y) ** 2) * batch.mask).sum() / batch.mask.sum()  # Eq. 1
-        if p.n_critics == 2:
-            q_tot_2 = self._mix_steps(p.q_values(o[:, :-1], x["a"], x["m_agg"], twin=True), s[:, :-1], twin=True)
-            loss = loss + (((q_tot_2 - y) ** 2) * batch.mask).sum() / batch.mask.sum()
-        return loss, q, q_tot
-
-    def _episode_actor_loss(self, batch: EpisodeBatch) -> tuple[th.Tensor, Communication, th.Tensor, th.Tensor]:
-        """Eq. 3 and 5 over the real steps: actors and encoders see tau_i through the GRU. The loss,
-        the communication, the actions and their pre-tanh values."""
-        p, x = self.policy, self._episode_tensors(batch)
-        o, s = x["o"], x["s"]
-        h, _ = p.unroll(o[:, :-1], x["prev"][:, :-1])
-        comm = p.communicate_from(h)
-        a_pi, pre_tanh = p.act_and_pre_tanh(h, comm.aggregated)
-        q_pi = p.q_values(o[:, :-1], a_pi, comm.aggregated.detach())
-        per_step = -self._mix_steps(q_pi, s[:, :-1]) + self.action_l2 * self._action_sq(a_pi)
-        if self.pre_tanh_l2 > 0:
-            per_step = per_step + self.pre_tanh_l2 * self._action_sq(pre_tanh)
-        return (per_step * batch.mask).sum() / batch.mask.sum(), comm, a_pi, pre_tanh
 
     def _action_sq(self, actions: th.Tensor) -> th.Tensor:
         """Mean squared action (or pre-tanh value) over the agents' real entries (padding excluded)."""
