@@ -188,6 +188,7 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         if action_noise == _DEFAULT_NOISE:
             action_noise = self._default_noise(env, hp["action_noise_std"])
         policy_kwargs = self._policy_kwargs(env, hp, policy_kwargs or {})
+        buffer_class, buffer_kwargs = self._replay_buffer(env, hp, aggregator)
         super().__init__(
             policy,
             env,
@@ -200,8 +201,8 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
             train_freq=hp["train_freq"],
             gradient_steps=hp["gradient_steps"],
             action_noise=action_noise,
-            replay_buffer_class=self._buffer_class(aggregator),
-            replay_buffer_kwargs=self._buffer_kwargs(env, hp, aggregator),
+            replay_buffer_class=buffer_class,
+            replay_buffer_kwargs=buffer_kwargs,
             policy_kwargs=policy_kwargs,
             stats_window_size=stats_window_size,
             tensorboard_log=tensorboard_log,
@@ -213,7 +214,7 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
             support_multi_env=True,
         )
         self._last_aggregated: np.ndarray | None = None
-        self._recurrent_state: tuple[np.ndarray, np.ndarray] | None = None
+        self._recurrent_state: Any = None  # the actors' state while collecting (GRU actors only)
         self._episode_start: np.ndarray | None = None
         #: the encoders' and aggregator's weights before the first update (saved with the model)
         self.communication_start: dict[str, np.ndarray] | None = None
@@ -276,22 +277,23 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
             user = {**user, "net_arch": {**hp["net_arch"], **user["net_arch"]}}
         return {**kwargs, **user}
 
-    def _buffer_class(self, aggregator: str) -> type[ReplayBuffer] | None:
+    def _replay_buffer(
+        self, env: Any, hp: dict[str, Any], aggregator: str
+    ) -> tuple[type[ReplayBuffer] | None, dict[str, Any] | None]:
+        """The replay buffer's class and arguments: whole episodes for GRU actors, transitions with
+        the aggregated messages otherwise (SB3's own buffer where there are none)."""
         if self.recurrent:
-            return EpisodeReplayBuffer
-        return CommReplayBuffer if aggregator != "none" else None
-
-    def _buffer_kwargs(self, env: Any, hp: dict[str, Any], aggregator: str) -> dict[str, Any] | None:
-        if env is None:
-            return None
+            buffer_class: type[ReplayBuffer] | None = EpisodeReplayBuffer
+        else:
+            buffer_class = CommReplayBuffer if aggregator != "none" else None
+        if env is None or buffer_class is None:  # env None: loading, the arguments come with the save
+            return buffer_class, None
         n_agents = env.action_space.shape[0]
         per_agent = {"attention": hp["message_dim"], "concat": (n_agents - 1) * hp["message_dim"], "none": 0}
-        kwargs = {"aggregated_dim": n_agents * per_agent[aggregator]}
+        kwargs: dict[str, Any] = {"aggregated_dim": n_agents * per_agent[aggregator]}
         if self.recurrent:
             kwargs["max_episode_steps"] = max_episode_steps(env)
-        elif aggregator == "none":
-            return None
-        return kwargs
+        return buffer_class, kwargs
 
     # ------------------------------------------------------------------ collection (Algorithm 1, lines 5-9)
 
@@ -300,35 +302,17 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
     ) -> tuple[np.ndarray, np.ndarray]:
         # SB3's version asks predict() for the action; CCFPG also needs the aggregated messages of
         # the very same forward pass (same message noise), to store them with the transition.
-        if self.recurrent:
-            actions, m_agg = self._explore_recurrent(n_envs)
-        else:
-            actions, m_agg = self.policy.explore(self._last_obs)  # lines 5-7, before action noise
+        actions, m_agg, self._recurrent_state = self.policy.explore(  # lines 5-7, before action noise
+            self._last_obs, self._recurrent_state, self._episode_start
+        )
         if self.num_timesteps < self.warmup_steps:
             actions = np.array([self.action_space.sample() for _ in range(n_envs)])
         elif action_noise is not None:
             actions = np.clip(actions + action_noise(), -1.0, 1.0)
         actions = actions * self._action_mask  # padding carries nothing
         self._last_aggregated = m_agg.reshape(n_envs, -1)
-        if self.recurrent:  # the trajectory continues with the action actually taken
-            self._recurrent_state = (self._recurrent_state[0], actions.astype(np.float32))
+        self._recurrent_state = self.policy.continue_with(self._recurrent_state, actions)
         return actions, actions  # the joint view's actions live in [-1, 1]: no rescaling
-
-    def _explore_recurrent(self, n_envs: int) -> tuple[np.ndarray, np.ndarray]:
-        """Step every env's GRU, restarting those whose episode just began (one state per env
-        and agent)."""
-        if self._recurrent_state is None or self._episode_start is None:
-            self._recurrent_state, self._episode_start = self.policy.initial_state(n_envs), np.ones(n_envs, bool)
-        hidden, last = (x.copy() for x in self._recurrent_state)
-        hidden[self._episode_start], last[self._episode_start] = 0.0, 0.0
-        policy = self.policy
-        policy.set_training_mode(False)
-        obs, _ = policy.obs_to_tensor(self._last_obs)
-        with th.no_grad():
-            state = policy._state_tensors((hidden, last), n_envs)
-            actions, communication, h_next = policy.step(obs, *state, policy.message_noise_std)
-        self._recurrent_state = (h_next.cpu().numpy(), last)
-        return actions.cpu().numpy(), communication.aggregated.cpu().numpy()
 
     def _store_transition(self, replay_buffer, buffer_action, new_obs, reward, dones, infos) -> None:  # type: ignore[override]
         if isinstance(replay_buffer, (CommReplayBuffer, EpisodeReplayBuffer)):

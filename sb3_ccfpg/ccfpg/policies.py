@@ -322,10 +322,15 @@ class CCFPGPolicy(BasePolicy):
         o, _ = self.split(observation)
         return self.act(o, communication.aggregated)
 
-    def explore(self, observation: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-        """Actions and the aggregated messages they were chosen from, with message noise.
+    def explore(
+        self, observation: dict[str, np.ndarray], state: Any = None, episode_start: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, Any]:
+        """Actions, the aggregated messages they were chosen from (with message noise), and the
+        actors' state after this step: what collection stores (Algorithm 1, lines 5-9); action
+        noise is added by the algorithm. MLP actors keep no state (``None``).
 
-        What collection stores (Algorithm 1, lines 5-9); action noise is added by the algorithm.
+        :param state: the actors' state before this step, as this method last returned it
+        :param episode_start: which envs begin an episode at this step
         """
         self.set_training_mode(False)
         obs, _ = self.obs_to_tensor(observation)
@@ -333,7 +338,11 @@ class CCFPGPolicy(BasePolicy):
             communication = self.communicate(obs, self.message_noise_std)
             o, _ = self.split(obs)
             actions = self.act(o, communication.aggregated)
-        return actions.cpu().numpy(), communication.aggregated.cpu().numpy()
+        return actions.cpu().numpy(), communication.aggregated.cpu().numpy(), None
+
+    def continue_with(self, state: Any, actions: np.ndarray) -> Any:
+        """The actors' state once ``actions`` (noise and warm-up included) were taken: MLP actors keep none."""
+        return state
 
     def set_training_mode(self, mode: bool) -> None:
         # SB3 switches modes on every collection step and every update; walking the module tree
@@ -414,6 +423,29 @@ class RecurrentCCFPGPolicy(CCFPGPolicy):
         o, _ = self.split(obs)
         h, _ = self.unroll(o[:, None], last[:, None], hidden, target=target)
         return self.communicate_from(h[:, 0], noise_std, target)
+
+    def explore(
+        self, observation: dict[str, np.ndarray], state: Any = None, episode_start: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, Any]:
+        """As :meth:`CCFPGPolicy.explore`, stepping every env's GRU: ``state`` holds one hidden
+        state and last action per env and agent, restarted where an episode begins (all of them
+        without a state)."""
+        n = observation["obs"].shape[0]
+        if state is None or episode_start is None:
+            state, episode_start = self.initial_state(n), np.ones(n, bool)
+        hidden, last = (x.copy() for x in state)
+        hidden[episode_start], last[episode_start] = 0.0, 0.0
+        self.set_training_mode(False)
+        obs, _ = self.obs_to_tensor(observation)
+        with th.no_grad():
+            actions, communication, h_next = self.step(
+                obs, *self._state_tensors((hidden, last), n), self.message_noise_std
+            )
+        return actions.cpu().numpy(), communication.aggregated.cpu().numpy(), (h_next.cpu().numpy(), last)
+
+    def continue_with(self, state: Any, actions: np.ndarray) -> Any:
+        """The trajectory goes on with the action actually taken (noise and warm-up included)."""
+        return state[0], actions.astype(np.float32)
 
     def _state_tensors(self, state, n: int) -> tuple[th.Tensor, th.Tensor]:
         hidden, last = self.initial_state(n) if state is None else state
