@@ -136,9 +136,9 @@ def predator_prey_rows(
             rows.append((name, "PyTorch ops", n_envs, rate, None, None, None, None))
             continue
         model.learn(model.learning_starts + 25 * n_envs)  # past 32 episodes: updates are running
-        batch = model.replay_buffer.sample(model.batch_size)
+        batch = model._steps(model.replay_buffer.sample(model.batch_size))
         with FlopCounterMode(display=False) as flops:
-            model._update_episodes(batch)
+            model._update(batch)
         gflop = flops.get_total_flops() / 1e9
         ways = {"fused": contextlib.nullcontext, "PyTorch ops": kernels.switched_off}
         if not kernels.available():
@@ -163,7 +163,7 @@ def recurrent_round(model, batch, episodes: int) -> tuple[float, float, float]:
 def update_seconds(model, batch, updates: int) -> float:
     start = time.perf_counter()
     for _ in range(updates):
-        model._update_episodes(batch)
+        model._update(batch)
     return (time.perf_counter() - start) / updates
 
 

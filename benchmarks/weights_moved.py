@@ -59,9 +59,11 @@ def gradient_rms(env_id: str) -> pd.DataFrame:
 
     rows = []
     for algo in registry.names():
+        if not registry.get(algo).off_policy:  # no actor loss of Eq. 3 to differentiate
+            continue
         model = registry.get(algo).make(env_id, seed=0)
         model.learn(model.learning_starts + 250)  # 10 episodes of updates
-        loss = model._episode_actor_loss(model.replay_buffer.sample(model.batch_size))[0]
+        loss = model._actor_loss(model._steps(model.replay_buffer.sample(model.batch_size)))[0]
         loss.backward()
         row = {"algo": algo}
         for name in ("trajectory", "actor", "encoder", "aggregator"):
