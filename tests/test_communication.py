@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from toy_envs import RelayGame
 
-from ccfpg_envs import JointView
+from ccfpg_envs import JointView, RelayGame
 from sb3_ccfpg import CCFPG, FACMAC
 
 SMALL = {"net_arch": {"actor": [64, 64], "critic": [64, 64], "encoder": [32]}}

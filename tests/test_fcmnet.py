@@ -12,7 +12,7 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import DummyVecEnv
-from toy_envs import HeterogeneousTeam, PrivateBitGame, RelayGame
+from toy_envs import HeterogeneousTeam, PrivateBitGame
 
 import ccfpg_envs
 from sb3_ccfpg.fcmnet import FCMNet, FCMNetPolicy, MessageChannels, channel_orders
@@ -83,7 +83,7 @@ def test_channels_are_lstm_cells_run_along_the_agents_in_their_orders():
 
 @pytest.mark.parametrize("env", ["PredatorPrey-3", "relay-4"])
 def test_any_agents_observation_reaches_every_other_agents_action_in_one_step(env):
-    env = ccfpg_envs.make(env) if env != "relay-4" else ccfpg_envs.JointView(RelayGame(4))
+    env = ccfpg_envs.make(env) if env != "relay-4" else ccfpg_envs.JointView(ccfpg_envs.RelayGame(4))
     model = FCMNet(env, seed=0)
     n, d = model.policy.n_agents, model.policy.obs_dim
     obs = observations(env, 1)

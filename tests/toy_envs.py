@@ -1,11 +1,14 @@
 """Small hand-made ParallelEnvs that exercise what the registered envs do not: agents of different
-widths and bounds, no state(), individual rewards, an agent that leaves early, a Discrete space."""
+widths and bounds, no state(), individual rewards, an agent that leaves early, a Discrete space.
+The relay game lives in ``ccfpg_envs.relay`` (``benchmarks/relay_game.py`` trains on it)."""
 
 from __future__ import annotations
 
 import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
+
+from ccfpg_envs.relay import RelayGame
 
 
 class HeterogeneousTeam(ParallelEnv):
@@ -58,65 +61,6 @@ class HeterogeneousTeam(ParallelEnv):
 class DiscreteTeam(HeterogeneousTeam):
     def action_space(self, agent):
         return spaces.Discrete(3)
-
-
-class RelayGame(ParallelEnv):
-    """A one-step game in which every receiver needs one particular sender's private bit.
-
-    Each of ``n_agents`` agents privately sees a random bit ``b_i`` (+1 or -1) and must output the
-    bit of agent ``(i + 1) mod N``: team reward ``1 - mean_i (a_i - b_{i+1})^2 / 4``. Without
-    messages the best an agent can do is ``a_i = 0`` (reward 0.75); perfect relaying gives 1.0.
-    Averaging the other agents' messages uniformly is not enough: the receiver has to pick its
-    sender, which is what an attention that selects does.
-    """
-
-    metadata = {"name": "relay_game", "render_modes": []}
-
-    def __init__(self, n_agents: int = 4) -> None:
-        self.n_agents = n_agents
-        self.possible_agents = [f"agent_{i}" for i in range(n_agents)]
-        self.agents: list[str] = []
-        self._obs = spaces.Box(-1.0, 1.0, (1,), np.float32)
-        self._act = spaces.Box(-1.0, 1.0, (1,), np.float32)
-        self.state_space = spaces.Box(-1.0, 1.0, (n_agents,), np.float32)
-        self.max_cycles = 1
-        self._rng = np.random.default_rng()
-        self._bits = np.ones(n_agents, dtype=np.float32)
-
-    def observation_space(self, agent):
-        return self._obs
-
-    def action_space(self, agent):
-        return self._act
-
-    def state(self):
-        return self._bits.copy()
-
-    def _reward(self, actions: np.ndarray, wanted: np.ndarray) -> float:
-        return float(1.0 - np.mean((actions - wanted) ** 2) / 4.0)
-
-    def needed_sender(self, receiver: int) -> int:
-        return (receiver + 1) % self.n_agents
-
-    def reset(self, seed=None, options=None):
-        if seed is not None:
-            self._rng = np.random.default_rng(seed)
-        self.agents = self.possible_agents[:]
-        self._bits = self._rng.choice([-1.0, 1.0], size=self.n_agents).astype(np.float32)
-        return {a: self._bits[i : i + 1].copy() for i, a in enumerate(self.agents)}, {a: {} for a in self.agents}
-
-    def step(self, actions):
-        a = np.array([actions[agent][0] for agent in self.possible_agents])
-        reward = self._reward(a, np.roll(self._bits, -1))
-        obs = {agent: self._bits[i : i + 1].copy() for i, agent in enumerate(self.agents)}
-        agents, self.agents = self.agents, []
-        return (
-            obs,
-            dict.fromkeys(agents, reward),
-            dict.fromkeys(agents, True),
-            dict.fromkeys(agents, False),
-            {a: {} for a in agents},
-        )
 
 
 class PrivateBitGame(RelayGame):

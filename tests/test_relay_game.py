@@ -1,0 +1,42 @@
+"""``benchmarks/relay_game.py``: its table, its resumption, and the game's bad input."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from ccfpg_envs import RelayGame
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+import relay_game
+
+
+def test_the_relay_game_needs_a_sender_for_every_receiver():
+    with pytest.raises(ValueError, match="2 agents or more"):
+        RelayGame(1)
+
+
+def test_the_benchmark_measures_each_setting_once_and_resumes(tmp_path, monkeypatch):
+    trained = []
+    real_run = relay_game.run
+    monkeypatch.setattr(relay_game, "run", lambda *a: trained.append(a) or real_run(*a))
+    argv = ["--settings", "ccfpg,facmac", "--seeds", "0", "--steps", "1010", "--out", str(tmp_path)]
+    assert relay_game.main(argv) == 0
+    table = pd.read_csv(tmp_path / "relay_game.csv")
+    assert list(table.setting) == ["ccfpg", "facmac"] and len(trained) == 2
+    ccfpg, facmac = table.iloc[0], table.iloc[1]
+    assert 0.0 < ccfpg.attention_on_needed < 1.0 and ccfpg.attention_entropy > 0.0
+    assert pd.isna(facmac.attention_on_needed)  # FACMAC sends nothing: no attention to report
+    assert facmac.greedy_return == facmac.return_m_agg_zero
+    relay_game.main(argv)
+    assert len(trained) == 2  # both were there: nothing trained again
+    assert "| ccfpg | 1 |" in (tmp_path / "relay_game.md").read_text()
+
+
+def test_an_unknown_setting_is_refused_with_the_known_ones(capsys):
+    with pytest.raises(SystemExit):
+        relay_game.main(["--settings", "ccfpg,telepathy"])
+    assert "unknown settings ['telepathy']; known: ccfpg," in capsys.readouterr().err
