@@ -37,9 +37,8 @@ def communication_stats(model) -> dict[str, float]:
     bounds (|a| > 0.99, where tanh passes almost no gradient), with the messages and with m_agg
     set to 0."""
     p, batch = model.policy, model.replay_buffer.sample(model.batch_size)
-    x = model._episode_tensors(batch)
     with th.no_grad():
-        h, _ = p.unroll(x["o"][:, :-1], x["prev"][:, :-1])
+        h = model._features(model._steps(batch))  # tau_t through the GRU, as the actor loss sees it
         comm = p.communicate_from(h)
         values = p.aggregator.w_v(comm.messages)
         actions = p.act(h, comm.aggregated)
