@@ -38,10 +38,13 @@ SETTINGS: dict[str, tuple[str, dict]] = {
     "ccfpg-comm_eps": ("ccfpg", {"comm_adam_eps": 1e-8}),
     "ccfpg-init_gain_3": ("ccfpg", {"attention_init_gain": 3.0}),
     "ccfpg-comm_eps-D8": ("ccfpg", {"comm_adam_eps": 1e-8, "message_dim": 8}),
+    "ccfpg-critic_state": ("ccfpg", {"critic_state": True}),
     "ccfpg-concat": ("ccfpg-concat", {}),
+    "ccfpg-concat-critic_state": ("ccfpg-concat", {"critic_state": True}),
     "ccfpg-concat-trainable": ("ccfpg-concat", {"recipe": "trainable"}),
     "facmac": ("facmac", {}),
     "facmac-trainable": ("facmac", {"recipe": "trainable"}),
+    "facmac-critic_state": ("facmac", {"critic_state": True}),
 }
 COLUMNS = ["setting", "seed", "steps", "greedy_return", "return_m_agg_zero", "attention_on_needed", "attention_entropy"]
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch as th
 
-from sb3_ccfpg import CCFPG, FACMAC, PaperEvaluation, greedy_returns
+from sb3_ccfpg import CCFPG, FACMAC, G2ANet, PaperEvaluation, greedy_returns
 from sb3_ccfpg.ccfpg import presets
 
 SMALL = {"net_arch": {"actor": [16], "critic": [16], "encoder": [8]}, "mixer_embed_dim": 8}
@@ -86,12 +86,14 @@ def test_an_unknown_recipe_names_the_known_ones():
 
 
 def test_the_ingredients_are_saved_with_the_model(tmp_path):
-    model = small(pre_tanh_l2=0.02, adam_eps=1e-6, n_critics=2, policy_delay=3, critic_layer_norm=True)
+    model = small(
+        pre_tanh_l2=0.02, adam_eps=1e-6, n_critics=2, policy_delay=3, critic_layer_norm=True, critic_state=True
+    )
     model.learn(40)
     model.save(tmp_path / "m")
     loaded = CCFPG.load(tmp_path / "m")
     assert (loaded.pre_tanh_l2, loaded.policy_delay, loaded.policy.n_critics) == (0.02, 3, 2)
-    assert loaded.policy.critic_layer_norm and loaded.policy.critic_2 is not None
+    assert loaded.policy.critic_layer_norm and loaded.policy.critic_2 is not None and loaded.policy.critic_state
     assert all(g["eps"] == 1e-6 for opt in (loaded.policy.actor_optimizer, loaded.policy.critic_optimizer)
                for g in opt.param_groups)  # fmt: skip
 
@@ -138,6 +140,23 @@ def test_the_pre_tanh_penalty_enters_the_actor_loss_of_mlp_and_recurrent_actors(
         assert stats["pre_tanh_abs"].item() == pytest.approx(5.0, abs=1e-4)
         assert stats["actions_at_bounds"].item() == 1.0
         assert stats["actor_loss"].item() > 25.0 - stats["q_tot_mean"].abs().item() - 10.0
+
+
+@pytest.mark.parametrize("cls", [CCFPG, FACMAC, G2ANet])
+@pytest.mark.parametrize("policy", ["CCFPGPolicy", "RecurrentPolicy"])
+def test_critic_state_shows_every_critic_the_state_and_only_with_it(cls, policy):
+    """With ``critic_state`` each Q_i changes with the global state s at fixed (o_i, a_i, m_i^agg);
+    without it Q_i cannot see s (only the mixer does)."""
+    for critic_state in (False, True):
+        model = cls("PredatorPrey-3", seed=0, policy=policy, critic_state=critic_state, learning_starts=10_000)
+        model.learn(30)
+        p = model.policy
+        x = model._steps(model.replay_buffer.sample(4))
+        other_state = x._replace(s=x.s + 1.0)
+        with th.no_grad():
+            q = [p.q_values(p.critic_view(y.o, y.s), y.a, y.m_agg) for y in (x, other_state)]
+        assert (not th.equal(*q)) == critic_state
+        assert p.critic_view(x.o, x.s).shape[-1] == p.obs_dim + (p.state_dim if critic_state else 0)
 
 
 def test_adam_eps_reaches_every_optimizer():

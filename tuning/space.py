@@ -89,6 +89,7 @@ OPTIONAL = {
     "mixer_state_norm": Param("categorical", choices=(False, True)),
     "attention_init_gain": Param("float", 0.5, 4.0, log=True),
     "critic_layer_norm": Param("categorical", choices=(False, True)),
+    "critic_state": Param("categorical", choices=(False, True)),
     "n_critics": Param("categorical", choices=(1, 2)),
     "policy_delay": Param("categorical", choices=(1, 2, 3)),
     "target_noise": Param("float", 0.0, 0.3),

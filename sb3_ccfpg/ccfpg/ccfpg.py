@@ -79,6 +79,10 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         actors' own, and an eps of 0.01 scales such steps down by as much
     :param max_grad_norm: gradient-norm clip of every component (FACMAC's 0.5)
     :param critic_layer_norm: a LayerNorm after every hidden layer of the critics
+    :param critic_state: each agent's critic also sees the global state, ``Q_i(o_i, s, a_i, m_i^agg)``:
+        a departure from the paper (its critics see ``o_i``, the mixer ``s``). Without it a critic
+        knows of the other agents only what the aggregated messages tell, so it cannot say that
+        the messages should tell more (``benchmarks/relay_game.py``)
     :param n_critics: 1 (the paper), or 2: twin critics, each with its own mixer, and y of Eq. 1
         from the smaller of their target Q_tot (TD3's clipped double Q); the actors follow the first
     :param mixer_state_norm: QMIX's hypernetworks see the state normalised by running statistics
@@ -133,6 +137,7 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         attention_init_gain: float | None = None,
         max_grad_norm: float | None = None,
         critic_layer_norm: bool | None = None,
+        critic_state: bool | None = None,
         n_critics: int | None = None,
         mixer_state_norm: bool | None = None,
         policy_delay: int | None = None,
@@ -162,8 +167,8 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
             action_noise_std=action_noise_std, message_noise_std=message_noise_std, policy=policy,
             recipe=recipe, action_l2=action_l2, pre_tanh_l2=pre_tanh_l2, adam_eps=adam_eps, comm_adam_eps=comm_adam_eps,
             attention_init_gain=attention_init_gain,
-            max_grad_norm=max_grad_norm, critic_layer_norm=critic_layer_norm, n_critics=n_critics,
-            mixer_state_norm=mixer_state_norm, policy_delay=policy_delay,
+            max_grad_norm=max_grad_norm, critic_layer_norm=critic_layer_norm, critic_state=critic_state,
+            n_critics=n_critics, mixer_state_norm=mixer_state_norm, policy_delay=policy_delay,
             target_noise=target_noise, target_noise_clip=target_noise_clip,
         )  # fmt: skip
         hp = presets.resolve(env_id, explicit)
@@ -265,6 +270,7 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
             comm_lr=self.comm_lr_schedule(1.0),
             action_dims=action_dims(env),
             critic_layer_norm=hp["critic_layer_norm"],
+            critic_state=hp["critic_state"],
             n_critics=hp["n_critics"],
             mixer_state_norm=hp["mixer_state_norm"],
             comm_eps=hp["comm_adam_eps"] or None,
@@ -438,8 +444,9 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         features_next = self._features(x, target=True)
         m_agg_next = p.communicate_from(features_next, target=True).aggregated
         a_next = self._target_actions(features_next, m_agg_next)
+        o_next = p.critic_view(x.o_next, x.s_next)
         q_tot_next = self._target_q_tot(
-            lambda twin: self._mix_steps(p.q_values(x.o_next, a_next, m_agg_next, True, twin), x.s_next, True, twin)
+            lambda twin: self._mix_steps(p.q_values(o_next, a_next, m_agg_next, True, twin), x.s_next, True, twin)
         )
         return x.rewards + (1.0 - x.terminated) * self.gamma * q_tot_next
 
@@ -462,11 +469,12 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         the loss, Q and Q_tot. Critics see the messages stored at collection."""
         p = self.policy
         y = self._td_target(x)
-        q = p.q_values(x.o, x.a, x.m_agg)
+        o = p.critic_view(x.o, x.s)
+        q = p.q_values(o, x.a, x.m_agg)
         q_tot = self._mix_steps(q, x.s)
         loss = mean_over_steps((q_tot - y) ** 2, x.mask)  # Eq. 1
         if p.n_critics == 2:
-            q_tot_2 = self._mix_steps(p.q_values(x.o, x.a, x.m_agg, twin=True), x.s, twin=True)
+            q_tot_2 = self._mix_steps(p.q_values(o, x.a, x.m_agg, twin=True), x.s, twin=True)
             loss = loss + mean_over_steps((q_tot_2 - y) ** 2, x.mask)
         return loss, q, q_tot
 
@@ -483,7 +491,7 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         features = self._features(x)
         comm = p.communicate_from(features)
         a_pi, pre_tanh = p.act_and_pre_tanh(features, comm.aggregated)
-        q_pi = p.q_values(x.o, a_pi, comm.aggregated.detach())
+        q_pi = p.q_values(p.critic_view(x.o, x.s), a_pi, comm.aggregated.detach())
         per_step = -self._mix_steps(q_pi, x.s) + self.action_l2 * self._action_sq(a_pi)  # Eq. 2-3, 5
         if self.pre_tanh_l2 > 0:
             per_step = per_step + self.pre_tanh_l2 * self._action_sq(pre_tanh)

@@ -62,6 +62,8 @@ class CCFPGPolicy(BasePolicy):
     :param actor_lr: initial learning rate of the actors
     :param comm_lr: initial learning rate of the encoders and the aggregator
     :param critic_layer_norm: a LayerNorm after every hidden layer of the critics
+    :param critic_state: each agent's critic also sees the global state, ``Q_i(o_i, s, a_i, m_i^agg)``
+        (a departure from the paper, whose critics see ``o_i`` and leave ``s`` to the mixer)
     :param n_critics: 1, or 2 for twin critics and mixers (TD3's clipped double Q on Q_tot)
     :param mixer_state_norm: the hypernetworks see the state normalised by running statistics
     :param comm_eps: Adam's eps of the encoders and the aggregator (``None``: the other components')
@@ -89,6 +91,7 @@ class CCFPGPolicy(BasePolicy):
         actor_lr: float = 1e-3,
         comm_lr: float = 1e-3,
         critic_layer_norm: bool = False,
+        critic_state: bool = False,
         n_critics: int = 1,
         mixer_state_norm: bool = False,
         comm_eps: float | None = None,
@@ -121,7 +124,7 @@ class CCFPGPolicy(BasePolicy):
         self.message_noise_std = message_noise_std
         self.action_dims = list(action_dims) if action_dims is not None else [self.action_width] * self.n_agents
         self.actor_lr, self.comm_lr = actor_lr, comm_lr
-        self.critic_layer_norm = critic_layer_norm
+        self.critic_layer_norm, self.critic_state = critic_layer_norm, critic_state
         if n_critics not in (1, 2):
             raise ValueError(f"n_critics must be 1 or 2 (twin critics), got {n_critics!r}")
         self.n_critics = n_critics
@@ -160,7 +163,7 @@ class CCFPGPolicy(BasePolicy):
             m_agg = self.aggregator.output_dim
         self.aggregated_dim = m_agg
         self.actor = Actor(n, features + m_agg + ids, arch["actor"], mask, shared)
-        critic_in = self.obs_dim + a + m_agg + ids
+        critic_in = self.obs_dim + (self.state_dim if self.critic_state else 0) + a + m_agg + ids
         self.critic = self._make_critic(critic_in)
         self.mixer = self._make_mixer()
         # one set of statistics for the online and target mixers: the targets must see the same state
@@ -228,6 +231,7 @@ class CCFPGPolicy(BasePolicy):
             actor_lr=self.actor_lr,
             comm_lr=self.comm_lr,
             critic_layer_norm=self.critic_layer_norm,
+            critic_state=self.critic_state,
             n_critics=self.n_critics,
             mixer_state_norm=self.mixer_state_norm,
             comm_eps=self.comm_eps,
@@ -287,10 +291,18 @@ class CCFPGPolicy(BasePolicy):
         """As :meth:`act` (online actors), with the pre-tanh outputs ``x``, ``a = tanh(x)``."""
         return self.actor.act_and_pre_tanh(self._with_id(features, m_agg))
 
+    def critic_view(self, o: th.Tensor, s: th.Tensor) -> th.Tensor:
+        """What each agent's critic sees of the step: ``o_i`` ``(..., N, d)``, and with
+        ``critic_state`` the global state ``s`` ``(..., S)`` beside it ``(..., N, d + S)``."""
+        if not self.critic_state:
+            return o
+        return th.cat([o, s.unsqueeze(-2).expand(*o.shape[:-1], -1)], dim=-1)
+
     def q_values(
         self, o: th.Tensor, a: th.Tensor, m_agg: th.Tensor, target: bool = False, twin: bool = False
     ) -> th.Tensor:
-        """``Q_i(o_i, a_i, m_i^agg)`` ``(B, N)`` (Figure 1c); ``twin``: the second critic's."""
+        """``Q_i(o_i, a_i, m_i^agg)`` ``(B, N)`` (Figure 1c); ``twin``: the second critic's. ``o`` is
+        what :meth:`critic_view` gives (``o_i``, with ``s`` where the critics see the state)."""
         name = "critic_2" if twin else "critic"
         return (self.target[name] if target else getattr(self, name))(self._with_id(o, a, m_agg))
 

@@ -112,6 +112,7 @@ SPEC: dict[str, tuple[Check, str]] = {
     "attention_init_gain": _number(0.0, low_open=True),
     "max_grad_norm": _number(0.0, low_open=True),
     "critic_layer_norm": _boolean(),
+    "critic_state": _boolean(),
     "n_critics": _one_of(1, 2),
     "mixer_state_norm": _boolean(),
     "policy_delay": _integer(1),
