@@ -47,3 +47,15 @@ def test_concatenated_messages_relay_and_no_messages_cannot():
     silent.learn(6000)
     assert greedy_return(relaying) > 0.85  # well above what no agent can do alone
     assert greedy_return(silent) < NO_COMMUNICATION_OPTIMUM + 0.02
+
+
+@pytest.mark.slow
+def test_critics_that_see_the_state_let_attended_messages_relay():
+    # With the paper's critics Q_i(o_i, a_i, m_i^agg), a critic knows of b_{i+1} only what the
+    # aggregated messages already tell, and CCFPG stays under the no-communication optimum
+    # (benchmarks/relay_game.py); with critic_state it knows, and its gradient teaches the messages.
+    model = CCFPG(JointView(RelayGame(4)), critic_state=True, seed=0, policy_kwargs=SMALL)
+    model.learn(6000)
+    assert greedy_return(model) > 0.85
+    with model.policy.zeroed_messages():
+        assert greedy_return(model) < NO_COMMUNICATION_OPTIMUM  # the return is the messages' doing
