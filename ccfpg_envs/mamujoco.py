@@ -44,6 +44,10 @@ _SETTOTALMASS_DEPRECATION = "compiler attribute 'settotalmass' is deprecated"
 logger = logging.getLogger(__name__)
 
 
+#: the camera of the scenario's model that follows the robot, rendered unless the user names one
+TRACKING_CAMERAS = {"HalfCheetah": "track"}
+
+
 class MaMuJoCoEnv(ParallelEnv):
     """A MaMuJoCo task as a PettingZoo ``ParallelEnv`` with a global state.
 
@@ -57,7 +61,8 @@ class MaMuJoCoEnv(ParallelEnv):
     :param global_categories: quantities of the global (root) nodes every agent observes
     :param max_cycles: steps before truncation (the underlying env's time limit)
     :param render_mode: as the underlying Gymnasium MuJoCo env; ``"rgb_array"`` and
-        ``"depth_array"`` work without a display (EGL or OSMesa), ``"human"`` needs one
+        ``"depth_array"`` work without a display (EGL or OSMesa), ``"human"`` needs one; HalfCheetah
+        is seen through its model's tracking camera unless ``camera_id``/``camera_name`` says otherwise
     :param gym_kwargs: passed to the underlying Gymnasium MuJoCo env
     """
 
@@ -95,6 +100,14 @@ class MaMuJoCoEnv(ParallelEnv):
         if observation == "paper" and local_categories is _UNSET and setting["agent_obsk"]:
             # positions only, at every graph distance the agent observes
             setting["local_categories"] = [["qpos"]] * (setting["agent_obsk"] + 1)
+        if (
+            render_mode is not None
+            and scenario in TRACKING_CAMERAS
+            and not {"camera_id", "camera_name"} & set(gym_kwargs)
+        ):
+            # Gymnasium's default for these is a free camera fixed on the start (its default camera
+            # config overrides the model's own camera): a running cheetah leaves the picture
+            gym_kwargs = {**gym_kwargs, "camera_name": TRACKING_CAMERAS[scenario]}
         self._env = _make_library_env(scenario, agent_conf, setting, max_cycles, render_mode, gym_kwargs)
         self.scenario, self.agent_conf, self.max_cycles = scenario, agent_conf, max_cycles
         self.render_mode = render_mode

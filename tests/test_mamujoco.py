@@ -206,6 +206,19 @@ result = {
     for name, frame in frames.items()
 }
 result["MUJOCO_GL"] = os.environ.get("MUJOCO_GL")
+
+
+def cheetah_pixels(frame):  # the body's orange and brown; the floor is green, white and black
+    r, g, b = (frame[..., c].astype(int) for c in range(3))
+    return int(((r - b > 60) & (r > g)).sum())
+
+
+import mujoco
+model, data = parallel.single_agent_env.unwrapped.model, parallel.single_agent_env.unwrapped.data
+result["cheetah pixels"] = [cheetah_pixels(parallel.render())]
+data.qpos[0] += 20.0  # 20 m down the track, as a running cheetah gets
+mujoco.mj_forward(model, data)
+result["cheetah pixels"].append(cheetah_pixels(parallel.render()))
 view.close(), parallel.close()
 open(sys.argv[1], "w").write(json.dumps(result))
 """
@@ -217,6 +230,8 @@ def test_renders_the_cheetah_headless_choosing_the_backend_itself(tmp_path):
     done, result = _run_fresh(RENDER, tmp_path)
     expected_backend = ("egl", "osmesa") if sys.platform.startswith("linux") else (None,)
     assert result.pop("MUJOCO_GL") in expected_backend
+    at_start, down_the_track = result.pop("cheetah pixels")
+    assert at_start > 1000 and down_the_track > 0.5 * at_start  # the camera follows the cheetah
     for name, frame in result.items():
         assert frame["shape"] == [480, 480, 3] and frame["dtype"] == "uint8", name
         # a frame of the cheetah over the chequered floor, not a blank (black or one-colour) buffer
