@@ -548,10 +548,7 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         """The mean of ``x``; with whole episodes (``x`` ``(E, T, ...)``, ``mask`` ``(E, T)``) over
         the real steps only: a weighted mean, cheaper than gathering those steps."""
         x = x.detach()
-        if mask is None:
-            return x.mean()
-        per_step = x.reshape(*mask.shape, -1).mean(dim=-1)
-        return (per_step * mask).sum() / mask.sum()
+        return mean_over_steps(x if mask is None else x.reshape(*mask.shape, -1).mean(dim=-1), mask)
 
     def _critic_diagnostics(self, critic_loss, q, q_tot, mask=None) -> dict[str, th.Tensor]:
         return {

@@ -442,22 +442,29 @@ class RecurrentCCFPGPolicy(CCFPGPolicy):
         """As :meth:`CCFPGPolicy.explore`, stepping every env's GRU: ``state`` holds one hidden
         state and last action per env and agent, restarted where an episode begins (all of them
         without a state)."""
-        n = observation["obs"].shape[0]
-        if state is None or episode_start is None:
-            state, episode_start = self.initial_state(n), np.ones(n, bool)
-        hidden, last = (x.copy() for x in state)
-        hidden[episode_start], last[episode_start] = 0.0, 0.0
         self.set_training_mode(False)
         obs, _ = self.obs_to_tensor(observation)
-        with th.no_grad():
-            actions, communication, h_next = self.step(
-                obs, *self._state_tensors((hidden, last), n), self.message_noise_std
-            )
+        actions, communication, h_next, last = self._step_from(obs, state, episode_start, self.message_noise_std)
         return actions.cpu().numpy(), communication.aggregated.cpu().numpy(), (h_next.cpu().numpy(), last)
 
     def continue_with(self, state: Any, actions: np.ndarray) -> Any:
         """The trajectory goes on with the action actually taken (noise and warm-up included)."""
         return state[0], actions.astype(np.float32)
+
+    def _step_from(
+        self, obs: PyTorchObs, state: Any, episode_start: Any, noise_std: float
+    ) -> tuple[th.Tensor, Communication, th.Tensor, np.ndarray]:
+        """One step of every env from ``state`` (an episode's start where ``None``), restarting the
+        envs flagged in ``episode_start``: actions, communication, the next hidden states and the
+        last actions the step started from."""
+        n = obs["obs"].shape[0]
+        hidden, last = self.initial_state(n) if state is None else (np.array(state[0]), np.array(state[1]))
+        if episode_start is not None:
+            restart = np.asarray(episode_start, dtype=bool).reshape(n)
+            hidden[restart], last[restart] = 0.0, 0.0
+        with th.no_grad():
+            actions, communication, h_next = self.step(obs, *self._state_tensors((hidden, last), n), noise_std)
+        return actions, communication, h_next, last
 
     def _state_tensors(self, state, n: int) -> tuple[th.Tensor, th.Tensor]:
         hidden, last = self.initial_state(n) if state is None else state
@@ -466,14 +473,8 @@ class RecurrentCCFPGPolicy(CCFPGPolicy):
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = False):  # type: ignore[override]
         self.set_training_mode(False)
         obs, vectorized = self.obs_to_tensor(observation)
-        n = obs["obs"].shape[0]
-        hidden, last = self.initial_state(n) if state is None else (np.array(state[0]), np.array(state[1]))
-        if episode_start is not None:
-            restart = np.asarray(episode_start, dtype=bool).reshape(n)
-            hidden[restart], last[restart] = 0.0, 0.0
-        with th.no_grad():
-            noise = 0.0 if deterministic else self.message_noise_std
-            actions, _, h_next = self.step(obs, *self._state_tensors((hidden, last), n), noise)
+        noise = 0.0 if deterministic else self.message_noise_std
+        actions, _, h_next, _ = self._step_from(obs, state, episode_start, noise)
         actions_np = actions.cpu().numpy()
         out = actions_np.reshape((-1, *self.action_space.shape))
         return (out if vectorized else out[0]), (h_next.cpu().numpy(), actions_np)
