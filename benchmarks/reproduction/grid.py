@@ -45,6 +45,10 @@ ABLATION = {  # in the order workers take them: the paper and the whole recipe f
     "td3": {"n_critics": 2, "policy_delay": 2, "target_noise": 0.2},
     "layer_norm": {"critic_layer_norm": True},
     "adam_eps": {"adam_eps": 1e-08},
+    # not an ingredient of the recipe: the critics' view of the state, which made the relay game's
+    # messages carry the needed bit (results/relay_game), alone and added to the recipe
+    "critic_state": {"critic_state": True},
+    "trainable_critic_state": {"recipe": "trainable", "critic_state": True},
 }
 
 
