@@ -2,16 +2,22 @@
 
     python benchmarks/relay_game.py                        # every setting, seeds 0 and 1
     python benchmarks/relay_game.py --settings ccfpg,facmac --seeds 0
+    python benchmarks/relay_game.py --private uniform      # private real values instead of bits
 
-``ccfpg_envs.RelayGame(4)``: every agent sees a private bit and must output the bit of the next
-agent. Without messages the best team return is 0.75; relaying perfectly gives 1.0; a receiver that
-averages its three senders' messages uniformly can reach about 0.83 at best. Each setting trains
+``ccfpg_envs.RelayGame(4)``: every agent sees a private bit (``--private uniform``: a value drawn
+from U(-1, 1)) and must output the value of the next agent. Without messages the best team return
+is 0.75 (uniform: 0.917); relaying perfectly gives 1.0. Bits superpose: senders that tag their
+bit with their id let a receiver decode its sender's from a uniform average of the messages, so on
+bits a high return does not show an attention that selects; real values do not fit into an
+average of D = 3 dimensions, so there picking the sender pays. Each setting trains
 with the library's defaults for an unregistered env (10,000 random warm-up steps, so the
 ``--steps`` all act randomly and updates start at step 1,000) and the relay test's small networks
 (actor and critic 64x64, encoder 32), then plays 200 greedy episodes. The table gives the greedy
 return, the same with every ``m_agg`` set to zero (what the messages are worth), the attention's
 mean weight on the sender each receiver needs (1/3 when uniform) and its entropy (ln 3 = 1.099
-when uniform).
+when uniform), and the listening share (``sb3_ccfpg.common.aggregator.listening_shares``: the
+needed sender's share of the Jacobian of ``m_i^agg`` with respect to the messages, 1/3 when the
+receiver's aggregate depends on its three senders alike, 1 when only on the needed one).
 
 Rows are appended to ``relay_game.csv`` as runs finish, and a setting and seed already there is not
 run again: an interrupted call resumes. ``relay_game.md`` is remade from the CSV each time.
@@ -29,7 +35,6 @@ import torch as th
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 SMALL = {"net_arch": {"actor": [64, 64], "critic": [64, 64], "encoder": [32]}}
-NO_COMMUNICATION_OPTIMUM = 0.75
 
 #: name -> (registered algorithm, its settings)
 SETTINGS: dict[str, tuple[str, dict]] = {
@@ -46,76 +51,119 @@ SETTINGS: dict[str, tuple[str, dict]] = {
     "facmac-trainable": ("facmac", {"recipe": "trainable"}),
     "facmac-critic_state": ("facmac", {"critic_state": True}),
 }
-COLUMNS = ["setting", "seed", "steps", "greedy_return", "return_m_agg_zero", "attention_on_needed", "attention_entropy"]
+COLUMNS = [
+    "private",
+    "setting",
+    "seed",
+    "steps",
+    "greedy_return",
+    "return_m_agg_zero",
+    "attention_on_needed",
+    "attention_entropy",
+    "listening_on_needed",
+]
+KEY = ["private", "setting", "seed", "steps"]
 
 
-def evaluate(model, episodes: int = 200, seed: int = 123) -> dict[str, float]:
-    """Greedy return, and for the attention its weight on each receiver's needed sender and entropy."""
+def evaluate(model, private: str, episodes: int = 200, seed: int = 123) -> dict[str, float]:
+    """Greedy return; for the attention its weight on each receiver's needed sender and its entropy;
+    for any aggregator the needed sender's listening share."""
     from ccfpg_envs import JointView, RelayGame
-    from sb3_ccfpg.common.aggregator import sender_entropy
+    from sb3_ccfpg.common.aggregator import listening_shares, sender_entropy
 
-    game = RelayGame(4)
+    game = RelayGame(4, private)
     env = JointView(game)
     env.reset(seed=seed)
-    returns, on_needed, entropy = [], [], []
+    returns, on_needed, entropy, messages = [], [], [], []
     needed = [game.needed_sender(i) for i in range(game.n_agents)]
     for _ in range(episodes):
         obs, _ = env.reset()
         action, _ = model.predict(obs, deterministic=True)
         communication = model.policy.communicate({k: v[None] for k, v in obs.items()})
+        if communication.messages.shape[-1] > 0:  # FACMAC's are empty
+            messages.append(communication.messages)
         if communication.alpha is not None:
             alpha = communication.alpha[0].detach()  # (receivers, senders, D')
             on_needed.append(float(alpha[range(game.n_agents), needed].mean()))
             entropy.append(float(sender_entropy(alpha[None])[0].mean()))
         returns.append(env.step(action)[1])
     nan = float("nan")
+    listening = nan
+    if messages:
+        shares = listening_shares(model.policy.aggregator, th.cat(messages))
+        listening = float(shares[range(game.n_agents), needed].mean())
     return {
         "greedy_return": float(np.mean(returns)),
         "attention_on_needed": float(np.mean(on_needed)) if on_needed else nan,
         "attention_entropy": float(np.mean(entropy)) if entropy else nan,
+        "listening_on_needed": listening,
     }
 
 
-def run(setting: str, seed: int, steps: int) -> dict[str, float | str | int]:
+def run(setting: str, seed: int, steps: int, private: str = "bit") -> dict[str, float | str | int]:
     from ccfpg_envs import JointView, RelayGame
     from sb3_ccfpg import registry
 
     algo, settings = SETTINGS[setting]
-    model = registry.get(algo).make(JointView(RelayGame(4)), seed=seed, policy_kwargs=SMALL, **settings)
+    model = registry.get(algo).make(JointView(RelayGame(4, private)), seed=seed, policy_kwargs=SMALL, **settings)
     model.learn(steps)
     with th.no_grad():
-        row = evaluate(model)
+        row = evaluate(model, private)
         with model.policy.zeroed_messages():
-            zeroed = evaluate(model)["greedy_return"]
-    return {"setting": setting, "seed": seed, "steps": steps, **row, "return_m_agg_zero": zeroed}
+            zeroed = evaluate(model, private)["greedy_return"]
+    return {"private": private, "setting": setting, "seed": seed, "steps": steps, **row, "return_m_agg_zero": zeroed}
 
 
-def markdown(table: pd.DataFrame, command: str) -> str:
-    means = table.groupby("setting", sort=False)[COLUMNS[3:]].mean()
+def markdown(table: pd.DataFrame) -> str:
+    from ccfpg_envs.relay import PRIVATE_VALUES
+
     lines = [
         "# The relay game: does the communication select its sender?",
         "",
-        f"Made by `{command}` (`benchmarks/relay_game.py`, its docstring says what each column is).",
-        f"No-communication optimum {NO_COMMUNICATION_OPTIMUM}; perfect relaying 1.0; uniform attention 0.333 "
-        "on the needed sender, entropy 1.099. Mean over seeds, then each seed.",
-        "",
-        "| setting | seeds | greedy return | with m_agg = 0 | attention on the needed sender | attention entropy |",
-        "|---|---|---:|---:|---:|---:|",
+        "Made by `python benchmarks/relay_game.py --private <game>` (`benchmarks/relay_game.py`, its docstring "
+        "says what each column is). Perfect relaying 1.0; a receiver that weighs its three senders alike "
+        "has 0.333 of the attention and of the listening share on the needed sender, and attention "
+        "entropy 1.099. Mean over seeds, then each seed.",
     ]
-    for setting, row in means.iterrows():
-        seeds = table[table.setting == setting]
-        per_seed = " / ".join(f"{r:.3f}" for r in seeds.greedy_return)
-        cells = [f"{row.greedy_return:.3f} ({per_seed})", f"{row.return_m_agg_zero:.3f}"]
-        cells += ["—" if np.isnan(row[c]) else f"{row[c]:.3f}" for c in ("attention_on_needed", "attention_entropy")]
-        lines.append(f"| {setting} | {len(seeds)} | " + " | ".join(cells) + " |")
+    columns = ("attention_on_needed", "attention_entropy", "listening_on_needed")
+    for private, games in table.groupby("private", sort=False):
+        lines += [
+            "",
+            f"## `--private {private}`: no-communication optimum {PRIVATE_VALUES[private]:.3f}",
+            "",
+            "| setting | seeds | greedy return | with m_agg = 0 | attention on the needed sender "
+            "| attention entropy | listening share of the needed sender |",
+            "|---|---|---:|---:|---:|---:|---:|",
+        ]
+        for setting, seeds in games.groupby("setting", sort=False):
+            row = seeds[COLUMNS[4:]].mean()
+            per_seed = " / ".join(f"{r:.3f}" for r in seeds.greedy_return)
+            cells = [f"{row.greedy_return:.3f} ({per_seed})", f"{row.return_m_agg_zero:.3f}"]
+            cells += ["—" if np.isnan(row[c]) else f"{row[c]:.3f}" for c in columns]
+            lines.append(f"| {setting} | {len(seeds)} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
+def read_table(csv: Path) -> pd.DataFrame:
+    """The CSV so far; rows from before ``--private`` and the listening share are bit games without it."""
+    if not csv.exists():
+        return pd.DataFrame(columns=COLUMNS)
+    table = pd.read_csv(csv)
+    if "private" not in table:
+        table.insert(0, "private", "bit")
+    if "listening_on_needed" not in table:
+        table["listening_on_needed"] = float("nan")
+    return table[COLUMNS]
+
+
 def main(argv: list[str] | None = None) -> int:
+    from ccfpg_envs.relay import PRIVATE_VALUES
+
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--settings", default=",".join(SETTINGS), help=f"comma-separated, of {', '.join(SETTINGS)}")
     p.add_argument("--seeds", default="0,1", help="comma-separated seeds")
     p.add_argument("--steps", type=int, default=6000)
+    p.add_argument("--private", choices=list(PRIVATE_VALUES), default="bit", help="what each agent privately sees")
     p.add_argument("--out", type=Path, default=REPO_ROOT / "results" / "relay_game")
     args = p.parse_args(argv)
     settings = args.settings.split(",")
@@ -125,19 +173,19 @@ def main(argv: list[str] | None = None) -> int:
     seeds = [int(s) for s in args.seeds.split(",")]
     args.out.mkdir(parents=True, exist_ok=True)
     csv = args.out / "relay_game.csv"
-    table = pd.read_csv(csv) if csv.exists() else pd.DataFrame(columns=COLUMNS)
+    table = read_table(csv)
     for setting in settings:
         for seed in seeds:
-            done = (table.setting == setting) & (table.seed == seed) & (table.steps == args.steps)
-            if done.any():
+            key = (args.private, setting, seed, args.steps)
+            if (table[KEY] == pd.Series(key, index=KEY)).all(axis=1).any():
                 continue
-            row = run(setting, seed, args.steps)
+            row = run(setting, seed, args.steps, args.private)
             print(row, flush=True)
             table = pd.concat([table, pd.DataFrame([row])[COLUMNS]], ignore_index=True)
             table.to_csv(csv, index=False)
-    command = "python benchmarks/relay_game.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    (args.out / "relay_game.md").write_text(markdown(table, command.strip()))
-    print(markdown(table, command.strip()))
+    table.to_csv(csv, index=False)  # in today's columns, also where nothing was run
+    (args.out / "relay_game.md").write_text(markdown(table))
+    print(markdown(table))
     return 0
 
 

@@ -522,3 +522,23 @@ def test_set_env_and_load_accept_a_parallel_env(tmp_path):
     model.save(tmp_path / "m")
     loaded = CCFPG.load(tmp_path / "m", env=predator_prey_v0.parallel_env(n_predators=3))
     loaded.learn(10, reset_num_timesteps=False)
+
+
+def test_listening_shares_say_whom_each_receivers_aggregate_depends_on():
+    from sb3_ccfpg.common.aggregator import ConcatAggregator, listening_shares
+
+    m = th.rand(64, 3, 1) + 0.5  # positive messages, one dimension
+    concat = listening_shares(ConcatAggregator(3, 1), m)
+    assert th.allclose(concat, (1 - th.eye(3)) / 2)  # every sender alike, never the receiver itself
+    agg = AttentionAggregator(n_agents=3, message_dim=1, attention_dim=1)
+    with th.no_grad():
+        for linear in (agg.w_v, agg.w_p):
+            linear.weight.fill_(1.0)
+        agg.w_q.weight.fill_(0.0)  # every score 0: uniform weights, only the values carry m^j
+        assert th.allclose(listening_shares(agg, m), (1 - th.eye(3)) / 2)
+        agg.w_q.weight.fill_(30.0)
+        agg.w_k.weight.fill_(30.0)  # s_ij = 900 m_i m_j: each receiver picks its largest other message
+    m = th.tensor([[[1.0], [1.1], [1.2]]]).expand(8, 3, 1)
+    shares = listening_shares(agg, m)
+    assert shares[0, 2] > 0.99 and shares[1, 2] > 0.99 and shares[2, 1] > 0.99
+    assert th.allclose(shares.sum(dim=1), th.ones(3)) and (shares.diagonal() == 0).all()

@@ -37,6 +37,24 @@ def test_the_relay_game_rewards_relaying_and_nothing_else():
     assert game.step(own)[1]["agent_0"] == pytest.approx(1 - np.mean((bits - np.roll(bits, -1)) ** 2) / 4)
 
 
+def test_private_real_values_have_the_stated_optimum_without_messages():
+    game = RelayGame(4, private="uniform")
+    silent = {a: np.zeros(1) for a in game.possible_agents}
+    values, rewards = [], []
+    for seed in range(2000):
+        obs, _ = game.reset(seed=seed)
+        values += [obs[a][0] for a in game.possible_agents]
+        rewards.append(game.step(silent)[1]["agent_0"])
+    assert len(set(values)) == len(values) and min(values) > -1 and max(values) < 1  # real values, not bits
+    assert np.mean(rewards) == pytest.approx(game.no_communication_optimum, abs=0.005)  # 1 - E[b^2] / 4
+    assert game.no_communication_optimum == pytest.approx(1 - 1 / 12)
+
+
+def test_an_unknown_private_value_is_refused_with_the_known_ones():
+    with pytest.raises(ValueError, match=r"private must be one of \['bit', 'uniform'\], got 'gaussian'"):
+        RelayGame(4, private="gaussian")
+
+
 @pytest.mark.slow
 def test_concatenated_messages_relay_and_no_messages_cannot():
     # library defaults for an unregistered env (10,000 random warm-up steps cover the one-step game),

@@ -29,11 +29,23 @@ def test_the_benchmark_measures_each_setting_once_and_resumes(tmp_path, monkeypa
     assert list(table.setting) == ["ccfpg", "facmac"] and len(trained) == 2
     ccfpg, facmac = table.iloc[0], table.iloc[1]
     assert 0.0 < ccfpg.attention_on_needed < 1.0 and ccfpg.attention_entropy > 0.0
-    assert pd.isna(facmac.attention_on_needed)  # FACMAC sends nothing: no attention to report
+    assert 0.0 < ccfpg.listening_on_needed < 1.0
+    assert pd.isna(facmac.attention_on_needed) and pd.isna(facmac.listening_on_needed)  # FACMAC sends nothing
     assert facmac.greedy_return == facmac.return_m_agg_zero
     relay_game.main(argv)
     assert len(trained) == 2  # both were there: nothing trained again
     assert "| ccfpg | 1 |" in (tmp_path / "relay_game.md").read_text()
+
+
+def test_rows_from_before_the_real_valued_game_are_kept_as_bit_games(tmp_path, monkeypatch):
+    old = "setting,seed,steps,greedy_return,return_m_agg_zero,attention_on_needed,attention_entropy\n"
+    (tmp_path / "relay_game.csv").write_text(old + "ccfpg,0,1010,0.7,0.7,0.33,1.09\n")
+    monkeypatch.setattr(relay_game, "run", lambda *a: pytest.fail(f"ran {a} again"))
+    assert relay_game.main(["--settings", "ccfpg", "--seeds", "0", "--steps", "1010", "--out", str(tmp_path)]) == 0
+    table = pd.read_csv(tmp_path / "relay_game.csv")
+    assert list(table.private) == ["bit"] and pd.isna(table.listening_on_needed[0])
+    report = (tmp_path / "relay_game.md").read_text()
+    assert "## `--private bit`: no-communication optimum 0.750" in report and "| ccfpg | 1 | 0.700 (0.700)" in report
 
 
 def test_an_unknown_setting_is_refused_with_the_known_ones(capsys):

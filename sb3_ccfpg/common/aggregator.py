@@ -114,6 +114,28 @@ def sender_entropy(alpha: th.Tensor) -> th.Tensor:
     return -alpha.clamp_min(1e-30).log_().mul_(alpha).sum(dim=-2)
 
 
+def listening_shares(aggregator: nn.Module, m: th.Tensor) -> th.Tensor:
+    """Whom each receiver's ``m_i^agg`` depends on: the share of sender j in the squared norm of the
+    Jacobian ``d m_i^agg / d m^j``, summed over a batch of messages ``m`` ``(B, N, D)``;
+    ``(N, N)``, rows summing to 1, zero on the diagonal.
+
+    Unlike the mean of ``alpha_ij`` over its D' entries, this counts only what reaches ``m_i^agg``:
+    a value dimension that ``W_P`` ignores, or a sender whose value is constant, weighs nothing.
+    An attention that selects sender j puts share 1 on it; one that averages puts 1 / (N - 1) on
+    each sender, as concatenation does."""
+    m = m.detach().requires_grad_(True)
+    with th.enable_grad():
+        m_agg, _ = aggregator(m)
+        n = m.shape[1]
+        squared = m.new_zeros(n, n)
+        for i in range(n):
+            for d in range(m_agg.shape[-1]):
+                # each sample's m_agg depends on its own messages only, so the batch's sum keeps them apart
+                (grad,) = th.autograd.grad(m_agg[:, i, d].sum(), m, retain_graph=True)
+                squared[i] += grad.pow(2).sum(dim=(0, 2))
+    return squared / squared.sum(dim=1, keepdim=True).clamp_min(1e-30)
+
+
 def senders_of(n_agents: int) -> th.Tensor:
     """``(N, N - 1)``: row i holds receiver i's senders ``j != i``, in agent order."""
     return th.tensor([[j for j in range(n_agents) if j != i] for i in range(n_agents)])
