@@ -44,12 +44,15 @@ SETTINGS: dict[str, tuple[str, dict]] = {
     "ccfpg-init_gain_3": ("ccfpg", {"attention_init_gain": 3.0}),
     "ccfpg-comm_eps-D8": ("ccfpg", {"comm_adam_eps": 1e-8, "message_dim": 8}),
     "ccfpg-critic_state": ("ccfpg", {"critic_state": True}),
+    "ccfpg-trainable-critic_state": ("ccfpg", {"recipe": "trainable", "critic_state": True}),
     "ccfpg-concat": ("ccfpg-concat", {}),
     "ccfpg-concat-critic_state": ("ccfpg-concat", {"critic_state": True}),
     "ccfpg-concat-trainable": ("ccfpg-concat", {"recipe": "trainable"}),
+    "ccfpg-concat-trainable-critic_state": ("ccfpg-concat", {"recipe": "trainable", "critic_state": True}),
     "facmac": ("facmac", {}),
     "facmac-trainable": ("facmac", {"recipe": "trainable"}),
     "facmac-critic_state": ("facmac", {"critic_state": True}),
+    "facmac-trainable-critic_state": ("facmac", {"recipe": "trainable", "critic_state": True}),
 }
 COLUMNS = [
     "private",
