@@ -52,3 +52,20 @@ def test_an_unknown_setting_is_refused_with_the_known_ones(capsys):
     with pytest.raises(SystemExit):
         relay_game.main(["--settings", "ccfpg,telepathy"])
     assert "unknown settings ['telepathy']; known: ccfpg," in capsys.readouterr().err
+
+
+def test_the_regression_check_trains_the_same_policy_on_the_answer_and_resumes(tmp_path, monkeypatch):
+    import relay_supervised
+
+    trained = []
+    real_run = relay_supervised.run
+    monkeypatch.setattr(relay_supervised, "run", lambda *a: trained.append(a) or real_run(*a))
+    argv = ["--private", "uniform", "--settings", "comm_eps", "--seeds", "0", "--updates", "300"]
+    assert relay_supervised.main([*argv, "--out", str(tmp_path)]) == 0
+    row = pd.read_csv(tmp_path / "relay_supervised.csv").iloc[0]
+    # told the answer, the networks relay within a few hundred batches: far above the optimum without messages
+    assert row.greedy_return > RelayGame(4, "uniform").no_communication_optimum + 0.03
+    assert 0.0 < row.listening_on_needed <= 1.0 and row.attention_entropy > 0.0
+    relay_supervised.main([*argv, "--out", str(tmp_path)])
+    assert len(trained) == 1
+    assert "| comm_eps | 300 | 1 |" in (tmp_path / "relay_supervised.md").read_text()
