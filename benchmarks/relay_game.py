@@ -17,7 +17,8 @@ return, the same with every ``m_agg`` set to zero (what the messages are worth),
 mean weight on the sender each receiver needs (1/3 when uniform) and its entropy (ln 3 = 1.099
 when uniform), and the listening share (``sb3_ccfpg.common.aggregator.listening_shares``: the
 needed sender's share of the Jacobian of ``m_i^agg`` with respect to the messages, 1/3 when the
-receiver's aggregate depends on its three senders alike, 1 when only on the needed one).
+receiver's aggregate depends on its three senders alike, 1 when only on the needed one; for the
+attention only, since a concatenation passes every sender on alike by construction).
 
 Rows are appended to ``relay_game.csv`` as runs finish, and a setting and seed already there is not
 run again: an interrupted call resumes. ``relay_game.md`` is remade from the CSV each time.
@@ -69,8 +70,8 @@ KEY = ["private", "setting", "seed", "steps"]
 
 
 def evaluate(model, private: str, episodes: int = 200, seed: int = 123) -> dict[str, float]:
-    """Greedy return; for the attention its weight on each receiver's needed sender and its entropy;
-    for any aggregator the needed sender's listening share."""
+    """Greedy return; for the attention its weight on each receiver's needed sender, its entropy
+    and the needed sender's listening share."""
     from ccfpg_envs import JointView, RelayGame
     from sb3_ccfpg.common.aggregator import listening_shares, sender_entropy
 
@@ -83,9 +84,8 @@ def evaluate(model, private: str, episodes: int = 200, seed: int = 123) -> dict[
         obs, _ = env.reset()
         action, _ = model.predict(obs, deterministic=True)
         communication = model.policy.communicate({k: v[None] for k, v in obs.items()})
-        if communication.messages.shape[-1] > 0:  # FACMAC's are empty
-            messages.append(communication.messages)
         if communication.alpha is not None:
+            messages.append(communication.messages)
             alpha = communication.alpha[0].detach()  # (receivers, senders, D')
             on_needed.append(float(alpha[range(game.n_agents), needed].mean()))
             entropy.append(float(sender_entropy(alpha[None])[0].mean()))
@@ -142,7 +142,8 @@ def markdown(table: pd.DataFrame) -> str:
             row = seeds[COLUMNS[4:]].mean()
             per_seed = " / ".join(f"{r:.3f}" for r in seeds.greedy_return)
             cells = [f"{row.greedy_return:.3f} ({per_seed})", f"{row.return_m_agg_zero:.3f}"]
-            cells += ["—" if np.isnan(row[c]) else f"{row[c]:.3f}" for c in columns]
+            attention = not np.isnan(row.attention_on_needed)  # (a concatenation's share is 1/3 by construction)
+            cells += ["—" if np.isnan(row[c]) or not attention else f"{row[c]:.3f}" for c in columns]
             lines.append(f"| {setting} | {len(seeds)} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
