@@ -134,17 +134,17 @@ def markdown(table: pd.DataFrame) -> str:
             "",
             f"## `--private {private}`: no-communication optimum {PRIVATE_VALUES[private]:.3f}",
             "",
-            "| setting | seeds | greedy return | with m_agg = 0 | attention on the needed sender "
+            "| setting | steps | seeds | greedy return | with m_agg = 0 | attention on the needed sender "
             "| attention entropy | listening share of the needed sender |",
-            "|---|---|---:|---:|---:|---:|---:|",
+            "|---|---:|---|---:|---:|---:|---:|---:|",
         ]
-        for setting, seeds in games.groupby("setting", sort=False):
+        for (setting, steps), seeds in games.groupby(["setting", "steps"], sort=False):
             row = seeds[COLUMNS[4:]].mean()
             per_seed = " / ".join(f"{r:.3f}" for r in seeds.greedy_return)
             cells = [f"{row.greedy_return:.3f} ({per_seed})", f"{row.return_m_agg_zero:.3f}"]
             attention = not np.isnan(row.attention_on_needed)  # (a concatenation's share is 1/3 by construction)
             cells += ["—" if np.isnan(row[c]) or not attention else f"{row[c]:.3f}" for c in columns]
-            lines.append(f"| {setting} | {len(seeds)} | " + " | ".join(cells) + " |")
+            lines.append(f"| {setting} | {int(steps):,} | {len(seeds)} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 

@@ -34,7 +34,7 @@ def test_the_benchmark_measures_each_setting_once_and_resumes(tmp_path, monkeypa
     assert facmac.greedy_return == facmac.return_m_agg_zero
     relay_game.main(argv)
     assert len(trained) == 2  # both were there: nothing trained again
-    assert "| ccfpg | 1 |" in (tmp_path / "relay_game.md").read_text()
+    assert "| ccfpg | 1,010 | 1 |" in (tmp_path / "relay_game.md").read_text()
 
 
 def test_rows_from_before_the_real_valued_game_are_kept_as_bit_games(tmp_path, monkeypatch):
@@ -45,7 +45,10 @@ def test_rows_from_before_the_real_valued_game_are_kept_as_bit_games(tmp_path, m
     table = pd.read_csv(tmp_path / "relay_game.csv")
     assert list(table.private) == ["bit"] and pd.isna(table.listening_on_needed[0])
     report = (tmp_path / "relay_game.md").read_text()
-    assert "## `--private bit`: no-communication optimum 0.750" in report and "| ccfpg | 1 | 0.700 (0.700)" in report
+    assert (
+        "## `--private bit`: no-communication optimum 0.750" in report
+        and "| ccfpg | 1,010 | 1 | 0.700 (0.700)" in report
+    )
 
 
 def test_an_unknown_setting_is_refused_with_the_known_ones(capsys):
