@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
 import numpy as np
@@ -66,7 +67,6 @@ COLUMNS = [
     "attention_entropy",
     "listening_on_needed",
 ]
-KEY = ["private", "setting", "seed", "steps"]
 
 
 def evaluate(model, private: str, episodes: int = 200, seed: int = 123) -> dict[str, float]:
@@ -118,8 +118,6 @@ def run(setting: str, seed: int, steps: int, private: str = "bit") -> dict[str, 
 
 
 def markdown(table: pd.DataFrame) -> str:
-    from ccfpg_envs.relay import PRIVATE_VALUES
-
     lines = [
         "# The relay game: does the communication select its sender?",
         "",
@@ -129,23 +127,56 @@ def markdown(table: pd.DataFrame) -> str:
         "entropy 1.099. Mean over seeds, then each seed.",
     ]
     columns = ("attention_on_needed", "attention_entropy", "listening_on_needed")
+
+    def cells(row: pd.Series) -> list[str]:
+        attention = not np.isnan(row.attention_on_needed)  # (a concatenation's share is 1/3 by construction)
+        return [number(row.return_m_agg_zero), *(number(row[c]) if attention else "—" for c in columns)]
+
+    header = ["with m_agg = 0", "attention on the needed sender", "attention entropy"]
+    header += ["listening share of the needed sender"]
+    return "\n".join(lines + game_sections(table, "steps", header, cells)) + "\n"
+
+
+def number(x: float) -> str:
+    return "—" if np.isnan(x) else f"{x:.3f}"
+
+
+def game_sections(
+    table: pd.DataFrame, budget: str, header: list[str], cells: Callable[[pd.Series], list[str]]
+) -> list[str]:
+    """One table per game: a row per setting and ``budget`` (steps, updates) with its seeds' mean
+    greedy return and each seed's, then ``cells`` of the seeds' mean row under ``header``."""
+    from ccfpg_envs.relay import PRIVATE_VALUES
+
+    lines = []
     for private, games in table.groupby("private", sort=False):
         lines += [
             "",
             f"## `--private {private}`: no-communication optimum {PRIVATE_VALUES[private]:.3f}",
             "",
-            "| setting | steps | seeds | greedy return | with m_agg = 0 | attention on the needed sender "
-            "| attention entropy | listening share of the needed sender |",
-            "|---|---:|---|---:|---:|---:|---:|---:|",
+            f"| setting | {budget} | seeds | greedy return | " + " | ".join(header) + " |",
+            "|---|---:|---|---:|" + "---:|" * len(header),
         ]
-        for (setting, steps), seeds in games.groupby(["setting", "steps"], sort=False):
-            row = seeds[COLUMNS[4:]].mean()
+        for (setting, n), seeds in games.groupby(["setting", budget], sort=False):
+            row = seeds.drop(columns=["private", "setting", "seed", budget]).mean()
             per_seed = " / ".join(f"{r:.3f}" for r in seeds.greedy_return)
-            cells = [f"{row.greedy_return:.3f} ({per_seed})", f"{row.return_m_agg_zero:.3f}"]
-            attention = not np.isnan(row.attention_on_needed)  # (a concatenation's share is 1/3 by construction)
-            cells += ["—" if np.isnan(row[c]) or not attention else f"{row[c]:.3f}" for c in columns]
-            lines.append(f"| {setting} | {int(steps):,} | {len(seeds)} | " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+            returns = f"{row.greedy_return:.3f} ({per_seed})"
+            lines.append(f"| {setting} | {int(n):,} | {len(seeds)} | {returns} | " + " | ".join(cells(row)) + " |")
+    return lines
+
+
+def fill(table: pd.DataFrame, csv: Path, keys: Iterable[tuple], train: Callable[..., dict]) -> pd.DataFrame:
+    """``train(*key)`` for each key (the values of the table's first four columns: game, setting,
+    seed, budget) not in ``table`` yet, each row written to ``csv`` as soon as it is there."""
+    key_columns = list(table.columns[:4])
+    for key in keys:
+        if (table[key_columns] == pd.Series(key, index=key_columns)).all(axis=1).any():
+            continue
+        row = train(*key)
+        print(row, flush=True)
+        table = pd.concat([table, pd.DataFrame([row])[table.columns]], ignore_index=True)
+        table.to_csv(csv, index=False)
+    return table
 
 
 def read_table(csv: Path) -> pd.DataFrame:
@@ -178,15 +209,8 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     csv = args.out / "relay_game.csv"
     table = read_table(csv)
-    for setting in settings:
-        for seed in seeds:
-            key = (args.private, setting, seed, args.steps)
-            if (table[KEY] == pd.Series(key, index=KEY)).all(axis=1).any():
-                continue
-            row = run(setting, seed, args.steps, args.private)
-            print(row, flush=True)
-            table = pd.concat([table, pd.DataFrame([row])[COLUMNS]], ignore_index=True)
-            table.to_csv(csv, index=False)
+    keys = [(args.private, setting, seed, args.steps) for setting in settings for seed in seeds]
+    table = fill(table, csv, keys, lambda private, setting, seed, steps: run(setting, seed, steps, private))
     table.to_csv(csv, index=False)  # in today's columns, also where nothing was run
     (args.out / "relay_game.md").write_text(markdown(table))
     print(markdown(table))

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import torch as th
-from relay_game import REPO_ROOT, SMALL, evaluate
+from relay_game import REPO_ROOT, SMALL, evaluate, fill, game_sections, number
 
 #: name -> the CCFPG arguments of the relay benchmark's settings of the same name
 SETTINGS: dict[str, dict] = {
@@ -37,19 +37,12 @@ SETTINGS: dict[str, dict] = {
 }
 COLUMNS = ["private", "setting", "seed", "updates", "greedy_return", "attention_on_needed", "attention_entropy"]
 COLUMNS += ["listening_on_needed"]
-KEY = ["private", "setting", "seed", "updates"]
 BATCH = 256
-
-
-def private_values(private: str, rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
-    """What ``RelayGame(private=...)`` draws for each agent."""
-    if private == "bit":
-        return rng.choice([-1.0, 1.0], size=shape).astype(np.float32)
-    return rng.uniform(-1.0, 1.0, size=shape).astype(np.float32)
 
 
 def run(setting: str, seed: int, updates: int, private: str) -> dict[str, float | str | int]:
     from ccfpg_envs import JointView, RelayGame
+    from ccfpg_envs.relay import draw_private_values
     from sb3_ccfpg import registry
 
     game = RelayGame(4, private)
@@ -58,7 +51,7 @@ def run(setting: str, seed: int, updates: int, private: str) -> dict[str, float 
     needed = [game.needed_sender(i) for i in range(game.n_agents)]
     rng = np.random.default_rng(seed)
     for _ in range(updates):
-        b = th.as_tensor(private_values(private, rng, (BATCH, game.n_agents, 1)))
+        b = th.as_tensor(draw_private_values(private, rng, (BATCH, game.n_agents, 1)))
         a = p.act(b, p.communicate_from(b).aggregated)  # o_i = b_i: the agents' whole observation
         loss = (a - b[:, needed]).pow(2).mean()
         for optimizer in (p.actor_optimizer, p.comm_optimizer):
@@ -68,13 +61,10 @@ def run(setting: str, seed: int, updates: int, private: str) -> dict[str, float 
             optimizer.step()
     with th.no_grad():
         row = evaluate(model, private)
-    row.pop("return_m_agg_zero", None)
     return {"private": private, "setting": setting, "seed": seed, "updates": updates, **row}
 
 
 def markdown(table: pd.DataFrame) -> str:
-    from ccfpg_envs.relay import PRIVATE_VALUES
-
     lines = [
         "# The relay game learned by regression: can CCFPG's networks select a sender?",
         "",
@@ -83,22 +73,11 @@ def markdown(table: pd.DataFrame) -> str:
         "the attention and of the listening share on the needed sender and entropy 1.099. Mean over "
         "seeds, then each seed.",
     ]
+    header = ["attention on the needed sender", "attention entropy", "listening share of the needed sender"]
     columns = ("attention_on_needed", "attention_entropy", "listening_on_needed")
-    for private, games in table.groupby("private", sort=False):
-        lines += [
-            "",
-            f"## `--private {private}`: no-communication optimum {PRIVATE_VALUES[private]:.3f}",
-            "",
-            "| setting | updates | seeds | greedy return | attention on the needed sender | attention entropy "
-            "| listening share of the needed sender |",
-            "|---|---:|---|---:|---:|---:|---:|",
-        ]
-        for (setting, updates), seeds in games.groupby(["setting", "updates"], sort=False):
-            row = seeds[COLUMNS[4:]].mean()
-            per_seed = " / ".join(f"{r:.3f}" for r in seeds.greedy_return)
-            cells = [f"{row.greedy_return:.3f} ({per_seed})", *(f"{row[c]:.3f}" for c in columns)]
-            lines.append(f"| {setting} | {updates:,} | {len(seeds)} | " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+    return (
+        "\n".join(lines + game_sections(table, "updates", header, lambda row: [number(row[c]) for c in columns])) + "\n"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -119,16 +98,9 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     csv = args.out / "relay_supervised.csv"
     table = pd.read_csv(csv) if csv.exists() else pd.DataFrame(columns=COLUMNS)
-    for private in [args.private] if args.private else list(PRIVATE_VALUES):
-        for setting in settings:
-            for seed in seeds:
-                key = (private, setting, seed, args.updates)
-                if (table[KEY] == pd.Series(key, index=KEY)).all(axis=1).any():
-                    continue
-                row = run(setting, seed, args.updates, private)
-                print(row, flush=True)
-                table = pd.concat([table, pd.DataFrame([row])[COLUMNS]], ignore_index=True)
-                table.to_csv(csv, index=False)
+    games = [args.private] if args.private else list(PRIVATE_VALUES)
+    keys = [(private, setting, seed, args.updates) for private in games for setting in settings for seed in seeds]
+    table = fill(table, csv, keys, lambda private, setting, seed, updates: run(setting, seed, updates, private))
     (args.out / "relay_supervised.md").write_text(markdown(table))
     print(markdown(table))
     return 0

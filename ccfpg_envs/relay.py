@@ -10,6 +10,13 @@ from pettingzoo import ParallelEnv
 PRIVATE_VALUES = {"bit": 0.75, "uniform": 1.0 - 1.0 / 12.0}
 
 
+def draw_private_values(private: str, rng: np.random.Generator, shape: int | tuple[int, ...]) -> np.ndarray:
+    """What :class:`RelayGame` draws for each agent: ``private="bit"`` +1 or -1, ``"uniform"`` U(-1, 1)."""
+    if private == "bit":
+        return rng.choice([-1.0, 1.0], size=shape).astype(np.float32)
+    return rng.uniform(-1.0, 1.0, size=shape).astype(np.float32)
+
+
 class RelayGame(ParallelEnv):
     """A one-step game in which every receiver needs one particular sender's private value.
 
@@ -70,10 +77,7 @@ class RelayGame(ParallelEnv):
         if seed is not None:
             self._rng = np.random.default_rng(seed)
         self.agents = self.possible_agents[:]
-        if self.private == "bit":
-            self._bits = self._rng.choice([-1.0, 1.0], size=self.n_agents).astype(np.float32)
-        else:
-            self._bits = self._rng.uniform(-1.0, 1.0, size=self.n_agents).astype(np.float32)
+        self._bits = draw_private_values(self.private, self._rng, self.n_agents)
         return {a: self._bits[i : i + 1].copy() for i, a in enumerate(self.agents)}, {a: {} for a in self.agents}
 
     def step(self, actions):
