@@ -55,6 +55,17 @@ SETTINGS: dict[str, tuple[str, dict]] = {
     "facmac-trainable": ("facmac", {"recipe": "trainable"}),
     "facmac-critic_state": ("facmac", {"critic_state": True}),
     "facmac-trainable-critic_state": ("facmac", {"recipe": "trainable", "critic_state": True}),
+    # the actors start deaf to m_agg; FACMAC has no messages, so its rows are the ones above
+    "ccfpg-trainable-zero_init": ("ccfpg", {"recipe": "trainable", "zero_init_messages": True}),
+    "ccfpg-concat-trainable-zero_init": ("ccfpg-concat", {"recipe": "trainable", "zero_init_messages": True}),
+    "ccfpg-trainable-critic_state-zero_init": (
+        "ccfpg",
+        {"recipe": "trainable", "critic_state": True, "zero_init_messages": True},
+    ),
+    "ccfpg-concat-trainable-critic_state-zero_init": (
+        "ccfpg-concat",
+        {"recipe": "trainable", "critic_state": True, "zero_init_messages": True},
+    ),
 }
 COLUMNS = [
     "private",

@@ -337,3 +337,43 @@ def test_a_model_saved_before_recipes_keeps_the_papers_settings_whatever_the_tas
     assert CCFPG("MultiAgentHalfCheetah-2x3").pre_tanh_l2 == 0.01  # a task whose default became trainable
     loaded = CCFPG.load(tmp_path / "old.zip", env=model.env)
     assert (loaded.recipe, loaded.pre_tanh_l2, loaded.policy_delay, loaded.target_noise) == ("paper", 0.0, 1, 0.0)
+
+
+@pytest.mark.parametrize("aggregator", ["attention", "concat"])
+@pytest.mark.parametrize("policy", ["CCFPGPolicy", "RecurrentPolicy"])
+def test_zero_init_messages_starts_every_actor_deaf_to_m_agg(aggregator, policy):
+    """With ``zero_init_messages`` the initial actions do not depend on m_i^agg (each actor starts
+    as FACMAC's, online and target alike); without it they do."""
+    for zero in (False, True):
+        model = CCFPG("PredatorPrey-3", seed=0, policy=policy, aggregator=aggregator, zero_init_messages=zero)
+        p = model.policy
+        features = th.randn(5, p.n_agents, p.features_dim)
+        m_agg = [th.randn(5, p.n_agents, p.aggregated_dim) for _ in range(2)]
+        with th.no_grad():
+            for target in (False, True):
+                actions = [p.act(features, m, target=target) for m in m_agg]
+                assert th.equal(*actions) == zero
+        assert p.zero_init_messages == zero
+
+
+def test_zero_init_messages_opens_the_message_weights_and_then_trains_the_encoders():
+    """The zeroed weights get a gradient at the first actor update; the encoders and the aggregator,
+    whose gradient passes through those weights, get theirs from the second on (6 agents: with 2,
+    each receiver's one sender has alpha = 1, and W_Q, W_K never get a gradient)."""
+    model = small(env="MultiAgentHalfCheetah-6x1", zero_init_messages=True, learning_starts=32)
+    p = model.policy
+    columns = slice(p.features_dim, p.features_dim + p.aggregated_dim)
+    comm = [*p.encoder.parameters(), *p.aggregator.parameters()]
+    model.learn(33)  # the first update
+    assert p.actor.mlp.net[0].weight[:, columns].abs().sum() > 0
+    assert all(q.grad is not None and not q.grad.any() for q in comm)
+    model.learn(1, reset_num_timesteps=False)
+    assert all(q.grad.any() for q in comm)
+
+
+def test_zero_init_messages_is_saved_with_the_model_and_refused_by_facmac(tmp_path):
+    model = small(zero_init_messages=True)
+    model.save(tmp_path / "m")
+    assert CCFPG.load(tmp_path / "m").policy.zero_init_messages
+    with pytest.raises(TypeError, match="zero_init_messages"):
+        FACMAC("MultiAgentHalfCheetah-2x3", zero_init_messages=True)

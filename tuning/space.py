@@ -90,6 +90,7 @@ OPTIONAL = {
     "attention_init_gain": Param("float", 0.5, 4.0, log=True),
     "critic_layer_norm": Param("categorical", choices=(False, True)),
     "critic_state": Param("categorical", choices=(False, True)),
+    "zero_init_messages": Param("categorical", choices=(False, True)),
     "n_critics": Param("categorical", choices=(1, 2)),
     "policy_delay": Param("categorical", choices=(1, 2, 3)),
     "target_noise": Param("float", 0.0, 0.3),

@@ -23,6 +23,11 @@ class Actor(nn.Module):
         self.mlp = AgentMLP(n_agents, in_features, hidden, action_mask.shape[1], shared, output_activation=nn.Tanh)
         self.register_buffer("action_mask", action_mask.float(), persistent=False)
 
+    def zero_input_weights(self, start: int, stop: int) -> None:
+        """Set the first layer's weights on input features ``start:stop`` to 0, for every agent."""
+        with th.no_grad():  # the input is dim 1 of both layouts: shared (out, in), per agent (N, in, out)
+            self.mlp.net[0].weight[:, start:stop] = 0.0
+
     def forward(self, inputs: th.Tensor) -> th.Tensor:
         """:param inputs: ``(B, N, in)``; :return: actions ``(B, N, a_max)`` in [-1, 1]."""
         return self.act_and_pre_tanh(inputs)[0]

@@ -83,6 +83,10 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         a departure from the paper (its critics see ``o_i``, the mixer ``s``). Without it a critic
         knows of the other agents only what the aggregated messages tell, so it cannot say that
         the messages should tell more (``benchmarks/relay_game.py``)
+    :param zero_init_messages: the actors' first-layer weights on ``m_i^agg`` start at 0, so every
+        actor starts as FACMAC's and the messages enter its input as far as the actor loss pulls
+        them in (a departure, as zero-initialised residual branches). Those weights get a
+        gradient at once; the encoders and the aggregator get theirs once the weights have moved
     :param n_critics: 1 (the paper), or 2: twin critics, each with its own mixer, and y of Eq. 1
         from the smaller of their target Q_tot (TD3's clipped double Q); the actors follow the first
     :param mixer_state_norm: QMIX's hypernetworks see the state normalised by running statistics
@@ -138,6 +142,7 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         max_grad_norm: float | None = None,
         critic_layer_norm: bool | None = None,
         critic_state: bool | None = None,
+        zero_init_messages: bool | None = None,
         n_critics: int | None = None,
         mixer_state_norm: bool | None = None,
         policy_delay: int | None = None,
@@ -168,6 +173,7 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
             recipe=recipe, action_l2=action_l2, pre_tanh_l2=pre_tanh_l2, adam_eps=adam_eps, comm_adam_eps=comm_adam_eps,
             attention_init_gain=attention_init_gain,
             max_grad_norm=max_grad_norm, critic_layer_norm=critic_layer_norm, critic_state=critic_state,
+            zero_init_messages=zero_init_messages,
             n_critics=n_critics, mixer_state_norm=mixer_state_norm, policy_delay=policy_delay,
             target_noise=target_noise, target_noise_clip=target_noise_clip,
         )  # fmt: skip
@@ -275,6 +281,7 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
             mixer_state_norm=hp["mixer_state_norm"],
             comm_eps=hp["comm_adam_eps"] or None,
             attention_init_gain=hp["attention_init_gain"],
+            zero_init_messages=hp["zero_init_messages"],
             optimizer_kwargs={"eps": hp["adam_eps"], "foreach": True},  # foreach: one kernel per group
         )
         if self.recurrent:

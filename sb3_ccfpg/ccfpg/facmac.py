@@ -16,6 +16,7 @@ COMMUNICATION_ARGS = frozenset(
         "comm_adam_eps",
         "attention_init_gain",
         "message_noise_std",
+        "zero_init_messages",
     }
 )
 

@@ -68,6 +68,7 @@ class CCFPGPolicy(BasePolicy):
     :param mixer_state_norm: the hypernetworks see the state normalised by running statistics
     :param comm_eps: Adam's eps of the encoders and the aggregator (``None``: the other components')
     :param attention_init_gain: the attention's initial weights times this (1: ``nn.Linear``'s)
+    :param zero_init_messages: the actors' first-layer weights on ``m_i^agg`` start at 0
     :param optimizer_class: optimiser of every component
     :param optimizer_kwargs: its keyword arguments (default: FACMAC's ``eps=0.01``, ``foreach``)
     """
@@ -96,6 +97,7 @@ class CCFPGPolicy(BasePolicy):
         mixer_state_norm: bool = False,
         comm_eps: float | None = None,
         attention_init_gain: float = 1.0,
+        zero_init_messages: bool = False,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
     ):
@@ -131,6 +133,7 @@ class CCFPGPolicy(BasePolicy):
         self.mixer_state_norm = mixer_state_norm
         self.comm_eps = comm_eps
         self.attention_init_gain = attention_init_gain
+        self.zero_init_messages = zero_init_messages
         #: while True (see :meth:`zeroed_messages`) every receiver gets m_agg = 0
         self.messages_zeroed = False
         self._build(lr_schedule)
@@ -163,6 +166,8 @@ class CCFPGPolicy(BasePolicy):
             m_agg = self.aggregator.output_dim
         self.aggregated_dim = m_agg
         self.actor = Actor(n, features + m_agg + ids, arch["actor"], mask, shared)
+        if self.zero_init_messages:  # before the targets are copied, so they start alike
+            self.actor.zero_input_weights(features, features + m_agg)
         critic_in = self.obs_dim + (self.state_dim if self.critic_state else 0) + a + m_agg + ids
         self.critic = self._make_critic(critic_in)
         self.mixer = self._make_mixer()
@@ -236,6 +241,7 @@ class CCFPGPolicy(BasePolicy):
             mixer_state_norm=self.mixer_state_norm,
             comm_eps=self.comm_eps,
             attention_init_gain=self.attention_init_gain,
+            zero_init_messages=self.zero_init_messages,
         )
         data.pop("squash_output", None)
         return data
