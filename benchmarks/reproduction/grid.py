@@ -49,6 +49,10 @@ ABLATION = {  # in the order workers take them: the paper and the whole recipe f
     # messages carry the needed bit (results/relay_game), alone and added to the recipe
     "critic_state": {"critic_state": True},
     "trainable_critic_state": {"recipe": "trainable", "critic_state": True},
+    # not an ingredient either: actors that start deaf to m_agg, which every method of the trainable
+    # recipe returned more without (results/ablation: HalfCheetah-2x3, PredatorPrey-6; the relay game)
+    "zero_init": {"zero_init_messages": True},
+    "trainable_zero_init": {"recipe": "trainable", "zero_init_messages": True},
 }
 
 
