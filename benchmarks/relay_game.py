@@ -3,25 +3,30 @@
     python benchmarks/relay_game.py                        # every setting, seeds 0 and 1
     python benchmarks/relay_game.py --settings ccfpg,facmac --seeds 0
     python benchmarks/relay_game.py --private uniform      # private real values instead of bits
+    python benchmarks/relay_game.py --private uniform --agents 6   # more senders than D = 3
 
-``ccfpg_envs.RelayGame(4)``: every agent sees a private bit (``--private uniform``: a value drawn
-from U(-1, 1)) and must output the value of the next agent. Without messages the best team return
-is 0.75 (uniform: 0.917); relaying perfectly gives 1.0. Bits superpose: senders that tag their
-bit with their id let a receiver decode its sender's from a uniform average of the messages, so on
-bits a high return does not show an attention that selects; real values do not fit into an
-average of D = 3 dimensions, so there picking the sender pays. Each setting trains
+``ccfpg_envs.RelayGame(N)`` (``--agents``, default 4): every agent sees a private bit
+(``--private uniform``: a value drawn from U(-1, 1)) and must output the value of the next agent.
+Without messages the best team return is 0.75 (uniform: 0.917); relaying perfectly gives 1.0.
+Bits superpose: senders that tag their bit with their id let a receiver decode its sender's from
+a uniform average of the messages, so on bits a high return does not show an attention that
+selects. Real values superpose too while there are no more senders than message dimensions: with
+4 agents each receiver's 3 senders can each write along a direction of their own in D = 3, and a
+uniform average keeps all three values apart. With ``--agents 6`` five real values do not fit an
+average of 3 dimensions, and only there does picking the sender pay. Each setting trains
 with the library's defaults for an unregistered env (10,000 random warm-up steps, so the
 ``--steps`` all act randomly and updates start at step 1,000) and the relay test's small networks
 (actor and critic 64x64, encoder 32), then plays 200 greedy episodes. The table gives the greedy
 return, the same with every ``m_agg`` set to zero (what the messages are worth), the attention's
 mean weight on the sender each receiver needs (1/3 when uniform) and its entropy (ln 3 = 1.099
-when uniform), and the listening share (``sb3_ccfpg.common.aggregator.listening_shares``: the
-needed sender's share of the Jacobian of ``m_i^agg`` with respect to the messages, 1/3 when the
-receiver's aggregate depends on its three senders alike, 1 when only on the needed one; for the
+when uniform; with N agents 1 / (N - 1) and ln(N - 1)), and the listening share
+(``sb3_ccfpg.common.aggregator.listening_shares``: the needed sender's share of the Jacobian of
+``m_i^agg`` with respect to the messages, 1 / (N - 1) when the receiver's aggregate depends on its
+senders alike, 1 when only on the needed one; for the
 attention only, since a concatenation passes every sender on alike by construction).
 
-Rows are appended to ``relay_game.csv`` as runs finish, and a setting and seed already there is not
-run again: an interrupted call resumes. ``relay_game.md`` is remade from the CSV each time.
+Rows are appended to ``relay_game.csv`` as runs finish, and a game, setting and seed already there
+is not run again: an interrupted call resumes. ``relay_game.md`` is remade from the CSV each time.
 """
 
 from __future__ import annotations
@@ -69,6 +74,7 @@ SETTINGS: dict[str, tuple[str, dict]] = {
 }
 COLUMNS = [
     "private",
+    "agents",
     "setting",
     "seed",
     "steps",
@@ -86,7 +92,7 @@ def evaluate(model, private: str, episodes: int = 200, seed: int = 123) -> dict[
     from ccfpg_envs import JointView, RelayGame
     from sb3_ccfpg.common.aggregator import listening_shares, sender_entropy
 
-    game = RelayGame(4, private)
+    game = RelayGame(model.policy.n_agents, private)
     env = JointView(game)
     env.reset(seed=seed)
     returns, on_needed, entropy, messages = [], [], [], []
@@ -114,18 +120,20 @@ def evaluate(model, private: str, episodes: int = 200, seed: int = 123) -> dict[
     }
 
 
-def run(setting: str, seed: int, steps: int, private: str = "bit") -> dict[str, float | str | int]:
+def run(setting: str, seed: int, steps: int, private: str = "bit", agents: int = 4) -> dict[str, float | str | int]:
     from ccfpg_envs import JointView, RelayGame
     from sb3_ccfpg import registry
 
     algo, settings = SETTINGS[setting]
-    model = registry.get(algo).make(JointView(RelayGame(4, private)), seed=seed, policy_kwargs=SMALL, **settings)
+    game = RelayGame(agents, private)
+    model = registry.get(algo).make(JointView(game), seed=seed, policy_kwargs=SMALL, **settings)
     model.learn(steps)
     with th.no_grad():
         row = evaluate(model, private)
         with model.policy.zeroed_messages():
             zeroed = evaluate(model, private)["greedy_return"]
-    return {"private": private, "setting": setting, "seed": seed, "steps": steps, **row, "return_m_agg_zero": zeroed}
+    key = {"private": private, "agents": agents, "setting": setting, "seed": seed, "steps": steps}
+    return {**key, **row, "return_m_agg_zero": zeroed}
 
 
 def markdown(table: pd.DataFrame) -> str:
@@ -133,14 +141,15 @@ def markdown(table: pd.DataFrame) -> str:
         "# The relay game: does the communication select its sender?",
         "",
         "Made by `python benchmarks/relay_game.py --private <game>` (`benchmarks/relay_game.py`, its docstring "
-        "says what each column is). Perfect relaying 1.0; a receiver that weighs its three senders alike "
-        "has 0.333 of the attention and of the listening share on the needed sender, and attention "
-        "entropy 1.099. Mean over seeds, then each seed.",
+        "says what each column is). Perfect relaying 1.0; a receiver that weighs its N - 1 senders alike "
+        "has 1 / (N - 1) of the attention and of the listening share on the needed sender (4 agents: "
+        "0.333, 6 agents: 0.200), and attention entropy ln(N - 1) (1.099, 1.609). Mean over seeds, "
+        "then each seed.",
     ]
     columns = ("attention_on_needed", "attention_entropy", "listening_on_needed")
 
     def cells(row: pd.Series) -> list[str]:
-        attention = not np.isnan(row.attention_on_needed)  # (a concatenation's share is 1/3 by construction)
+        attention = not np.isnan(row.attention_on_needed)  # (a concatenation's share is 1 / (N - 1) by construction)
         return [number(row.return_m_agg_zero), *(number(row[c]) if attention else "—" for c in columns)]
 
     header = ["with m_agg = 0", "attention on the needed sender", "attention entropy"]
@@ -155,21 +164,22 @@ def number(x: float) -> str:
 def game_sections(
     table: pd.DataFrame, budget: str, header: list[str], cells: Callable[[pd.Series], list[str]]
 ) -> list[str]:
-    """One table per game: a row per setting and ``budget`` (steps, updates) with its seeds' mean
-    greedy return and each seed's, then ``cells`` of the seeds' mean row under ``header``."""
+    """One table per game (private values, agents): a row per setting and ``budget`` (steps,
+    updates) with its seeds' mean greedy return and each seed's, then ``cells`` of the seeds' mean
+    row under ``header``."""
     from ccfpg_envs.relay import PRIVATE_VALUES
 
     lines = []
-    for private, games in table.groupby("private", sort=False):
+    for (private, agents), games in table.groupby(["private", "agents"], sort=False):
         lines += [
             "",
-            f"## `--private {private}`: no-communication optimum {PRIVATE_VALUES[private]:.3f}",
+            f"## `--private {private} --agents {agents}`: no-communication optimum {PRIVATE_VALUES[private]:.3f}",
             "",
             f"| setting | {budget} | seeds | greedy return | " + " | ".join(header) + " |",
             "|---|---:|---|---:|" + "---:|" * len(header),
         ]
         for (setting, n), seeds in games.groupby(["setting", budget], sort=False):
-            row = seeds.drop(columns=["private", "setting", "seed", budget]).mean()
+            row = seeds.drop(columns=["private", "agents", "setting", "seed", budget]).mean()
             per_seed = " / ".join(f"{r:.3f}" for r in seeds.greedy_return)
             returns = f"{row.greedy_return:.3f} ({per_seed})"
             lines.append(f"| {setting} | {int(n):,} | {len(seeds)} | {returns} | " + " | ".join(cells(row)) + " |")
@@ -177,10 +187,10 @@ def game_sections(
 
 
 def fill(table: pd.DataFrame, csv: Path, keys: Iterable[tuple], train: Callable[..., dict]) -> pd.DataFrame:
-    """``train(*key)`` for each key (the values of the table's first four columns: game, setting,
-    seed, budget) not in ``table`` yet, each row written to ``csv`` as soon as it is there."""
-    key_columns = list(table.columns[:4])
+    """``train(*key)`` for each key (the values of the table's first columns: private values, agents,
+    setting, seed, budget) not in ``table`` yet, each row written to ``csv`` as soon as it is there."""
     for key in keys:
+        key_columns = list(table.columns[: len(key)])
         if (table[key_columns] == pd.Series(key, index=key_columns)).all(axis=1).any():
             continue
         row = train(*key)
@@ -190,16 +200,19 @@ def fill(table: pd.DataFrame, csv: Path, keys: Iterable[tuple], train: Callable[
     return table
 
 
-def read_table(csv: Path) -> pd.DataFrame:
-    """The CSV so far; rows from before ``--private`` and the listening share are bit games without it."""
+def read_table(csv: Path, columns: list[str] = COLUMNS) -> pd.DataFrame:
+    """The CSV so far, in ``columns``; rows from before ``--private`` and the listening share are bit
+    games without it, rows from before ``--agents`` games of 4 agents."""
     if not csv.exists():
-        return pd.DataFrame(columns=COLUMNS)
+        return pd.DataFrame(columns=columns)
     table = pd.read_csv(csv)
     if "private" not in table:
         table.insert(0, "private", "bit")
+    if "agents" not in table:
+        table.insert(1, "agents", 4)
     if "listening_on_needed" not in table:
         table["listening_on_needed"] = float("nan")
-    return table[COLUMNS]
+    return table[columns]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -210,6 +223,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", default="0,1", help="comma-separated seeds")
     p.add_argument("--steps", type=int, default=6000)
     p.add_argument("--private", choices=list(PRIVATE_VALUES), default="bit", help="what each agent privately sees")
+    p.add_argument("--agents", type=int, default=4, help="N, 2 or more")
     p.add_argument("--out", type=Path, default=REPO_ROOT / "results" / "relay_game")
     args = p.parse_args(argv)
     settings = args.settings.split(",")
@@ -220,8 +234,10 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     csv = args.out / "relay_game.csv"
     table = read_table(csv)
-    keys = [(args.private, setting, seed, args.steps) for setting in settings for seed in seeds]
-    table = fill(table, csv, keys, lambda private, setting, seed, steps: run(setting, seed, steps, private))
+    if args.agents < 2:
+        p.error(f"--agents must be 2 or more (each receiver needs a sender), got {args.agents}")
+    keys = [(args.private, args.agents, setting, seed, args.steps) for setting in settings for seed in seeds]
+    table = fill(table, csv, keys, lambda private, n, setting, seed, steps: run(setting, seed, steps, private, n))
     table.to_csv(csv, index=False)  # in today's columns, also where nothing was run
     (args.out / "relay_game.md").write_text(markdown(table))
     print(markdown(table))

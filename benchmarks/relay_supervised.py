@@ -2,10 +2,11 @@
 
     python benchmarks/relay_supervised.py                  # both games, each setting, seeds 0 and 1
     python benchmarks/relay_supervised.py --private uniform --settings paper --seeds 0
+    python benchmarks/relay_supervised.py --private uniform --agents 6   # more senders than D = 3
 
 ``benchmarks/relay_game.py`` trains the methods by reinforcement learning: the messages learn only
 through what the critic says of the actions (Eq. 5). This takes the same policy, built by the
-same call (``registry.get("ccfpg").make(JointView(RelayGame(4, private)), ...)``, the relay
+same call (``registry.get("ccfpg").make(JointView(RelayGame(N, private)), ...)``, the relay
 benchmark's small networks and the setting's arguments), and trains its encoder, attention and
 actor end to end on the answer itself: ``a_i`` regressed onto ``b_{i+1}`` (mean squared error)
 with the policy's own optimisers (the setting's learning rates and Adam eps), for ``--updates``
@@ -27,7 +28,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import torch as th
-from relay_game import REPO_ROOT, SMALL, evaluate, fill, game_sections, number
+from relay_game import REPO_ROOT, SMALL, evaluate, fill, game_sections, number, read_table
 
 #: name -> the CCFPG arguments of the relay benchmark's settings of the same name
 SETTINGS: dict[str, dict] = {
@@ -35,17 +36,17 @@ SETTINGS: dict[str, dict] = {
     "comm_eps": {"comm_adam_eps": 1e-8},
     "trainable": {"recipe": "trainable"},
 }
-COLUMNS = ["private", "setting", "seed", "updates", "greedy_return", "attention_on_needed", "attention_entropy"]
-COLUMNS += ["listening_on_needed"]
+COLUMNS = ["private", "agents", "setting", "seed", "updates", "greedy_return", "attention_on_needed"]
+COLUMNS += ["attention_entropy", "listening_on_needed"]
 BATCH = 256
 
 
-def run(setting: str, seed: int, updates: int, private: str) -> dict[str, float | str | int]:
+def run(setting: str, seed: int, updates: int, private: str, agents: int = 4) -> dict[str, float | str | int]:
     from ccfpg_envs import JointView, RelayGame
     from ccfpg_envs.relay import draw_private_values
     from sb3_ccfpg import registry
 
-    game = RelayGame(4, private)
+    game = RelayGame(agents, private)
     model = registry.get("ccfpg").make(JointView(game), seed=seed, policy_kwargs=SMALL, **SETTINGS[setting])
     p = model.policy
     needed = [game.needed_sender(i) for i in range(game.n_agents)]
@@ -61,7 +62,7 @@ def run(setting: str, seed: int, updates: int, private: str) -> dict[str, float 
             optimizer.step()
     with th.no_grad():
         row = evaluate(model, private)
-    return {"private": private, "setting": setting, "seed": seed, "updates": updates, **row}
+    return {"private": private, "agents": agents, "setting": setting, "seed": seed, "updates": updates, **row}
 
 
 def markdown(table: pd.DataFrame) -> str:
@@ -69,9 +70,9 @@ def markdown(table: pd.DataFrame) -> str:
         "# The relay game learned by regression: can CCFPG's networks select a sender?",
         "",
         "Made by `python benchmarks/relay_supervised.py --private <game>` (its docstring says what is "
-        "trained and measured). Perfect relaying 1.0; weighing the three senders alike gives 0.333 of "
-        "the attention and of the listening share on the needed sender and entropy 1.099. Mean over "
-        "seeds, then each seed.",
+        "trained and measured). Perfect relaying 1.0; weighing the N - 1 senders alike gives 1 / (N - 1) "
+        "of the attention and of the listening share on the needed sender (4 agents: 0.333, 6 agents: "
+        "0.200) and entropy ln(N - 1) (1.099, 1.609). Mean over seeds, then each seed.",
     ]
     header = ["attention on the needed sender", "attention entropy", "listening share of the needed sender"]
     columns = ("attention_on_needed", "attention_entropy", "listening_on_needed")
@@ -88,6 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", default="0,1", help="comma-separated seeds")
     p.add_argument("--updates", type=int, default=5000, help="as many as the relay benchmark's 6,000 steps make")
     p.add_argument("--private", choices=list(PRIVATE_VALUES), help="one game (default: both)")
+    p.add_argument("--agents", type=int, default=4, help="N, 2 or more")
     p.add_argument("--out", type=Path, default=REPO_ROOT / "results" / "relay_game")
     args = p.parse_args(argv)
     settings = args.settings.split(",")
@@ -97,10 +99,13 @@ def main(argv: list[str] | None = None) -> int:
     seeds = [int(s) for s in args.seeds.split(",")]
     args.out.mkdir(parents=True, exist_ok=True)
     csv = args.out / "relay_supervised.csv"
-    table = pd.read_csv(csv) if csv.exists() else pd.DataFrame(columns=COLUMNS)
+    if args.agents < 2:
+        p.error(f"--agents must be 2 or more (each receiver needs a sender), got {args.agents}")
+    table = read_table(csv, COLUMNS)
     games = [args.private] if args.private else list(PRIVATE_VALUES)
-    keys = [(private, setting, seed, args.updates) for private in games for setting in settings for seed in seeds]
-    table = fill(table, csv, keys, lambda private, setting, seed, updates: run(setting, seed, updates, private))
+    keys = [(g, args.agents, setting, seed, args.updates) for g in games for setting in settings for seed in seeds]
+    table = fill(table, csv, keys, lambda g, n, setting, seed, updates: run(setting, seed, updates, g, n))
+    table.to_csv(csv, index=False)  # in today's columns, also where nothing was run
     (args.out / "relay_supervised.md").write_text(markdown(table))
     print(markdown(table))
     return 0

@@ -43,10 +43,10 @@ def test_rows_from_before_the_real_valued_game_are_kept_as_bit_games(tmp_path, m
     monkeypatch.setattr(relay_game, "run", lambda *a: pytest.fail(f"ran {a} again"))
     assert relay_game.main(["--settings", "ccfpg", "--seeds", "0", "--steps", "1010", "--out", str(tmp_path)]) == 0
     table = pd.read_csv(tmp_path / "relay_game.csv")
-    assert list(table.private) == ["bit"] and pd.isna(table.listening_on_needed[0])
+    assert list(table.private) == ["bit"] and list(table.agents) == [4] and pd.isna(table.listening_on_needed[0])
     report = (tmp_path / "relay_game.md").read_text()
     assert (
-        "## `--private bit`: no-communication optimum 0.750" in report
+        "## `--private bit --agents 4`: no-communication optimum 0.750" in report
         and "| ccfpg | 1,010 | 1 | 0.700 (0.700)" in report
     )
 
@@ -72,3 +72,31 @@ def test_the_regression_check_trains_the_same_policy_on_the_answer_and_resumes(t
     relay_supervised.main([*argv, "--out", str(tmp_path)])
     assert len(trained) == 1
     assert "| comm_eps | 300 | 1 |" in (tmp_path / "relay_supervised.md").read_text()
+
+
+def test_a_game_of_six_agents_is_a_game_of_its_own(tmp_path, monkeypatch):
+    """``--agents 6`` trains on RelayGame(6) and keeps its rows apart from the 4-agent game's; a
+    receiver that weighs its five senders alike has 1/5 of the listening share."""
+    trained = []
+    monkeypatch.setattr(relay_game, "run", lambda *a: trained.append(a) or {
+        **dict(zip(relay_game.COLUMNS[:5], ("uniform", a[4], a[0], a[1], a[2]))),
+        "greedy_return": 0.8, "return_m_agg_zero": 0.8, "attention_on_needed": 0.2,
+        "attention_entropy": 1.6, "listening_on_needed": 0.2})  # fmt: skip
+    argv = ["--private", "uniform", "--settings", "ccfpg", "--seeds", "0", "--steps", "1010", "--out", str(tmp_path)]
+    for agents in ("4", "6", "6"):
+        relay_game.main([*argv, "--agents", agents])
+    assert [a[4] for a in trained] == [4, 6]
+    report = (tmp_path / "relay_game.md").read_text()
+    assert "`--private uniform --agents 6`" in report and "`--private uniform --agents 4`" in report
+    with pytest.raises(SystemExit):
+        relay_game.main([*argv, "--agents", "1"])
+
+
+def test_the_benchmarks_evaluation_plays_the_game_of_the_model(tmp_path):
+    """A model trained on six agents is evaluated on six: the needed sender is i + 1 of six."""
+    from ccfpg_envs import JointView
+    from sb3_ccfpg import CCFPG
+
+    model = CCFPG(JointView(RelayGame(6, "uniform")), seed=0, policy_kwargs=relay_game.SMALL)
+    row = relay_game.evaluate(model, "uniform", episodes=5)
+    assert 0.0 < row["listening_on_needed"] < 1.0 and row["attention_entropy"] <= 1.61
