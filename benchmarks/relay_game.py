@@ -71,6 +71,10 @@ SETTINGS: dict[str, tuple[str, dict]] = {
         "ccfpg-concat",
         {"recipe": "trainable", "critic_state": True, "zero_init_messages": True},
     ),
+    # the critic loss sees today's messages instead of the stored ones
+    "ccfpg-trainable-recompute": ("ccfpg", {"recipe": "trainable", "recompute_messages": True}),
+    "ccfpg-concat-trainable-recompute": ("ccfpg-concat", {"recipe": "trainable", "recompute_messages": True}),
+    "ccfpg-recompute": ("ccfpg", {"recompute_messages": True}),
 }
 COLUMNS = [
     "private",

@@ -377,3 +377,42 @@ def test_zero_init_messages_is_saved_with_the_model_and_refused_by_facmac(tmp_pa
     assert CCFPG.load(tmp_path / "m").policy.zero_init_messages
     with pytest.raises(TypeError, match="zero_init_messages"):
         FACMAC("MultiAgentHalfCheetah-2x3", zero_init_messages=True)
+
+
+@pytest.mark.parametrize("policy", ["CCFPGPolicy", "RecurrentPolicy"])
+def test_recompute_messages_shows_the_critic_loss_todays_messages_instead_of_the_stored_ones(policy):
+    """With ``recompute_messages`` the TD loss is the same whatever m_agg the buffer holds, and it
+    changes when the encoders do; without it the stored m_agg is what the critics see."""
+    for recompute in (False, True):
+        model = CCFPG("PredatorPrey-3", seed=0, policy=policy, recompute_messages=recompute, learning_starts=10_000)
+        model.learn(60)
+        x = model._steps(model.replay_buffer.sample(4))
+        stale = x._replace(m_agg=x.m_agg + 1.0)
+        with th.no_grad():
+            losses = [model._critic_loss(y)[0] for y in (x, stale)]
+            assert th.equal(*losses) == recompute
+            if recompute:
+                th.testing.assert_close(model._critic_messages(x), model.policy.communicate_from(model._features(x))[1])
+                model.policy.encoder.mlp.net[-1].bias.add_(1.0)
+                assert not th.equal(model._critic_loss(x)[0], losses[0])
+
+
+def test_recompute_messages_is_saved_refused_by_facmac_and_off_for_models_saved_before_it(tmp_path):
+    import json
+    import zipfile
+
+    model = small(recompute_messages=True)
+    model.save(tmp_path / "m")
+    assert CCFPG.load(tmp_path / "m").recompute_messages
+    with zipfile.ZipFile(tmp_path / "m.zip") as archive:
+        files = {name: archive.read(name) for name in archive.namelist()}
+    data = json.loads(files["data"])
+    data.pop("recompute_messages")
+    data["hyperparameters"].pop("recompute_messages")
+    files["data"] = json.dumps(data).encode()
+    with zipfile.ZipFile(tmp_path / "old.zip", "w") as archive:
+        for name, content in files.items():
+            archive.writestr(name, content)
+    assert CCFPG.load(tmp_path / "old").recompute_messages is False
+    with pytest.raises(TypeError, match="recompute_messages"):
+        FACMAC("MultiAgentHalfCheetah-2x3", recompute_messages=True)

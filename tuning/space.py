@@ -91,6 +91,7 @@ OPTIONAL = {
     "critic_layer_norm": Param("categorical", choices=(False, True)),
     "critic_state": Param("categorical", choices=(False, True)),
     "zero_init_messages": Param("categorical", choices=(False, True)),
+    "recompute_messages": Param("categorical", choices=(False, True)),
     "n_critics": Param("categorical", choices=(1, 2)),
     "policy_delay": Param("categorical", choices=(1, 2, 3)),
     "target_noise": Param("float", 0.0, 0.3),

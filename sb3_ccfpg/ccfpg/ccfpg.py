@@ -83,6 +83,11 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         a departure from the paper (its critics see ``o_i``, the mixer ``s``). Without it a critic
         knows of the other agents only what the aggregated messages tell, so it cannot say that
         the messages should tell more (``benchmarks/relay_game.py``)
+    :param recompute_messages: the critics' loss (Eq. 1) sees ``m_i^agg`` as today's encoders and
+        aggregator make it from the stored observations, instead of as stored at collection
+        (Algorithm 1, line 9). A departure: the stored messages come from encoders of many ages, so
+        a critic fitted to them reads today's messages, which the actor loss gives it, with a
+        decoding that no encoder uses any more
     :param zero_init_messages: the actors' first-layer weights on ``m_i^agg`` start at 0, so every
         actor starts as FACMAC's and the messages enter its input as far as the actor loss pulls
         them in (a departure, as zero-initialised residual branches). Those weights get a
@@ -143,6 +148,7 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         critic_layer_norm: bool | None = None,
         critic_state: bool | None = None,
         zero_init_messages: bool | None = None,
+        recompute_messages: bool | None = None,
         n_critics: int | None = None,
         mixer_state_norm: bool | None = None,
         policy_delay: int | None = None,
@@ -173,7 +179,7 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
             recipe=recipe, action_l2=action_l2, pre_tanh_l2=pre_tanh_l2, adam_eps=adam_eps, comm_adam_eps=comm_adam_eps,
             attention_init_gain=attention_init_gain,
             max_grad_norm=max_grad_norm, critic_layer_norm=critic_layer_norm, critic_state=critic_state,
-            zero_init_messages=zero_init_messages,
+            zero_init_messages=zero_init_messages, recompute_messages=recompute_messages,
             n_critics=n_critics, mixer_state_norm=mixer_state_norm, policy_delay=policy_delay,
             target_noise=target_noise, target_noise_clip=target_noise_clip,
         )  # fmt: skip
@@ -192,7 +198,7 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         self.aggregator, self.mixer = aggregator, mixer
         self.recipe, self.warmup_steps = hp["recipe"], hp["warmup_steps"]
         self.action_l2, self.pre_tanh_l2, self.max_grad_norm = hp["action_l2"], hp["pre_tanh_l2"], hp["max_grad_norm"]
-        self.policy_delay = hp["policy_delay"]
+        self.policy_delay, self.recompute_messages = hp["policy_delay"], hp["recompute_messages"]
         self.target_noise, self.target_noise_clip = hp["target_noise"], hp["target_noise_clip"]
         self.actor_lr_schedule = FloatSchedule(hp["actor_lr"]) if not callable(hp["actor_lr"]) else hp["actor_lr"]
         self.comm_lr_schedule = FloatSchedule(hp["comm_lr"]) if not callable(hp["comm_lr"]) else hp["comm_lr"]
@@ -473,17 +479,27 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
 
     def _critic_loss(self, x: Steps) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         """Eq. 1 over the real steps (padding masked out), every component's target network for y;
-        the loss, Q and Q_tot. Critics see the messages stored at collection."""
+        the loss, Q and Q_tot. Critics see the messages stored at collection, or with
+        ``recompute_messages`` those of today's encoders."""
         p = self.policy
         y = self._td_target(x)
         o = p.critic_view(x.o, x.s)
-        q = p.q_values(o, x.a, x.m_agg)
+        m_agg = self._critic_messages(x)
+        q = p.q_values(o, x.a, m_agg)
         q_tot = self._mix_steps(q, x.s)
         loss = mean_over_steps((q_tot - y) ** 2, x.mask)  # Eq. 1
         if p.n_critics == 2:
-            q_tot_2 = self._mix_steps(p.q_values(o, x.a, x.m_agg, twin=True), x.s, twin=True)
+            q_tot_2 = self._mix_steps(p.q_values(o, x.a, m_agg, twin=True), x.s, twin=True)
             loss = loss + mean_over_steps((q_tot_2 - y) ** 2, x.mask)
         return loss, q, q_tot
+
+    @th.no_grad()
+    def _critic_messages(self, x: Steps) -> th.Tensor:
+        """``m_i^agg`` of the critic loss: as stored (Algorithm 1, line 9), or recomputed by the
+        online encoders and aggregator (no noise; the TD loss trains neither)."""
+        if not self.recompute_messages or not self.policy.communicates:
+            return x.m_agg
+        return self.policy.communicate_from(self._features(x)).aggregated
 
     def _actor_loss(self, x: Steps) -> tuple[th.Tensor, Communication, th.Tensor, th.Tensor]:
         """Eq. 3 and 5 over the real steps; the loss, the communication, the actions and their
@@ -623,6 +639,8 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
             model.recipe = "paper"
             for name in ("pre_tanh_l2", "policy_delay", "target_noise", "target_noise_clip"):
                 setattr(model, name, paper[name])
+        if "recompute_messages" not in (model.hyperparameters or {}):  # saved before it existed
+            model.recompute_messages = False
         return model
 
 

@@ -17,6 +17,7 @@ COMMUNICATION_ARGS = frozenset(
         "attention_init_gain",
         "message_noise_std",
         "zero_init_messages",
+        "recompute_messages",
     }
 )
 

@@ -36,6 +36,7 @@ default: &mujoco
   critic_layer_norm: false    # LayerNorm after every hidden layer of the critics
   critic_state: false         # each agent's critic also sees the global state s (the paper: o_i only)
   zero_init_messages: false   # the actors' first-layer weights on m_agg start at 0 (the paper: nn.Linear's)
+  recompute_messages: false   # the critic loss sees m_agg from today's encoders (the paper: as stored)
   n_critics: 1                # 2: twin critics and mixers, y from the smaller target Q_tot (TD3)
   mixer_state_norm: false     # the hypernetworks see the state normalised by running statistics
   policy_delay: 1             # critic updates per actor update (TD3: 2); targets move with the actors

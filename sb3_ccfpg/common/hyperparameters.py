@@ -114,6 +114,7 @@ SPEC: dict[str, tuple[Check, str]] = {
     "critic_layer_norm": _boolean(),
     "critic_state": _boolean(),
     "zero_init_messages": _boolean(),
+    "recompute_messages": _boolean(),
     "n_critics": _one_of(1, 2),
     "mixer_state_norm": _boolean(),
     "policy_delay": _integer(1),
