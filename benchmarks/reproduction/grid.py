@@ -53,6 +53,9 @@ ABLATION = {  # in the order workers take them: the paper and the whole recipe f
     # recipe returned more without (results/ablation: HalfCheetah-2x3, PredatorPrey-6; the relay game)
     "zero_init": {"zero_init_messages": True},
     "trainable_zero_init": {"recipe": "trainable", "zero_init_messages": True},
+    # nor: the critic loss sees today's messages instead of the stored ones
+    "recompute": {"recompute_messages": True},
+    "trainable_recompute": {"recipe": "trainable", "recompute_messages": True},
 }
 
 
