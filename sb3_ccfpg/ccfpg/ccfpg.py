@@ -427,13 +427,16 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
     def _update(self, x: Steps) -> dict[str, th.Tensor]:
         """One update of every component on a batch of (episodes, steps)."""
         p = self.policy
-        critic_loss, q, q_tot = self._critic_loss(x)
+        actors_turn = self._actors_turn()
+        # one pass of today's networks serves both losses: the critic step changes none of them
+        today = self._today(x, grad=actors_turn) if actors_turn or self._recomputes else None
+        critic_loss, q, q_tot = self._critic_loss(x, today)
         self._step(critic_loss, "critic_loss", p.critic_optimizer)
         stats = self._critic_diagnostics(critic_loss, q, q_tot, x.mask)
-        if not self._actors_turn():
+        if not actors_turn:
             return stats
         with self._critics_frozen():
-            actor_loss, comm, a_pi, pre_tanh = self._actor_loss(x)
+            actor_loss, comm, a_pi, pre_tanh = self._actor_loss(x, today)
             self._step(actor_loss, "actor_loss", *self._actor_optimizers())
         with th.no_grad():  # line 27, every component: target <- (1 - tau) target + tau online
             th._foreach_lerp_(self._targets, self._online, self.tau)
@@ -477,14 +480,26 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
             a = (a + noise).clamp_(-1.0, 1.0) * p.actor.action_mask
         return a
 
-    def _critic_loss(self, x: Steps) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+    @property
+    def _recomputes(self) -> bool:
+        return self.recompute_messages and self.policy.communicates
+
+    def _today(self, x: Steps, grad: bool) -> tuple[th.Tensor, Communication]:
+        """What the online actors and encoders see of every step, and today's messages from it."""
+        with th.set_grad_enabled(grad):
+            features = self._features(x)
+            return features, self.policy.communicate_from(features)
+
+    def _critic_loss(
+        self, x: Steps, today: tuple[th.Tensor, Communication] | None = None
+    ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         """Eq. 1 over the real steps (padding masked out), every component's target network for y;
         the loss, Q and Q_tot. Critics see the messages stored at collection, or with
-        ``recompute_messages`` those of today's encoders."""
+        ``recompute_messages`` those of today's encoders (from ``today``, else computed here)."""
         p = self.policy
         y = self._td_target(x)
         o = p.critic_view(x.o, x.s)
-        m_agg = self._critic_messages(x)
+        m_agg = self._critic_messages(x, today)
         q = p.q_values(o, x.a, m_agg)
         q_tot = self._mix_steps(q, x.s)
         loss = mean_over_steps((q_tot - y) ** 2, x.mask)  # Eq. 1
@@ -493,26 +508,27 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
             loss = loss + mean_over_steps((q_tot_2 - y) ** 2, x.mask)
         return loss, q, q_tot
 
-    @th.no_grad()
-    def _critic_messages(self, x: Steps) -> th.Tensor:
+    def _critic_messages(self, x: Steps, today: tuple[th.Tensor, Communication] | None = None) -> th.Tensor:
         """``m_i^agg`` of the critic loss: as stored (Algorithm 1, line 9), or recomputed by the
-        online encoders and aggregator (no noise; the TD loss trains neither)."""
-        if not self.recompute_messages or not self.policy.communicates:
+        online encoders and aggregator (no noise, detached: the TD loss trains neither)."""
+        if not self._recomputes:
             return x.m_agg
-        return self.policy.communicate_from(self._features(x)).aggregated
+        return (today or self._today(x, grad=False))[1].aggregated.detach()
 
-    def _actor_loss(self, x: Steps) -> tuple[th.Tensor, Communication, th.Tensor, th.Tensor]:
+    def _actor_loss(
+        self, x: Steps, today: tuple[th.Tensor, Communication] | None = None
+    ) -> tuple[th.Tensor, Communication, th.Tensor, th.Tensor]:
         """Eq. 3 and 5 over the real steps; the loss, the communication, the actions and their
         pre-tanh values.
 
         Messages are recomputed with the current encoders and all agents' actions come from the
         current policy; -Q_tot's gradient reaches pi_i through Q_i and f_s (Eq. 3) and every sender
         j's encoder through the aggregator and pi_i (Eq. 5). The critic sees the messages detached:
-        encoders learn only through what the actors do.
+        encoders learn only through what the actors do. ``today``: :meth:`_today` with gradients,
+        where the update has it already.
         """
         p = self.policy
-        features = self._features(x)
-        comm = p.communicate_from(features)
+        features, comm = today or self._today(x, grad=True)
         a_pi, pre_tanh = p.act_and_pre_tanh(features, comm.aggregated)
         q_pi = p.q_values(p.critic_view(x.o, x.s), a_pi, comm.aggregated.detach())
         per_step = -self._mix_steps(q_pi, x.s) + self.action_l2 * self._action_sq(a_pi)  # Eq. 2-3, 5
@@ -632,16 +648,18 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         cls, path, env=None, device="auto", custom_objects=None, print_system_info=False, force_reset=True, **kwargs
     ):  # type: ignore[override]
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
-        if "recipe" not in (model.hyperparameters or {}):
-            # Saved before recipes existed, so trained with the paper's settings: what the save does not
-            # hold must not come from a task's present default recipe, which may be another one.
-            paper = presets.resolve(None, {"recipe": "paper"})
-            model.recipe = "paper"
-            for name in ("pre_tanh_l2", "policy_delay", "target_noise", "target_noise_clip"):
+        # A setting the save does not hold (saved before recipes, or before the setting existed) was
+        # trained with the paper's value: it must not come from a task's present default recipe.
+        saved = model.hyperparameters or {}
+        paper = presets.resolve(None, {"recipe": "paper"})
+        for name in ("recipe", *_LATER_SETTINGS):
+            if "recipe" not in saved or name not in saved:
                 setattr(model, name, paper[name])
-        if "recompute_messages" not in (model.hyperparameters or {}):  # saved before it existed
-            model.recompute_messages = False
         return model
+
+
+#: the algorithm's own settings (not the policy's) that later versions added to the saves
+_LATER_SETTINGS = ("pre_tanh_l2", "policy_delay", "target_noise", "target_noise_clip", "recompute_messages")
 
 
 def _flat(module: th.nn.Module) -> np.ndarray:
