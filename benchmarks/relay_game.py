@@ -213,6 +213,15 @@ def fill(table: pd.DataFrame, csv: Path, keys: Iterable[tuple], train: Callable[
     return table
 
 
+def agent_count(text: str) -> int:
+    """``--agents``: N, an integer of 2 or more (each receiver needs a sender)."""
+    if not text.isdigit() or int(text) < 2:
+        raise argparse.ArgumentTypeError(
+            f"must be an integer of 2 or more (each receiver needs a sender), got {text!r}"
+        )
+    return int(text)
+
+
 def read_table(csv: Path, columns: list[str] = COLUMNS) -> pd.DataFrame:
     """The CSV so far, in ``columns``; rows from before ``--private`` and the listening share are bit
     games without it, rows from before ``--agents`` games of 4 agents."""
@@ -236,7 +245,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", default="0,1", help="comma-separated seeds")
     p.add_argument("--steps", type=int, default=6000)
     p.add_argument("--private", choices=list(PRIVATE_VALUES), default="bit", help="what each agent privately sees")
-    p.add_argument("--agents", type=int, default=4, help="N, 2 or more")
+    p.add_argument("--agents", type=agent_count, default=4, help="N, 2 or more")
     p.add_argument("--out", type=Path, default=REPO_ROOT / "results" / "relay_game")
     args = p.parse_args(argv)
     settings = args.settings.split(",")
@@ -247,8 +256,6 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     csv = args.out / "relay_game.csv"
     table = read_table(csv)
-    if args.agents < 2:
-        p.error(f"--agents must be 2 or more (each receiver needs a sender), got {args.agents}")
     keys = [(args.private, args.agents, setting, seed, args.steps) for setting in settings for seed in seeds]
     table = fill(table, csv, keys, lambda private, n, setting, seed, steps: run(setting, seed, steps, private, n))
     table.to_csv(csv, index=False)  # in today's columns, also where nothing was run

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import torch as th
-from relay_game import REPO_ROOT, SMALL, evaluate, fill, game_sections, number, read_table
+from relay_game import REPO_ROOT, SMALL, agent_count, evaluate, fill, game_sections, number, read_table
 
 #: name -> the CCFPG arguments of the relay benchmark's settings of the same name
 SETTINGS: dict[str, dict] = {
@@ -89,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", default="0,1", help="comma-separated seeds")
     p.add_argument("--updates", type=int, default=5000, help="as many as the relay benchmark's 6,000 steps make")
     p.add_argument("--private", choices=list(PRIVATE_VALUES), help="one game (default: both)")
-    p.add_argument("--agents", type=int, default=4, help="N, 2 or more")
+    p.add_argument("--agents", type=agent_count, default=4, help="N, 2 or more")
     p.add_argument("--out", type=Path, default=REPO_ROOT / "results" / "relay_game")
     args = p.parse_args(argv)
     settings = args.settings.split(",")
@@ -99,8 +99,6 @@ def main(argv: list[str] | None = None) -> int:
     seeds = [int(s) for s in args.seeds.split(",")]
     args.out.mkdir(parents=True, exist_ok=True)
     csv = args.out / "relay_supervised.csv"
-    if args.agents < 2:
-        p.error(f"--agents must be 2 or more (each receiver needs a sender), got {args.agents}")
     table = read_table(csv, COLUMNS)
     games = [args.private] if args.private else list(PRIVATE_VALUES)
     keys = [(g, args.agents, setting, seed, args.updates) for g in games for setting in settings for seed in seeds]
