@@ -397,6 +397,34 @@ def test_recompute_messages_shows_the_critic_loss_todays_messages_instead_of_the
                 assert not th.equal(model._critic_loss(x)[0], losses[0])
 
 
+def test_message_staleness_is_what_recompute_messages_removes():
+    """The distance between the m_agg the critics are fitted on and today's: above 0 with the stored
+    messages (collected with noise, by encoders trained since), exactly 0 with recompute_messages."""
+    stale, fresh = (small(recompute_messages=r) for r in (False, True))
+    for model in (stale, fresh):
+        model.learn(80)
+    assert stale.last_diagnostics["message_staleness"] > 0.01
+    assert fresh.last_diagnostics["message_staleness"] == 0.0
+    facmac = small(FACMAC)
+    facmac.learn(80)
+    assert "message_staleness" not in facmac.last_diagnostics
+
+
+def test_a_run_resumed_by_a_later_version_keeps_the_columns_of_its_diagnostics(tmp_path):
+    import ccfpg_envs
+
+    old_header = "timesteps,return,return_messages_zeroed,actions_at_bounds,pre_tanh_abs,attention_entropy"
+    (tmp_path / "diagnostics.csv").write_text(old_header + "\n50,1.0,2.0,0.5,1.0,0.6\n")
+    evaluation = PaperEvaluation(
+        ccfpg_envs.make("PredatorPrey-3"), tmp_path, every_steps=100, n_episodes=1,
+        zeroed_env=ccfpg_envs.make("PredatorPrey-3"),
+    )  # fmt: skip
+    small(env="PredatorPrey-3").learn(100, callback=evaluation)
+    rows = (tmp_path / "diagnostics.csv").read_text().splitlines()
+    assert rows[0] == old_header and len(rows) == 3
+    assert {len(row.split(",")) for row in rows} == {6} and rows[2].startswith("100,")
+
+
 def test_recompute_messages_is_saved_refused_by_facmac_and_off_for_models_saved_before_it(tmp_path):
     import json
     import zipfile

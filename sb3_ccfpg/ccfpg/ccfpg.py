@@ -440,7 +440,10 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
             self._step(actor_loss, "actor_loss", *self._actor_optimizers())
         with th.no_grad():  # line 27, every component: target <- (1 - tau) target + tau online
             th._foreach_lerp_(self._targets, self._online, self.tau)
-        return {**stats, **self._actor_diagnostics(actor_loss, comm, a_pi, pre_tanh, x.mask)}
+        return {
+            **stats,
+            **self._actor_diagnostics(actor_loss, comm, a_pi, pre_tanh, x.mask, self._critic_messages(x, today)),
+        }
 
     def _features(self, x: Steps, target: bool = False) -> th.Tensor:
         """What the actors and encoders see of each agent at every step ``(E, T, N, F)``: ``o_t``,
@@ -596,10 +599,14 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
             "q_tot_mean": self._masked_mean(q_tot, mask),
         }
 
-    def _actor_diagnostics(self, actor_loss, comm, a_pi, pre_tanh, mask=None) -> dict[str, th.Tensor]:
+    def _actor_diagnostics(self, actor_loss, comm, a_pi, pre_tanh, mask=None, fitted=None) -> dict[str, th.Tensor]:
         """The actor loss, and what says whether actors and messages still learn: the share of the
         greedy actions' real entries at the bounds (``|a| > 0.99``, where tanh passes under 2% of
-        the gradient), the mean ``|x|`` before tanh, message norms and attention entropies."""
+        the gradient), the mean ``|x|`` before tanh, message norms and attention entropies.
+
+        ``message_staleness``: ``mean ||m_fitted - m_today|| / mean ||m_today||`` between the
+        ``m_i^agg`` the critic loss fitted Q_i on (``fitted``: as stored at collection, or today's
+        with ``recompute_messages``, where it is 0) and those the actor loss queries Q_i with."""
         real = self.policy.actor.action_mask.bool()
         at_bounds = self._real_mean(((a_pi.detach().abs() > 0.99) & real).float())
         stats = {
@@ -609,6 +616,10 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         }
         if comm.messages.shape[-1] > 0:
             stats["message_norm"] = self._masked_mean(comm.messages.norm(dim=-1), mask)
+        if comm.aggregated.shape[-1] > 0 and fitted is not None:
+            today = comm.aggregated.detach()
+            distance = self._masked_mean((fitted.detach() - today).norm(dim=-1), mask)
+            stats["message_staleness"] = distance / self._masked_mean(today.norm(dim=-1), mask).clamp_min(1e-12)
         if comm.alpha is not None:
             stats["attention_entropy"] = self._masked_mean(sender_entropy(comm.alpha.detach()), mask)
         return stats

@@ -24,7 +24,7 @@ CSV_FIELDS = ["timesteps", "mean", "std", "min", "max", "episodes"]
 #: update logged under ``train/`` (empty where it does not apply, e.g. no attention)
 DIAGNOSTIC_FIELDS = [
     "timesteps", "return", "return_messages_zeroed", "actions_at_bounds", "pre_tanh_abs", "attention_entropy",
-    "message_norm", "encoder_moved", "aggregator_moved",
+    "message_norm", "encoder_moved", "aggregator_moved", "message_staleness",
 ]  # fmt: skip
 
 
@@ -148,8 +148,10 @@ class PaperEvaluation(EvalCallback):
         logged = getattr(self.model, "last_diagnostics", {})
         row = {"timesteps": timestep, "return": float(np.mean(returns)), "return_messages_zeroed": zeroed, **logged}
         new = not self.diagnostics_path.exists()
+        # a run resumed by a later version keeps the columns its file started with
+        fields = DIAGNOSTIC_FIELDS if new else self.diagnostics_path.open().readline().strip().split(",")
         with self.diagnostics_path.open("a", newline="") as f:
-            writer = csv.DictWriter(f, DIAGNOSTIC_FIELDS, extrasaction="ignore")
+            writer = csv.DictWriter(f, fields, extrasaction="ignore")
             if new:
                 writer.writeheader()
             writer.writerow(row)
