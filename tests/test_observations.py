@@ -1,6 +1,7 @@
 """``benchmarks/weights_moved.py``: its baseline is the very weights a run started from;
 ``benchmarks/comm_eps.py``: what it calls dead communication is dead;
-``benchmarks/messages_zeroed.py``: the actors see m_agg = 0 while it is open, and only then."""
+``benchmarks/messages_zeroed.py``: the actors see m_agg = 0 while it is open, and only then;
+``benchmarks/message_staleness.py``: a run's row is its checkpoint's and its diagnostics' at that step."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO_ROOT / "benchmarks"))
 
 import comm_eps  # noqa: E402
+import message_staleness  # noqa: E402
 import messages_zeroed  # noqa: E402
 import weights_moved  # noqa: E402
 
@@ -74,3 +76,15 @@ def test_messages_zeroed_feeds_the_actors_zeros_while_open_and_only_then():
     after, _ = model.predict(obs, deterministic=True)  # the hook is gone
     for actions in (kept, after):
         np.testing.assert_allclose(actions.reshape(as_sent.shape), as_sent, atol=1e-6)
+
+
+def test_message_staleness_reads_each_communicating_run_at_its_checkpoint(tmp_path):
+    run(tmp_path / "runs", "recompute_messages=true")
+    ccfpg(["train", *FAST, "--algo", "facmac", "--log-dir", str(tmp_path / "runs")])  # no messages: no row
+    table = message_staleness.measure([tmp_path / "runs"], None, batches=2)
+    assert list(table["run"]) == ["PredatorPrey-3__ccfpg__seed0"] and table["step"].item() == 200
+    row = table.iloc[0]
+    assert row["staleness"] > 0 and row["noise_floor"] > 0 and row["today_norm"] > 0
+    assert row["greedy_return"] >= 0 and row["encoder_moved"] > 0  # diagnostics.csv's row at 200 steps
+    md = message_staleness.markdown(table, "python benchmarks/message_staleness.py runs", 2)
+    assert "| PredatorPrey-3__ccfpg__seed0 | 200 |" in md

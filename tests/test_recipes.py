@@ -410,6 +410,25 @@ def test_message_staleness_is_what_recompute_messages_removes():
     assert "message_staleness" not in facmac.last_diagnostics
 
 
+@pytest.mark.parametrize("policy", ["CCFPGPolicy", "RecurrentPolicy"])
+def test_message_staleness_of_a_buffer_is_zero_until_noise_or_training_moves_the_messages(policy):
+    quiet = CCFPG("PredatorPrey-3", seed=0, policy=policy, message_noise_std=0.0, learning_starts=10_000)
+    quiet.learn(75)
+    assert quiet.message_staleness(2)["staleness"] == pytest.approx(0.0, abs=1e-6)
+    assert quiet.message_staleness(2)["noise_floor"] == 0.0
+    quiet.policy.encoder.mlp.net[-1].bias.data.add_(1.0)  # today's encoders send other messages
+    moved = quiet.message_staleness(2)
+    assert moved["staleness"] > 0.1 and moved["today_norm"] > moved["stored_norm"]
+    noisy = CCFPG("PredatorPrey-3", seed=0, policy=policy, learning_starts=10_000)
+    noisy.learn(75)
+    stale = noisy.message_staleness(2)  # collected by today's encoders: only the noise sets them apart
+    assert stale["noise_floor"] > 0.01 and stale["staleness"] == pytest.approx(stale["noise_floor"], rel=0.5)
+    with pytest.raises(ValueError, match="replay buffer is empty"):
+        CCFPG("PredatorPrey-3", seed=0, policy=policy).message_staleness()
+    with pytest.raises(ValueError, match="sends no messages"):
+        FACMAC("PredatorPrey-3", seed=0, policy=policy).message_staleness()
+
+
 def test_a_run_resumed_by_a_later_version_keeps_the_columns_of_its_diagnostics(tmp_path):
     import ccfpg_envs
 

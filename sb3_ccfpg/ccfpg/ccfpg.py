@@ -631,6 +631,34 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         modules = {"encoder": p.encoder, "aggregator": p.aggregator}
         return {name: _flat(module) for name, module in modules.items() if list(module.parameters())}
 
+    def message_staleness(self, n_batches: int = 20) -> dict[str, float]:
+        """How far the ``m_i^agg`` stored in the replay buffer, on which Algorithm 1's critic loss
+        fits ``Q_i`` (line 9), are from those today's encoders and aggregator send for the same
+        steps: ``mean ||m_stored - m_today|| / mean ||m_today||`` over ``n_batches`` batches drawn
+        from the buffer (numpy's global generator, as SB3's sampling), with both mean norms, and
+        ``noise_floor``, the same ratio for messages today's encoders would send with collection's
+        noise (``message_noise_std``): what the staleness would be if the encoders had not moved.
+
+        :raises ValueError: the model sends no messages, or its replay buffer is empty
+        """
+        if not self.policy.communicates:
+            raise ValueError(f"{type(self).__name__} sends no messages: there are none to be stale")
+        if self.replay_buffer is None or self.replay_buffer.size() == 0:
+            raise ValueError("the replay buffer is empty: train the model or load_replay_buffer() first")
+        distance, noise, stored, today = [], [], [], []
+        with th.no_grad():
+            for _ in range(n_batches):
+                x = self._steps(self.replay_buffer.sample(self.batch_size, env=self._vec_normalize_env))
+                features, comm = self._today(x, grad=False)
+                m_noisy = self.policy.communicate_from(features, self.policy.message_noise_std).aggregated
+                distance.append(self._masked_mean((x.m_agg - comm.aggregated).norm(dim=-1), x.mask))
+                noise.append(self._masked_mean((m_noisy - comm.aggregated).norm(dim=-1), x.mask))
+                stored.append(self._masked_mean(x.m_agg.norm(dim=-1), x.mask))
+                today.append(self._masked_mean(comm.aggregated.norm(dim=-1), x.mask))
+        d, f, s, t = (th.stack(values).mean().item() for values in (distance, noise, stored, today))
+        t_safe = max(t, 1e-12)
+        return {"staleness": d / t_safe, "noise_floor": f / t_safe, "stored_norm": s, "today_norm": t}
+
     def communication_moved(self) -> dict[str, float]:
         """``||theta - theta_0|| / ||theta_0||`` of the encoders and the aggregator since the first
         update (empty without communication; the concat aggregator has no weights)."""
