@@ -75,6 +75,10 @@ SETTINGS: dict[str, tuple[str, dict]] = {
     "ccfpg-trainable-recompute": ("ccfpg", {"recipe": "trainable", "recompute_messages": True}),
     "ccfpg-concat-trainable-recompute": ("ccfpg-concat", {"recipe": "trainable", "recompute_messages": True}),
     "ccfpg-recompute": ("ccfpg", {"recompute_messages": True}),
+    "ccfpg-trainable-critic_state-recompute": (
+        "ccfpg",
+        {"recipe": "trainable", "critic_state": True, "recompute_messages": True},
+    ),
     # VDN's sum instead of QMIX's state-dependent monotonic mixing
     "ccfpg-trainable-vdn": ("ccfpg", {"recipe": "trainable", "mixer": "vdn"}),
     "ccfpg-trainable-critic_state-vdn": ("ccfpg", {"recipe": "trainable", "critic_state": True, "mixer": "vdn"}),
