@@ -301,6 +301,9 @@ def test_the_search_space():
     assert list(g2anet) == ["actor_lr", "critic_lr", "critic_attention_dim", "gumbel_temperature"]
     assert "critic_attention_dim" not in search_space.build("ccfpg", True, overrides={"critic_attention_dim": {
         "type": "categorical", "choices": [16]}})  # fmt: skip
+    from sb3_ccfpg.ccfpg.presets import recipe_names
+
+    assert search_space.build("ccfpg", True, tune=["recipe"])["recipe"].choices == tuple(recipe_names())  # every one
     with pytest.raises(ValueError, match=r"--space: no registered algorithm has \['gama'\]"):
         search_space.build("ccfpg", True, overrides={"gama": {"type": "float", "low": 0.9, "high": 0.99}})
     with pytest.raises(ValueError, match="choose from"):
