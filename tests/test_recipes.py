@@ -80,6 +80,17 @@ def test_a_recipe_fills_what_the_user_leaves_and_explicit_arguments_win():
     assert explicit.pre_tanh_l2 == 0.5 and explicit.hyperparameters["recipe"] == "trainable"
 
 
+def test_trainable_recompute_is_trainable_with_critics_fitted_on_todays_messages():
+    assert presets.recipe("trainable_recompute") == {**presets.recipe("trainable"), "recompute_messages": True}
+    assert small(recipe="trainable_recompute")._recomputes
+    # FACMAC sends no messages: the recipe trains it exactly as trainable does
+    moved = []
+    for recipe in ("trainable", "trainable_recompute"):  # one after the other: SB3 seeds global generators
+        model = small(FACMAC, recipe=recipe, learning_starts=20)
+        moved.append(displacement(model.learn(60)))
+    assert th.equal(*moved)
+
+
 def test_an_unknown_recipe_names_the_known_ones():
     with pytest.raises(ValueError, match=r"recipe must be one of \['paper', 'trainable'"):
         small(recipe="fast")

@@ -68,8 +68,9 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
     :param action_noise_std: std of the default action noise
     :param message_noise_std: std of the Gaussian noise on messages while collecting
     :param recipe: a named set of the training settings below (``presets.yml``, ``recipes``):
-        ``"paper"`` (the paper's and FACMAC's settings, unchanged) or ``"trainable"`` (a departure
-        that keeps the actors off tanh's flat ends); default: the task's own
+        ``"paper"`` (the paper's and FACMAC's settings, unchanged), ``"trainable"`` (a departure
+        that keeps the actors off tanh's flat ends) or ``"trainable_recompute"`` (that, with
+        ``recompute_messages``); default: the task's own
     :param action_l2: weight of ``mean(a^2)``, ``a`` the tanh output, in the actor loss (FACMAC's 1e-3)
     :param pre_tanh_l2: weight of ``mean(x^2)``, ``x`` the actors' pre-tanh output, in the actor loss
         (MADDPG's code; 0 in the paper). Its gradient does not vanish where tanh saturates

@@ -84,7 +84,7 @@ PredatorPrey-12:
 # "Recipes"); it applies to every algorithm alike, so comparisons stay fair.
 recipes:
   paper: {}
-  trainable:
+  trainable: &trainable
     # MADDPG's penalty on the pre-tanh output instead of FACMAC's on the tanh output: its gradient
     # does not vanish where tanh saturates, so actors pushed to +-1 come back.
     action_l2: 0.0
@@ -101,3 +101,9 @@ recipes:
     # Messages that learn: the encoders' and aggregator's gradients arrive through actors and
     # attention, orders of magnitude below eps = 0.01, which would scale their steps down as much.
     comm_adam_eps: 1.0e-8
+  trainable_recompute:
+    <<: *trainable
+    # ...and critics fitted on today's messages: with encoders that move, the stored m_agg are as
+    # far from today's as today's are from zero (results/observations/message_staleness.md), and
+    # the actor loss would climb Q_i where it was never fitted. Nothing for FACMAC (no messages).
+    recompute_messages: true
