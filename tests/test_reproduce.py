@@ -421,6 +421,30 @@ def test_the_ablation_and_recipe_grids_train_their_settings_in_folders_of_their_
     recipe = grid.recipe_grid("machine", "trainable")
     assert len(recipe) == 36 and {c.settings for c in recipe} == {(("recipe", "trainable"),)}
     assert recipe[0].run_dir(tmp_path).parent.name == "recipe_trainable"
+    # FACMAC and G2ANet send no messages: trainable_recompute trains them as trainable does, once
+    recompute = grid.recipe_grid("machine", "trainable_recompute")
+    assert {c.algo for c in recompute} == {"ccfpg", "ccfpg-concat"} and len(recompute) == 18
+    assert {a: grid.recipe_home("trainable_recompute", a) for a in ("ccfpg", "ccfpg-concat", "facmac", "g2anet")} == {
+        "ccfpg": "trainable_recompute", "ccfpg-concat": "trainable_recompute", "facmac": "trainable",
+        "g2anet": "trainable"}  # fmt: skip
+
+
+def test_a_recipes_comparison_takes_the_runs_an_earlier_recipe_trained_alike(tmp_path):
+    runs = tmp_path / "runs"
+    for part, run in [
+        ("recipe_trainable", "PredatorPrey-6__ccfpg__seed0"),
+        ("recipe_trainable", "PredatorPrey-6__facmac__seed0"),
+        ("recipe_trainable", "PredatorPrey-6__g2anet__seed1"),
+        ("recipe_trainable_recompute", "PredatorPrey-6__ccfpg__seed0"),
+    ]:
+        (runs / part / run).mkdir(parents=True)
+    found = publishing.recipe_runs(tmp_path, runs / "recipe_trainable_recompute")
+    assert [f"{p.parent.name}/{p.name}" for p in found] == [
+        "recipe_trainable_recompute/PredatorPrey-6__ccfpg__seed0",
+        "recipe_trainable/PredatorPrey-6__facmac__seed0",
+        "recipe_trainable/PredatorPrey-6__g2anet__seed1",
+    ]
+    assert publishing.recipe_runs(tmp_path, runs / "recipe_trainable") == sorted((runs / "recipe_trainable").iterdir())
 
 
 @pytest.mark.slow

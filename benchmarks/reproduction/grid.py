@@ -116,10 +116,27 @@ def grid(budget: str, envs=ENVS, algos=ALGOS, seeds=None, sweep: bool = True) ->
     return cells
 
 
+def recipe_home(recipe: str, algo: str) -> str:
+    """The recipe whose runs of ``algo`` serve ``recipe`` too: the first recipe after ``paper`` that
+    sets the same of ``algo``'s arguments (``recipe`` itself where none before it does). FACMAC
+    sends no messages, so ``trainable_recompute`` trains it exactly as ``trainable`` does: its
+    runs there are ``trainable``'s, trained once."""
+    from sb3_ccfpg.ccfpg import presets
+
+    arguments = registry.get(algo).arguments
+
+    def sets(name: str) -> dict:
+        return {key: value for key, value in presets.recipe(name).items() if key in arguments}
+
+    return next(other for other in presets.recipe_names()[1:] if sets(other) == sets(recipe))
+
+
 def recipe_grid(budget: str, recipe: str, envs=ENVS, algos=ALGOS, seeds=None) -> list[Cell]:
     """The comparison with a named recipe instead of the paper's settings, every algorithm alike
-    that takes recipes (FCMNet, trained with its authors' PPO settings, has none)."""
-    takes = [a for a in algos if "recipe" in registry.get(a).arguments]
+    that takes recipes (FCMNet, trained with its authors' PPO settings, has none), but those
+    whose runs with an earlier recipe serve this one too (:func:`recipe_home`): that recipe's grid
+    trains them, and the report takes them from its folder."""
+    takes = [a for a in algos if "recipe" in registry.get(a).arguments and recipe_home(recipe, a) == recipe]
     return [
         Cell(c.env, c.algo, c.seed, c.timesteps, part=f"recipe_{recipe}", settings=(("recipe", recipe),))
         for c in grid(budget, envs, takes, seeds, sweep=False)

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from reproduction.grid import ABLATION, LAST, REPO_ROOT, SWEEP
+from reproduction.grid import ABLATION, ALGOS, LAST, REPO_ROOT, SWEEP, recipe_home
 from reproduction.paper import CLAIMS, PAPER, SWEEP_CLAIMS
 from reproduction.runner import _budget, _cpu_model, _finished, machine
 
@@ -102,13 +102,30 @@ def report(results: Path) -> None:
             ccfpg(["compare", *map(str, swept + main_runs), "--out", str(results / "message_dim" / env)])
             claims = [claim for claim in SWEEP_CLAIMS if claim[1] == env]
             write_verdicts(swept + main_runs, claims, results / "message_dim" / env)
-    for recipe_runs in sorted((results / "runs").glob("recipe_*")):
-        out = results / recipe_runs.name
-        ccfpg(["compare", str(recipe_runs), "--out", str(out)])
-        write_verdicts([recipe_runs], CLAIMS, out)
-        write_reliable([recipe_runs], CLAIMS, out)
+    for part in sorted((results / "runs").glob("recipe_*")):
+        out, found = results / part.name, recipe_runs(results, part)
+        ccfpg(["compare", *map(str, found), "--out", str(out)])
+        write_verdicts(found, CLAIMS, out)
+        write_reliable(found, CLAIMS, out)
     write_recipe_verdicts(results)
     report_ablation(results)
+
+
+def recipe_runs(results: Path, part: Path) -> list[Path]:
+    """The published runs of a recipe's comparison: its own, and those of the algorithms whose
+    runs with an earlier recipe serve it (``recipe_home``: FACMAC's ``trainable`` runs for
+    ``trainable_recompute``), from that recipe's folder."""
+    from sb3_ccfpg import registry
+    from sb3_ccfpg.ccfpg.presets import recipe_names
+
+    recipe, found = part.name.removeprefix("recipe_"), sorted(part.glob("*__*__seed*"))
+    if recipe not in recipe_names():  # a recipe since removed: its runs alone
+        return found
+    for algo in ALGOS:
+        home = recipe_home(recipe, algo) if "recipe" in registry.get(algo).arguments else recipe
+        if home != recipe:
+            found += sorted((results / "runs" / f"recipe_{home}").glob(f"*__{algo}__seed*"))
+    return found
 
 
 #: bootstrap resamples of the rliable tables (its README's number for the probability of improvement)
