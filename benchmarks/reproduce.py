@@ -152,6 +152,11 @@ def _cells_and_study(args: argparse.Namespace, envs, algos, seeds) -> tuple[list
         cells = grid(args.budget, envs, algos, seeds, sweep=not args.no_sweep)
         return cells, args.study_name or f"reproduce-{args.budget}"
     cells = recipe_grid(args.budget, args.recipe, envs, algos, seeds)
+    if not cells:
+        raise UsageError(
+            f"--recipe {args.recipe} trains none of {list(algos)}: FCMNet takes no recipe, and an algorithm that "
+            "trains with it as with an earlier recipe is that recipe's grid's (recipe_home in reproduction/grid.py)"
+        )
     return cells, args.study_name or f"reproduce-{args.budget}-{args.recipe}"
 
 

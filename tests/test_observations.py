@@ -87,4 +87,4 @@ def test_message_staleness_reads_each_communicating_run_at_its_checkpoint(tmp_pa
     assert row["staleness"] > 0 and row["noise_floor"] > 0 and row["today_norm"] > 0
     assert row["greedy_return"] >= 0 and row["encoder_moved"] > 0  # diagnostics.csv's row at 200 steps
     md = message_staleness.markdown(table, "python benchmarks/message_staleness.py runs", 2)
-    assert "| PredatorPrey-3__ccfpg__seed0 | 200 |" in md
+    assert "| PredatorPrey-3__ccfpg__seed0 | 200 | today's |" in md  # a run that recomputes its messages

@@ -434,6 +434,8 @@ def test_message_staleness_of_a_buffer_is_zero_until_noise_or_training_moves_the
     noisy.learn(75)
     stale = noisy.message_staleness(2)  # collected by today's encoders: only the noise sets them apart
     assert stale["noise_floor"] > 0.01 and stale["staleness"] == pytest.approx(stale["noise_floor"], rel=0.5)
+    with pytest.raises(ValueError, match="n_batches must be an integer >= 1, got 0"):
+        noisy.message_staleness(0)
     with pytest.raises(ValueError, match="replay buffer is empty"):
         CCFPG("PredatorPrey-3", seed=0, policy=policy).message_staleness()
     with pytest.raises(ValueError, match="sends no messages"):

@@ -214,6 +214,9 @@ def test_bad_grid_arguments_exit_2(tmp_path):
     assert done.returncode == 2 and "--envs: expected a comma-separated subset" in done.stderr
     done = subprocess.run([*REPRODUCE, "--workers", "0"], cwd=tmp_path, capture_output=True, text=True)
     assert done.returncode == 2 and "--workers must be >= 1" in done.stderr
+    args = ["--recipe", "trainable_recompute", "--algos", "facmac", "--list"]
+    done = subprocess.run([*REPRODUCE, *args], cwd=tmp_path, capture_output=True, text=True)
+    assert done.returncode == 2 and "trains none of ['facmac']" in done.stderr and "recipe_home" in done.stderr
     assert list(tmp_path.iterdir()) == []
 
 
@@ -427,6 +430,7 @@ def test_the_ablation_and_recipe_grids_train_their_settings_in_folders_of_their_
     assert {a: grid.recipe_home("trainable_recompute", a) for a in ("ccfpg", "ccfpg-concat", "facmac", "g2anet")} == {
         "ccfpg": "trainable_recompute", "ccfpg-concat": "trainable_recompute", "facmac": "trainable",
         "g2anet": "trainable"}  # fmt: skip
+    assert grid.recipe_home("trainable", "facmac") == "trainable" and grid.recipe_home("paper", "ccfpg") == "paper"
 
 
 def test_a_recipes_comparison_takes_the_runs_an_earlier_recipe_trained_alike(tmp_path):
@@ -445,6 +449,9 @@ def test_a_recipes_comparison_takes_the_runs_an_earlier_recipe_trained_alike(tmp
         "recipe_trainable/PredatorPrey-6__g2anet__seed1",
     ]
     assert publishing.recipe_runs(tmp_path, runs / "recipe_trainable") == sorted((runs / "recipe_trainable").iterdir())
+    (runs / "recipe_trainable_recompute" / "PredatorPrey-6__facmac__seed0").mkdir()  # its own: nothing borrowed
+    assert [p.parent.name for p in publishing.recipe_runs(tmp_path, runs / "recipe_trainable_recompute")] == [
+        "recipe_trainable_recompute", "recipe_trainable_recompute", "recipe_trainable"]  # fmt: skip
 
 
 @pytest.mark.slow

@@ -117,18 +117,25 @@ def grid(budget: str, envs=ENVS, algos=ALGOS, seeds=None, sweep: bool = True) ->
 
 
 def recipe_home(recipe: str, algo: str) -> str:
-    """The recipe whose runs of ``algo`` serve ``recipe`` too: the first recipe after ``paper`` that
-    sets the same of ``algo``'s arguments (``recipe`` itself where none before it does). FACMAC
-    sends no messages, so ``trainable_recompute`` trains it exactly as ``trainable`` does: its
-    runs there are ``trainable``'s, trained once."""
+    """The recipe whose runs of ``algo`` serve ``recipe`` too: the first recipe after ``paper``, up
+    to ``recipe``, that sets the same of ``algo``'s arguments (``recipe`` itself where none before
+    it does). FACMAC sends no messages, so ``trainable_recompute`` trains it exactly as
+    ``trainable`` does: its runs there are ``trainable``'s, trained once.
+
+    What an algorithm lacks (its registry entry's ``absent``) is taken to change nothing of its
+    training: true of the communication settings for FACMAC and G2ANet, which send no messages
+    (``tests/test_recipes.py`` trains FACMAC under both recipes and compares the weights).
+    """
     from sb3_ccfpg.ccfpg import presets
 
     arguments = registry.get(algo).arguments
 
-    def sets(name: str) -> dict:
+    def sets(name: str) -> dict[str, object]:
         return {key: value for key, value in presets.recipe(name).items() if key in arguments}
 
-    return next(other for other in presets.recipe_names()[1:] if sets(other) == sets(recipe))
+    names = presets.recipe_names()
+    earlier = names[1 : names.index(recipe)] if recipe in names else []
+    return next((other for other in earlier if sets(other) == sets(recipe)), recipe)
 
 
 def recipe_grid(budget: str, recipe: str, envs=ENVS, algos=ALGOS, seeds=None) -> list[Cell]:

@@ -112,17 +112,16 @@ def report(results: Path) -> None:
 
 
 def recipe_runs(results: Path, part: Path) -> list[Path]:
-    """The published runs of a recipe's comparison: its own, and those of the algorithms whose
-    runs with an earlier recipe serve it (``recipe_home``: FACMAC's ``trainable`` runs for
-    ``trainable_recompute``), from that recipe's folder."""
+    """The published runs of a recipe's comparison: its own, and, for the algorithms it has none
+    of, those whose runs with an earlier recipe serve it (``recipe_home``: FACMAC's ``trainable``
+    runs for ``trainable_recompute``), from that recipe's folder."""
     from sb3_ccfpg import registry
-    from sb3_ccfpg.ccfpg.presets import recipe_names
 
     recipe, found = part.name.removeprefix("recipe_"), sorted(part.glob("*__*__seed*"))
-    if recipe not in recipe_names():  # a recipe since removed: its runs alone
-        return found
     for algo in ALGOS:
-        home = recipe_home(recipe, algo) if "recipe" in registry.get(algo).arguments else recipe
+        if "recipe" not in registry.get(algo).arguments or any(p.name.split("__")[1] == algo for p in found):
+            continue
+        home = recipe_home(recipe, algo)
         if home != recipe:
             found += sorted((results / "runs" / f"recipe_{home}").glob(f"*__{algo}__seed*"))
     return found

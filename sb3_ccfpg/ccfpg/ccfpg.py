@@ -68,9 +68,8 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
     :param action_noise_std: std of the default action noise
     :param message_noise_std: std of the Gaussian noise on messages while collecting
     :param recipe: a named set of the training settings below (``presets.yml``, ``recipes``):
-        ``"paper"`` (the paper's and FACMAC's settings, unchanged), ``"trainable"`` (a departure
-        that keeps the actors off tanh's flat ends) or ``"trainable_recompute"`` (that, with
-        ``recompute_messages``); default: the task's own
+        ``"paper"`` (the paper's and FACMAC's settings, unchanged) or another of
+        ``presets.recipe_names()`` (departures, README's "Recipes"); default: the task's own
     :param action_l2: weight of ``mean(a^2)``, ``a`` the tanh output, in the actor loss (FACMAC's 1e-3)
     :param pre_tanh_l2: weight of ``mean(x^2)``, ``x`` the actors' pre-tanh output, in the actor loss
         (MADDPG's code; 0 in the paper). Its gradient does not vanish where tanh saturates
@@ -593,21 +592,33 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         x = x.detach()
         return mean_over_steps(x if mask is None else x.reshape(*mask.shape, -1).mean(dim=-1), mask)
 
-    def _critic_diagnostics(self, critic_loss, q, q_tot, mask=None) -> dict[str, th.Tensor]:
+    def _critic_diagnostics(
+        self, critic_loss: th.Tensor, q: th.Tensor, q_tot: th.Tensor, mask: th.Tensor | None = None
+    ) -> dict[str, th.Tensor]:
         return {
             "critic_loss": critic_loss.detach(),
             "q_abs_mean": self._masked_mean(q.abs(), mask),
             "q_tot_mean": self._masked_mean(q_tot, mask),
         }
 
-    def _actor_diagnostics(self, actor_loss, comm, a_pi, pre_tanh, mask=None, fitted=None) -> dict[str, th.Tensor]:
+    def _actor_diagnostics(
+        self,
+        actor_loss: th.Tensor,
+        comm: Communication,
+        a_pi: th.Tensor,
+        pre_tanh: th.Tensor,
+        mask: th.Tensor | None = None,
+        fitted: th.Tensor | None = None,
+    ) -> dict[str, th.Tensor]:
         """The actor loss, and what says whether actors and messages still learn: the share of the
         greedy actions' real entries at the bounds (``|a| > 0.99``, where tanh passes under 2% of
         the gradient), the mean ``|x|`` before tanh, message norms and attention entropies.
 
         ``message_staleness``: ``mean ||m_fitted - m_today|| / mean ||m_today||`` between the
         ``m_i^agg`` the critic loss fitted Q_i on (``fitted``: as stored at collection, or today's
-        with ``recompute_messages``, where it is 0) and those the actor loss queries Q_i with."""
+        with ``recompute_messages``, where it is 0) and those the actor loss queries Q_i with. The
+        stored ones carry collection's message noise, so with encoders that never moved it is
+        above 0 still (``message_staleness()``'s ``noise_floor`` measures how far)."""
         real = self.policy.actor.action_mask.bool()
         at_bounds = self._real_mean(((a_pi.detach().abs() > 0.99) & real).float())
         stats = {
@@ -636,12 +647,17 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         """How far the ``m_i^agg`` stored in the replay buffer, on which Algorithm 1's critic loss
         fits ``Q_i`` (line 9), are from those today's encoders and aggregator send for the same
         steps: ``mean ||m_stored - m_today|| / mean ||m_today||`` over ``n_batches`` batches drawn
-        from the buffer (numpy's global generator, as SB3's sampling), with both mean norms, and
-        ``noise_floor``, the same ratio for messages today's encoders would send with collection's
-        noise (``message_noise_std``): what the staleness would be if the encoders had not moved.
+        from the buffer, with both mean norms, and ``noise_floor``, the same ratio for messages
+        today's encoders would send with collection's noise (``message_noise_std``): what the
+        staleness would be if the encoders had not moved. Draws from numpy's global generator (the
+        batches, as SB3's sampling) and torch's (the noise): seed both to repeat a measurement, and
+        do not call it from a callback of a run that must stay reproducible.
 
-        :raises ValueError: the model sends no messages, or its replay buffer is empty
+        :param n_batches: batches of ``batch_size`` drawn from the buffer (at least 1)
+        :raises ValueError: ``n_batches`` below 1, a model that sends no messages, or an empty buffer
         """
+        if isinstance(n_batches, bool) or not isinstance(n_batches, int) or n_batches < 1:
+            raise ValueError(f"n_batches must be an integer >= 1, got {n_batches!r}")
         if not self.policy.communicates:
             raise ValueError(f"{type(self).__name__} sends no messages: there are none to be stale")
         if self.replay_buffer is None or self.replay_buffer.size() == 0:

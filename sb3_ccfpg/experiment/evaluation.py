@@ -147,9 +147,11 @@ class PaperEvaluation(EvalCallback):
         )
         logged = getattr(self.model, "last_diagnostics", {})
         row = {"timesteps": timestep, "return": float(np.mean(returns)), "return_messages_zeroed": zeroed, **logged}
-        new = not self.diagnostics_path.exists()
-        # a run resumed by a later version keeps the columns its file started with
-        fields = DIAGNOSTIC_FIELDS if new else self.diagnostics_path.open().readline().strip().split(",")
+        new = not self.diagnostics_path.exists() or self.diagnostics_path.stat().st_size == 0
+        fields = DIAGNOSTIC_FIELDS
+        if not new:  # a run resumed by a later version keeps the columns its file started with
+            with self.diagnostics_path.open() as f:
+                fields = f.readline().strip().split(",")
         with self.diagnostics_path.open("a", newline="") as f:
             writer = csv.DictWriter(f, fields, extrasaction="ignore")
             if new:
