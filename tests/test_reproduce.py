@@ -461,6 +461,11 @@ def test_publish_draws_the_cheetah_of_the_best_run_of_each_method(tmp_path):
         ccfpg(["train", "--env", "MultiAgentHalfCheetah-2x3", "--seed", str(seed), "--timesteps", "200",
                "--eval-every", "200", "--eval-episodes", "1", "--log-dir", str(runs / "main"),
                "--set", "learning_starts=100", "--set", "warmup_steps=100", "--set", "batch_size=16"])  # fmt: skip
+    started = runs / "main" / "MultiAgentHalfCheetah-6x1__ccfpg__seed0"  # a worker's run before its first evaluation
+    started.mkdir()
+    (started / "config.yaml").write_text(
+        (runs / "main" / "MultiAgentHalfCheetah-2x3__ccfpg__seed0" / "config.yaml").read_text()
+    )
     publishing.write_frames(runs, tmp_path / "results")
     from PIL import Image
 

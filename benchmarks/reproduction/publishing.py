@@ -58,7 +58,9 @@ def write_frames(runs: Path, results: Path) -> None:
     from sb3_ccfpg.experiment import analysis
 
     for part in [runs / "main", *sorted(runs.glob("recipe_*"))]:
-        found = [analysis.load_run(c.parent) for c in sorted(part.glob("MultiAgentHalfCheetah*/config.yaml"))]
+        # a run that has not reached its first evaluation has no curve to load: it is not finished either
+        folders = sorted(c.parent for c in part.glob("MultiAgentHalfCheetah*/config.yaml"))
+        found = [analysis.load_run(run) for run in folders if (run / "evaluations.csv").exists()]
         found = [r for r in found if _finished(r.path, int(r.config["timesteps"]))]
         for (env, label), run in sorted(analysis.best_runs(found, last=LAST).items()):
             frames, episode_return = analysis.episode_frames(analysis.load_model(run), env, seed=0)
