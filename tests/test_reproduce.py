@@ -440,6 +440,8 @@ def test_a_recipes_comparison_takes_the_runs_an_earlier_recipe_trained_alike(tmp
         ("recipe_trainable", "PredatorPrey-6__facmac__seed0"),
         ("recipe_trainable", "PredatorPrey-6__g2anet__seed1"),
         ("recipe_trainable_recompute", "PredatorPrey-6__ccfpg__seed0"),
+        ("main", "PredatorPrey-6__ccfpg__seed0"),
+        ("main", "PredatorPrey-6__fcmnet__seed0"),  # FCMNet takes no recipe: its runs serve every one
     ]:
         (runs / part / run).mkdir(parents=True)
     found = publishing.recipe_runs(tmp_path, runs / "recipe_trainable_recompute")
@@ -447,11 +449,16 @@ def test_a_recipes_comparison_takes_the_runs_an_earlier_recipe_trained_alike(tmp
         "recipe_trainable_recompute/PredatorPrey-6__ccfpg__seed0",
         "recipe_trainable/PredatorPrey-6__facmac__seed0",
         "recipe_trainable/PredatorPrey-6__g2anet__seed1",
+        "main/PredatorPrey-6__fcmnet__seed0",
     ]
-    assert publishing.recipe_runs(tmp_path, runs / "recipe_trainable") == sorted((runs / "recipe_trainable").iterdir())
+    trainable = sorted((runs / "recipe_trainable").iterdir())
+    assert publishing.recipe_runs(tmp_path, runs / "recipe_trainable") == [
+        *trainable,
+        runs / "main" / "PredatorPrey-6__fcmnet__seed0",
+    ]
     (runs / "recipe_trainable_recompute" / "PredatorPrey-6__facmac__seed0").mkdir()  # its own: nothing borrowed
     assert [p.parent.name for p in publishing.recipe_runs(tmp_path, runs / "recipe_trainable_recompute")] == [
-        "recipe_trainable_recompute", "recipe_trainable_recompute", "recipe_trainable"]  # fmt: skip
+        "recipe_trainable_recompute", "recipe_trainable_recompute", "recipe_trainable", "main"]  # fmt: skip
 
 
 @pytest.mark.slow

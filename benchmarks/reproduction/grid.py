@@ -140,9 +140,10 @@ def recipe_home(recipe: str, algo: str) -> str:
 
 def recipe_grid(budget: str, recipe: str, envs=ENVS, algos=ALGOS, seeds=None) -> list[Cell]:
     """The comparison with a named recipe instead of the paper's settings, every algorithm alike
-    that takes recipes (FCMNet, trained with its authors' PPO settings, has none), but those
-    whose runs with an earlier recipe serve this one too (:func:`recipe_home`): that recipe's grid
-    trains them, and the report takes them from its folder."""
+    that takes recipes (FCMNet, trained with its authors' PPO settings, has none: the report sets
+    its runs of the comparison beside them), but those whose runs with an earlier recipe serve this
+    one too (:func:`recipe_home`): that recipe's grid trains them, and the report takes them from
+    its folder."""
     takes = [a for a in algos if "recipe" in registry.get(a).arguments and recipe_home(recipe, a) == recipe]
     return [
         Cell(c.env, c.algo, c.seed, c.timesteps, part=f"recipe_{recipe}", settings=(("recipe", recipe),))

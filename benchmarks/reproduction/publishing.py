@@ -115,17 +115,18 @@ def report(results: Path) -> None:
 
 def recipe_runs(results: Path, part: Path) -> list[Path]:
     """The published runs of a recipe's comparison: its own, and, for the algorithms it has none
-    of, those whose runs with an earlier recipe serve it (``recipe_home``: FACMAC's ``trainable``
-    runs for ``trainable_recompute``), from that recipe's folder."""
+    of, those whose runs elsewhere serve it: with an earlier recipe that trains them alike
+    (``recipe_home``: FACMAC's ``trainable`` runs for ``trainable_recompute``), or, for one that
+    takes no recipe (FCMNet, trained with its authors' settings), the comparison's own."""
     from sb3_ccfpg import registry
 
     recipe, found = part.name.removeprefix("recipe_"), sorted(part.glob("*__*__seed*"))
     for algo in ALGOS:
-        if "recipe" not in registry.get(algo).arguments or any(p.name.split("__")[1] == algo for p in found):
+        if any(p.name.split("__")[1] == algo for p in found):
             continue
-        home = recipe_home(recipe, algo)
-        if home != recipe:
-            found += sorted((results / "runs" / f"recipe_{home}").glob(f"*__{algo}__seed*"))
+        home = f"recipe_{recipe_home(recipe, algo)}" if "recipe" in registry.get(algo).arguments else "main"
+        if home != part.name:
+            found += sorted((results / "runs" / home).glob(f"*__{algo}__seed*"))
     return found
 
 
