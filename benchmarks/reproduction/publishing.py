@@ -121,9 +121,8 @@ def recipe_runs(results: Path, part: Path) -> list[Path]:
     from sb3_ccfpg import registry
 
     recipe, found = part.name.removeprefix("recipe_"), sorted(part.glob("*__*__seed*"))
-    for algo in ALGOS:
-        if any(p.name.split("__")[1] == algo for p in found):
-            continue
+    own = {p.name.split("__")[1] for p in found}
+    for algo in (a for a in ALGOS if a not in own):
         home = f"recipe_{recipe_home(recipe, algo)}" if "recipe" in registry.get(algo).arguments else "main"
         if home != part.name:
             found += sorted((results / "runs" / home).glob(f"*__{algo}__seed*"))

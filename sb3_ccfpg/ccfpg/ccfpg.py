@@ -592,6 +592,10 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         x = x.detach()
         return mean_over_steps(x if mask is None else x.reshape(*mask.shape, -1).mean(dim=-1), mask)
 
+    def _mean_norm(self, x: th.Tensor, mask: th.Tensor | None) -> th.Tensor:
+        """The mean over (real steps and) agents of ``||x||`` along its last dimension."""
+        return self._masked_mean(x.norm(dim=-1), mask)
+
     def _critic_diagnostics(
         self, critic_loss: th.Tensor, q: th.Tensor, q_tot: th.Tensor, mask: th.Tensor | None = None
     ) -> dict[str, th.Tensor]:
@@ -627,11 +631,11 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
             "pre_tanh_abs": self._masked_mean(self._real_mean(pre_tanh.detach().abs()), mask),
         }
         if comm.messages.shape[-1] > 0:
-            stats["message_norm"] = self._masked_mean(comm.messages.norm(dim=-1), mask)
+            stats["message_norm"] = self._mean_norm(comm.messages, mask)
         if comm.aggregated.shape[-1] > 0 and fitted is not None:
             today = comm.aggregated.detach()
-            distance = self._masked_mean((fitted.detach() - today).norm(dim=-1), mask)
-            stats["message_staleness"] = distance / self._masked_mean(today.norm(dim=-1), mask).clamp_min(1e-12)
+            distance = self._mean_norm(fitted.detach() - today, mask)
+            stats["message_staleness"] = distance / self._mean_norm(today, mask).clamp_min(1e-12)
         if comm.alpha is not None:
             stats["attention_entropy"] = self._masked_mean(sender_entropy(comm.alpha.detach()), mask)
         return stats
@@ -668,10 +672,10 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
                 x = self._steps(self.replay_buffer.sample(self.batch_size, env=self._vec_normalize_env))
                 features, comm = self._today(x, grad=False)
                 m_noisy = self.policy.communicate_from(features, self.policy.message_noise_std).aggregated
-                distance.append(self._masked_mean((x.m_agg - comm.aggregated).norm(dim=-1), x.mask))
-                noise.append(self._masked_mean((m_noisy - comm.aggregated).norm(dim=-1), x.mask))
-                stored.append(self._masked_mean(x.m_agg.norm(dim=-1), x.mask))
-                today.append(self._masked_mean(comm.aggregated.norm(dim=-1), x.mask))
+                distance.append(self._mean_norm(x.m_agg - comm.aggregated, x.mask))
+                noise.append(self._mean_norm(m_noisy - comm.aggregated, x.mask))
+                stored.append(self._mean_norm(x.m_agg, x.mask))
+                today.append(self._mean_norm(comm.aggregated, x.mask))
         d, f, s, t = (th.stack(values).mean().item() for values in (distance, noise, stored, today))
         t_safe = max(t, 1e-12)
         return {"staleness": d / t_safe, "noise_floor": f / t_safe, "stored_norm": s, "today_norm": t}
