@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import math
 import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import optuna
+import pandas as pd
 import pytest
 import torch as th
 import yaml
@@ -15,7 +17,7 @@ import yaml
 REPO_ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO_ROOT / "benchmarks"))
 
-from reproduction import grid, paper, publishing, queue, runner  # noqa: E402
+from reproduction import grid, paper, publishing, queue, runner, targets  # noqa: E402
 
 from sb3_ccfpg.cli import main as ccfpg  # noqa: E402
 from sb3_ccfpg.experiment import analysis, studies  # noqa: E402
@@ -298,6 +300,8 @@ def test_the_committed_results_are_what_the_committed_csvs_make(tmp_path):
         "main/reliable.csv",
         "main/reliable.md",
         "summary.md",
+        "targets.csv",
+        "targets.md",
     ]
     names += [str(p.relative_to(committed)) for p in sorted(committed.glob("message_dim/*/*.csv"))]
     for name in names:
@@ -459,6 +463,53 @@ def test_a_recipes_comparison_takes_the_runs_an_earlier_recipe_trained_alike(tmp
     (runs / "recipe_trainable_recompute" / "PredatorPrey-6__facmac__seed0").mkdir()  # its own: nothing borrowed
     assert [p.parent.name for p in publishing.recipe_runs(tmp_path, runs / "recipe_trainable_recompute")] == [
         "recipe_trainable_recompute", "recipe_trainable_recompute", "recipe_trainable", "main"]  # fmt: skip
+
+
+def _target_rows(values: dict[tuple[str, int], float], column: str, env: str = "PredatorPrey-6") -> pd.DataFrame:
+    return pd.DataFrame([{"env": env, "algo": algo, "seed": seed, column: v} for (algo, seed), v in values.items()])
+
+
+def test_a_target_is_judged_on_three_seeds_by_the_mean_and_a_no_run_target_by_its_worst_run():
+    final = next(t for t in targets.TARGETS if t.column == "final_return" and t.env == "PredatorPrey-6")
+    two = _target_rows({("ccfpg", 0): 30.0, ("ccfpg", 1): 40.0}, "final_return")
+    assert targets.judge_target(final, two)["verdict"] == "too few seeds"
+    three = _target_rows({("ccfpg", 0): 30.0, ("ccfpg", 1): 40.0, ("ccfpg", 2): 4.0}, "final_return")
+    judged = targets.judge_target(final, three)
+    assert judged["value"] == pytest.approx(74 / 3) and judged["runs"] == 3 and judged["verdict"] == "not met"
+    three.loc[2, "final_return"] = 6.0
+    assert targets.judge_target(final, three)["verdict"] == "met"  # 25.3 >= 25
+    other = _target_rows({("facmac", s): 90.0 for s in range(3)}, "final_return")
+    assert targets.judge_target(final, other)["verdict"] == "not run"  # another method's runs do not count
+
+    bounds = next(t for t in targets.TARGETS if t.combine == "max")
+    assert set(bounds.algos) == {"ccfpg", "ccfpg-concat", "facmac"}
+    env = bounds.env
+    one_bad = _target_rows({("ccfpg", 0): 0.7}, bounds.column, env)
+    assert targets.judge_target(bounds, one_bad)["verdict"] == "not met"  # one run past the bound is enough
+    fine = _target_rows({(a, s): 0.1 for a in ("ccfpg", "facmac") for s in range(3)}, bounds.column, env)
+    assert targets.judge_target(bounds, fine)["verdict"] == "too few seeds"  # CCFPG w/o attention not run
+    concat = _target_rows({("ccfpg-concat", s): 0.5 for s in range(3)}, bounds.column, env)
+    fine = pd.concat([fine, concat], ignore_index=True)
+    judged = targets.judge_target(bounds, fine)
+    assert judged["verdict"] == "met" and judged["value"] == 0.5 and judged["runs"] == 9
+    fine.loc[0, bounds.column] = float("nan")  # a run made before the diagnostics existed
+    assert targets.judge_target(bounds, fine)["runs"] == 8
+    assert targets.judge_target(bounds, fine.assign(**{bounds.column: float("nan")}))["verdict"] == "no diagnostics"
+
+
+def test_the_targets_of_the_issue_are_those_it_states():
+    by_text = {t.text: t for t in targets.TARGETS}
+    assert len(by_text) == len(targets.TARGETS) == 7
+    assert {(t.env, t.column, t.op, t.bound) for t in targets.TARGETS} == {
+        ("MultiAgentHalfCheetah-2x3", "max_at_bounds_after", "<=", 0.5),
+        ("MultiAgentHalfCheetah-2x3", "final_return", ">=", 1500.0),
+        ("MultiAgentHalfCheetah-6x1", "final_return", ">=", 500.0),
+        ("PredatorPrey-6", "final_return", ">=", 25.0),
+        ("PredatorPrey-6", "encoder_moved", ">=", 0.5),
+        ("PredatorPrey-6", "final_attention_entropy", "<", 0.8 * math.log(5)),
+        ("PredatorPrey-6", "messages_worth", ">=", 0.2),
+    }
+    assert targets.SEEDS == 3
 
 
 @pytest.mark.slow
