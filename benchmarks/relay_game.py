@@ -23,7 +23,10 @@ when uniform; with N agents 1 / (N - 1) and ln(N - 1)), and the listening share
 (``sb3_ccfpg.common.aggregator.listening_shares``: the needed sender's share of the Jacobian of
 ``m_i^agg`` with respect to the messages, 1 / (N - 1) when the receiver's aggregate depends on its
 senders alike, 1 when only on the needed one; for the
-attention only, since a concatenation passes every sender on alike by construction).
+attention only, since a concatenation passes every sender on alike by construction), and the
+critic fit (``critic_fit``: the correlation of Q_tot with the team reward on fresh games played
+with random actions; 1 for critics that know the game, whose action-gradients then point where
+the reward's do; empty for rows from before it).
 
 Rows are appended to ``relay_game.csv`` as runs finish, and a game, setting and seed already there
 is not run again: an interrupted call resumes. ``relay_game.md`` is remade from the CSV each time.
@@ -87,6 +90,16 @@ SETTINGS: dict[str, tuple[str, dict]] = {
         {"recipe": "trainable", "critic_state": True, "mixer": "vdn"},
     ),
     "facmac-trainable-vdn": ("facmac", {"recipe": "trainable", "mixer": "vdn"}),
+    # Adam's eps 1e-8 for the critics and the actors too: the team reward moves by a few hundredths
+    # with one agent's action, so its critic gradients sit under eps = 0.01 and their steps shrink
+    "ccfpg-trainable-eps": ("ccfpg", {"recipe": "trainable", "adam_eps": 1e-8}),
+    "ccfpg-trainable-recompute-eps": ("ccfpg", {"recipe": "trainable_recompute", "adam_eps": 1e-8}),
+    "ccfpg-trainable-critic_state-recompute-eps": (
+        "ccfpg",
+        {"recipe": "trainable_recompute", "critic_state": True, "adam_eps": 1e-8},
+    ),
+    "ccfpg-concat-trainable-recompute-eps": ("ccfpg-concat", {"recipe": "trainable_recompute", "adam_eps": 1e-8}),
+    "facmac-trainable-eps": ("facmac", {"recipe": "trainable", "adam_eps": 1e-8}),
     "facmac-trainable-critic_state-vdn": ("facmac", {"recipe": "trainable", "critic_state": True, "mixer": "vdn"}),
 }
 COLUMNS = [
@@ -100,6 +113,7 @@ COLUMNS = [
     "attention_on_needed",
     "attention_entropy",
     "listening_on_needed",
+    "critic_fit",
 ]
 
 
@@ -137,6 +151,29 @@ def evaluate(model, private: str, episodes: int = 200, seed: int = 123) -> dict[
     }
 
 
+def critic_fit(model, private: str, games: int = 1000, seed: int = 7) -> float:
+    """How well the critics know the game: the correlation of Q_tot with the team reward over
+    ``games`` fresh games played with uniformly random actions, as the warm-up collects them (the
+    game lasts one step, so Q_tot should be the reward), the messages as today's encoders send them."""
+    from ccfpg_envs import JointView, RelayGame
+
+    env = JointView(RelayGame(model.policy.n_agents, private))
+    env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    observations, actions, rewards = [], [], []
+    for _ in range(games):
+        obs, _ = env.reset()
+        action = rng.uniform(-1.0, 1.0, env.action_space.shape).astype(np.float32)
+        observations.append(obs)
+        actions.append(action)
+        rewards.append(env.step(action)[1])
+    p = model.policy
+    obs, _ = p.obs_to_tensor({key: np.stack([o[key] for o in observations]) for key in observations[0]})
+    o, s = p.split(obs)
+    q = p.q_values(p.critic_view(o, s), th.as_tensor(np.stack(actions)), p.communicate(obs).aggregated)
+    return float(np.corrcoef(p.mix(q, s).flatten().numpy(), rewards)[0, 1])
+
+
 def run(setting: str, seed: int, steps: int, private: str = "bit", agents: int = 4) -> dict[str, float | str | int]:
     from ccfpg_envs import JointView, RelayGame
     from sb3_ccfpg import registry
@@ -147,6 +184,7 @@ def run(setting: str, seed: int, steps: int, private: str = "bit", agents: int =
     model.learn(steps)
     with th.no_grad():
         row = evaluate(model, private)
+        row["critic_fit"] = critic_fit(model, private)
         with model.policy.zeroed_messages():
             zeroed = evaluate(model, private)["greedy_return"]
     key = {"private": private, "agents": agents, "setting": setting, "seed": seed, "steps": steps}
@@ -160,17 +198,19 @@ def markdown(table: pd.DataFrame) -> str:
         "Made by `python benchmarks/relay_game.py --private <game>` (`benchmarks/relay_game.py`, its docstring "
         "says what each column is). Perfect relaying 1.0; a receiver that weighs its N - 1 senders alike "
         "has 1 / (N - 1) of the attention and of the listening share on the needed sender (4 agents: "
-        "0.333, 6 agents: 0.200), and attention entropy ln(N - 1) (1.099, 1.609). Mean over seeds, "
-        "then each seed.",
+        "0.333, 6 agents: 0.200), and attention entropy ln(N - 1) (1.099, 1.609). Critic fit: the "
+        "correlation of Q_tot with the reward on random-action games (1 for critics that know the game). "
+        "Mean over seeds, then each seed.",
     ]
     columns = ("attention_on_needed", "attention_entropy", "listening_on_needed")
 
     def cells(row: pd.Series) -> list[str]:
         attention = not np.isnan(row.attention_on_needed)  # (a concatenation's share is 1 / (N - 1) by construction)
-        return [number(row.return_m_agg_zero), *(number(row[c]) if attention else "—" for c in columns)]
+        shares = [number(row[c]) if attention else "—" for c in columns]
+        return [number(row.return_m_agg_zero), *shares, number(row.critic_fit)]
 
     header = ["with m_agg = 0", "attention on the needed sender", "attention entropy"]
-    header += ["listening share of the needed sender"]
+    header += ["listening share of the needed sender", "critic fit"]
     return "\n".join(lines + game_sections(table, "steps", header, cells)) + "\n"
 
 
@@ -236,8 +276,9 @@ def read_table(csv: Path, columns: list[str] = COLUMNS) -> pd.DataFrame:
         table.insert(0, "private", "bit")
     if "agents" not in table:
         table.insert(1, "agents", 4)
-    if "listening_on_needed" not in table:
-        table["listening_on_needed"] = float("nan")
+    for column in ("listening_on_needed", "critic_fit"):  # rows from before them
+        if column not in table:
+            table[column] = float("nan")
     return table[columns]
 
 
