@@ -63,6 +63,7 @@ def test_every_task_defaults_to_the_paper_recipe_with_the_paper_settings(env_id)
 )  # fmt: skip
 def test_the_paper_recipe_trains_as_before_recipes_existed(name, cls, env, kwargs, steps, golden):
     model = cls(env, seed=0, recipe="paper", **kwargs)
+    model.action_space.seed(0)  # the warm-up's actions as SB3 seeded them when these were measured
     start = displacement(model)
     model.learn(steps)
     moved = displacement(model) - start

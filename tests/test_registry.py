@@ -141,6 +141,23 @@ def test_every_algorithm_refuses_bad_input_naming_it(name):
         small(name, policies(name)[0]).learn(-1)
 
 
+@pytest.mark.parametrize("name", [n for n in NAMES if registry.get(n).off_policy])
+def test_the_warm_up_actions_are_not_the_envs_own_draws(name):
+    """SB3 seeds the action space with the run's seed, and an env reset with that seed draws from
+    the same stream: on the relay game every warm-up action was then the agent's private value."""
+    from ccfpg_envs import JointView, RelayGame
+
+    stored = []
+    for _ in range(2):
+        model = registry.get(name).make(JointView(RelayGame(6, "uniform")), seed=0, policy_kwargs=NETS,
+                                        learning_starts=1000, warmup_steps=1000)  # fmt: skip
+        model.learn(40)
+        stored.append((model.replay_buffer.actions[:40, 0], model.replay_buffer.observations["obs"][:40, 0]))
+    (actions, observations), (again, _) = stored
+    assert np.array_equal(actions, again)  # the same seed, the same actions
+    assert abs(np.corrcoef(actions.ravel(), observations.ravel())[0, 1]) < 0.2  # 240 pairs: independent
+
+
 @pytest.mark.parametrize("name", NAMES)
 def test_the_tuner_searches_only_what_an_algorithm_has(name):
     sys.path.insert(0, str(REPO_ROOT))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.vec_env import VecEnv
@@ -18,7 +19,8 @@ class JointViewAlgorithm:
     ``learn`` refuses a negative step count (SB3 returns silently), ``predict`` says what a
     joint-view observation is instead of failing on its shape, ``set_env`` and
     ``load(env=...)`` take what the constructor takes (ids, PettingZoo envs), and ``load``
-    refuses another algorithm's save, naming the class that loads it."""
+    refuses another algorithm's save, naming the class that loads it, and the action space draws
+    the warm-up's random actions from a stream of its own (:func:`action_space_seed`)."""
 
     def learn(
         self,
@@ -52,6 +54,11 @@ class JointViewAlgorithm:
         check_observation(observation, self.observation_space)  # type: ignore[attr-defined]
         return super().predict(observation, state, episode_start, deterministic)  # type: ignore[misc]
 
+    def set_random_seed(self, seed: int | None = None) -> None:
+        super().set_random_seed(seed)  # type: ignore[misc]
+        if seed is not None:
+            self.action_space.seed(action_space_seed(seed))  # type: ignore[attr-defined]
+
     @classmethod
     def _wrap_env(cls, env: GymEnv, verbose: int = 0, monitor_wrapper: bool = True) -> VecEnv:
         return BaseAlgorithm._wrap_env(as_joint_env(env, cls.__name__)[0], verbose, monitor_wrapper)
@@ -61,3 +68,16 @@ class JointViewAlgorithm:
              print_system_info: bool = False, force_reset: bool = True, **kwargs: Any) -> Any:  # fmt: skip
         check_saved_by(cls, path)
         return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)  # type: ignore[misc]
+
+
+def action_space_seed(seed: int) -> int:
+    """The seed of the action space for a run seeded with ``seed``: a child of ``seed``'s
+    ``SeedSequence``, not ``seed`` itself.
+
+    SB3 seeds the action space with ``seed``, and a Gymnasium or PettingZoo env reset with the same
+    ``seed`` draws from the very same stream (``PCG64(SeedSequence(seed))``): the warm-up's "random"
+    actions were then the env's own draws. On the relay game every agent's action equalled its
+    private value, so its critics could not tell an action's effect from the observation's; on
+    HalfCheetah the first steps' actions were the first reset's initial-state noise.
+    """
+    return int(np.random.SeedSequence(seed).spawn(1)[0].generate_state(1)[0])
