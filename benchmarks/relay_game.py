@@ -100,6 +100,12 @@ SETTINGS: dict[str, tuple[str, dict]] = {
     ),
     "ccfpg-concat-trainable-recompute-eps": ("ccfpg-concat", {"recipe": "trainable_recompute", "adam_eps": 1e-8}),
     "facmac-trainable-eps": ("facmac", {"recipe": "trainable", "adam_eps": 1e-8}),
+    "ccfpg-trainable-critic_state-eps": ("ccfpg", {"recipe": "trainable", "critic_state": True, "adam_eps": 1e-8}),
+    "ccfpg-concat-trainable-critic_state-recompute-eps": (
+        "ccfpg-concat",
+        {"recipe": "trainable_recompute", "critic_state": True, "adam_eps": 1e-8},
+    ),
+    "facmac-trainable-critic_state-eps": ("facmac", {"recipe": "trainable", "critic_state": True, "adam_eps": 1e-8}),
     "facmac-trainable-critic_state-vdn": ("facmac", {"recipe": "trainable", "critic_state": True, "mixer": "vdn"}),
 }
 COLUMNS = [
