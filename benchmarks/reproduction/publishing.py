@@ -244,8 +244,9 @@ def write_targets(results: Path) -> None:
         "Each target of the issue on communication that learns, on the finished runs of the comparison with the "
         f"paper's settings and with each recipe: the mean over seeds of each run's value (the worst run for "
         f'"no run ..."), judged on {targets.SEEDS} seeds or more. Final return: the mean of a run\'s last {LAST} '
-        "evaluations; the diagnostics as in `ablation/ablation.md` (runs made before diagnostics existed have "
-        'none: "not run" there means no run reports it).\n\n' + targets.targets_markdown(table)
+        'evaluations; the diagnostics as in `ablation/ablation.md` ("no diagnostics": the runs were made '
+        'before the diagnostics existed; "not run": there is no run of these methods).\n\n'
+        + targets.targets_markdown(table)
     )
 
 

@@ -10,6 +10,7 @@ are, except that a single run past a "no run" bound already fails it.
 from __future__ import annotations
 
 import math
+import operator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,7 +37,7 @@ class Target:
     share: bool = False  # the column is a fraction, shown as a percentage
 
     def holds(self, value: float) -> bool:
-        return {">=": value >= self.bound, "<": value < self.bound, "<=": value <= self.bound}[self.op]
+        return {">=": operator.ge, "<": operator.lt, "<=": operator.le}[self.op](value, self.bound)
 
     def format(self, value: float) -> str:
         if self.share:
@@ -71,7 +72,7 @@ def judge_target(target: Target, table: pd.DataFrame) -> dict[str, object]:
     if not len(values):  # runs made before the diagnostics existed report none
         return {"value": np.nan, "runs": 0, "values": "", "verdict": "no diagnostics" if len(ran) else "not run"}
     value = float(values.max() if target.combine == "max" else values.mean())
-    seeds = rows.groupby("algo")["seed"].nunique().min() if len(rows) else 0
+    seeds = rows.groupby("algo")["seed"].nunique().min()
     if target.combine == "max" and not target.holds(value):
         verdict = "not met"  # one run past the bound is enough
     elif seeds < SEEDS or set(rows["algo"]) != set(target.algos):
