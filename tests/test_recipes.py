@@ -319,6 +319,23 @@ def test_comm_adam_eps_sets_the_communications_optimizer_only():
     assert all(g["eps"] == 0.01 for g in small().policy.comm_optimizer.param_groups)
 
 
+def test_critic_adam_eps_sets_the_critics_and_mixers_optimizer_only():
+    model = small(critic_adam_eps=1e-8, n_critics=2)
+    critic_params = {id(q) for m in model.policy.critics_and_mixers() for q in m.parameters()}
+    assert {id(q) for g in model.policy.critic_optimizer.param_groups for q in g["params"]} == critic_params
+    assert all(g["eps"] == 1e-8 for g in model.policy.critic_optimizer.param_groups)
+    assert all(g["eps"] == 0.01 for opt in (model.policy.actor_optimizer, model.policy.comm_optimizer)
+               for g in opt.param_groups)  # fmt: skip
+    assert all(g["eps"] == 0.01 for g in small().policy.critic_optimizer.param_groups)
+
+
+def test_critic_adam_eps_survives_save_and_load(tmp_path):
+    small(critic_adam_eps=1e-8).save(tmp_path / "model")
+    loaded = CCFPG.load(tmp_path / "model")
+    assert all(g["eps"] == 1e-8 for g in loaded.policy.critic_optimizer.param_groups)
+    assert loaded.hyperparameters["critic_adam_eps"] == 1e-8
+
+
 def test_attention_init_gain_scales_the_attentions_initial_weights_only():
     plain, scaled = small(), small(attention_init_gain=3.0)
     for name in ("w_q", "w_k", "w_v", "w_p"):

@@ -88,6 +88,7 @@ OPTIONAL = {
     "action_l2": Param("float", 1e-4, 1e-1, log=True),
     "adam_eps": Param("float", 1e-8, 1e-2, log=True),
     "comm_adam_eps": Param("float", 1e-8, 1e-2, log=True),
+    "critic_adam_eps": Param("float", 1e-8, 1e-2, log=True),
     "mixer_state_norm": Param("categorical", choices=(False, True)),
     "attention_init_gain": Param("float", 0.5, 4.0, log=True),
     "critic_layer_norm": Param("categorical", choices=(False, True)),

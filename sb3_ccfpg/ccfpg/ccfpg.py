@@ -77,6 +77,9 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
     :param comm_adam_eps: Adam's eps for the encoders and the aggregator only (0: as ``adam_eps``).
         Their gradients reach them through actors and attention, orders of magnitude below the
         actors' own, and an eps of 0.01 scales such steps down by as much
+    :param critic_adam_eps: Adam's eps for the critics and mixers only (0: as ``adam_eps``). With
+        eps 0.01 a critic that sees the state does not fit the relay game; with 1e-8 on the actors
+        too, the pre-tanh penalty beats the critic's push on predator-prey (results/README.md)
     :param max_grad_norm: gradient-norm clip of every component (FACMAC's 0.5)
     :param critic_layer_norm: a LayerNorm after every hidden layer of the critics
     :param critic_state: each agent's critic also sees the global state, ``Q_i(o_i, s, a_i, m_i^agg)``:
@@ -143,6 +146,7 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         pre_tanh_l2: float | None = None,
         adam_eps: float | None = None,
         comm_adam_eps: float | None = None,
+        critic_adam_eps: float | None = None,
         attention_init_gain: float | None = None,
         max_grad_norm: float | None = None,
         critic_layer_norm: bool | None = None,
@@ -177,7 +181,7 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
             batch_size=batch_size, tau=tau, gamma=gamma, train_freq=train_freq, gradient_steps=gradient_steps,
             action_noise_std=action_noise_std, message_noise_std=message_noise_std, policy=policy,
             recipe=recipe, action_l2=action_l2, pre_tanh_l2=pre_tanh_l2, adam_eps=adam_eps, comm_adam_eps=comm_adam_eps,
-            attention_init_gain=attention_init_gain,
+            critic_adam_eps=critic_adam_eps, attention_init_gain=attention_init_gain,
             max_grad_norm=max_grad_norm, critic_layer_norm=critic_layer_norm, critic_state=critic_state,
             zero_init_messages=zero_init_messages, recompute_messages=recompute_messages,
             n_critics=n_critics, mixer_state_norm=mixer_state_norm, policy_delay=policy_delay,
@@ -286,6 +290,7 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
             n_critics=hp["n_critics"],
             mixer_state_norm=hp["mixer_state_norm"],
             comm_eps=hp["comm_adam_eps"] or None,
+            critic_eps=hp["critic_adam_eps"] or None,
             attention_init_gain=hp["attention_init_gain"],
             zero_init_messages=hp["zero_init_messages"],
             optimizer_kwargs={"eps": hp["adam_eps"], "foreach": True},  # foreach: one kernel per group

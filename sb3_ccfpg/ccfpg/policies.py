@@ -67,6 +67,7 @@ class CCFPGPolicy(BasePolicy):
     :param n_critics: 1, or 2 for twin critics and mixers (TD3's clipped double Q on Q_tot)
     :param mixer_state_norm: the hypernetworks see the state normalised by running statistics
     :param comm_eps: Adam's eps of the encoders and the aggregator (``None``: the other components')
+    :param critic_eps: Adam's eps of the critics and mixers (``None``: the other components')
     :param attention_init_gain: the attention's initial weights times this (1: ``nn.Linear``'s)
     :param zero_init_messages: the actors' first-layer weights on ``m_i^agg`` start at 0
     :param optimizer_class: optimiser of every component
@@ -96,6 +97,7 @@ class CCFPGPolicy(BasePolicy):
         n_critics: int = 1,
         mixer_state_norm: bool = False,
         comm_eps: float | None = None,
+        critic_eps: float | None = None,
         attention_init_gain: float = 1.0,
         zero_init_messages: bool = False,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
@@ -131,7 +133,7 @@ class CCFPGPolicy(BasePolicy):
             raise ValueError(f"n_critics must be 1 or 2 (twin critics), got {n_critics!r}")
         self.n_critics = n_critics
         self.mixer_state_norm = mixer_state_norm
-        self.comm_eps = comm_eps
+        self.comm_eps, self.critic_eps = comm_eps, critic_eps
         self.attention_init_gain = attention_init_gain
         self.zero_init_messages = zero_init_messages
         #: while True (see :meth:`zeroed_messages`) every receiver gets m_agg = 0
@@ -191,12 +193,15 @@ class CCFPGPolicy(BasePolicy):
         actor_params = [q for module in (*representation.values(), self.actor) for q in module.parameters()]
         self.actor_optimizer = opt(actor_params, lr=self.actor_lr, **self.optimizer_kwargs)
         critic_params = [q for module in self.critics_and_mixers() for q in module.parameters()]
-        self.critic_optimizer = opt(critic_params, lr=lr_schedule(1), **self.optimizer_kwargs)
+        self.critic_optimizer = opt(critic_params, lr=lr_schedule(1), **self._optimizer_kwargs(self.critic_eps))
         self.comm_optimizer = None
         if self.communicates:
             comm_params = [*self.encoder.parameters(), *self.aggregator.parameters()]
-            comm_kwargs = {**self.optimizer_kwargs, **({"eps": self.comm_eps} if self.comm_eps is not None else {})}
-            self.comm_optimizer = opt(comm_params, lr=self.comm_lr, **comm_kwargs)
+            self.comm_optimizer = opt(comm_params, lr=self.comm_lr, **self._optimizer_kwargs(self.comm_eps))
+
+    def _optimizer_kwargs(self, eps: float | None) -> dict[str, Any]:
+        """The optimiser's keyword arguments, with ``eps`` over theirs where given."""
+        return {**self.optimizer_kwargs, **({"eps": eps} if eps is not None else {})}
 
     def _make_critic(self, in_features: int) -> nn.Module:
         """One factorised critic: per-agent inputs ``(..., N, in_features)`` to ``Q_i`` ``(..., N)``."""
@@ -240,6 +245,7 @@ class CCFPGPolicy(BasePolicy):
             n_critics=self.n_critics,
             mixer_state_norm=self.mixer_state_norm,
             comm_eps=self.comm_eps,
+            critic_eps=self.critic_eps,
             attention_init_gain=self.attention_init_gain,
             zero_init_messages=self.zero_init_messages,
         )

@@ -31,6 +31,7 @@ default: &mujoco
   pre_tanh_l2: 0.0            # weight of mean(x^2), x the actor's pre-tanh output (MADDPG's code)
   adam_eps: 0.01              # Adam's eps, every component...
   comm_adam_eps: 0            # ...but the encoders and the aggregator, where set (0: the same)
+  critic_adam_eps: 0          # ...and the critics and mixers, where set (0: the same)
   attention_init_gain: 1.0    # the attention's initial weights times this (1: nn.Linear's)
   max_grad_norm: 0.5          # gradient-norm clip, every component
   critic_layer_norm: false    # LayerNorm after every hidden layer of the critics

@@ -109,6 +109,7 @@ SPEC: dict[str, tuple[Check, str]] = {
     "pre_tanh_l2": _number(0.0),
     "adam_eps": _number(0.0, low_open=True),
     "comm_adam_eps": _number(0.0),
+    "critic_adam_eps": _number(0.0),
     "attention_init_gain": _number(0.0, low_open=True),
     "max_grad_norm": _number(0.0, low_open=True),
     "critic_layer_norm": _boolean(),
