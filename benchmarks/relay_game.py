@@ -107,6 +107,21 @@ SETTINGS: dict[str, tuple[str, dict]] = {
     ),
     "facmac-trainable-critic_state-eps": ("facmac", {"recipe": "trainable", "critic_state": True, "adam_eps": 1e-8}),
     "facmac-trainable-critic_state-vdn": ("facmac", {"recipe": "trainable", "critic_state": True, "mixer": "vdn"}),
+    # eps 1e-8 for the critics and mixers alone: on predator-prey, eps 1e-8 on the actors too lets
+    # the pre-tanh penalty beat the critic's push (results/README.md, "Recipes")
+    "ccfpg-trainable-critic_state-recompute-critic_eps": (
+        "ccfpg",
+        {"recipe": "trainable_recompute", "critic_state": True, "critic_adam_eps": 1e-8},
+    ),
+    "ccfpg-concat-trainable-critic_state-recompute-critic_eps": (
+        "ccfpg-concat",
+        {"recipe": "trainable_recompute", "critic_state": True, "critic_adam_eps": 1e-8},
+    ),
+    "facmac-trainable-critic_state-critic_eps": (
+        "facmac",
+        {"recipe": "trainable", "critic_state": True, "critic_adam_eps": 1e-8},
+    ),
+    "ccfpg-trainable-recompute-critic_eps": ("ccfpg", {"recipe": "trainable_recompute", "critic_adam_eps": 1e-8}),
 }
 COLUMNS = [
     "private",

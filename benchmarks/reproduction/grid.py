@@ -56,6 +56,15 @@ ABLATION = {  # in the order workers take them: the paper and the whole recipe f
     # nor: the critic loss sees today's messages instead of the stored ones
     "recompute": {"recompute_messages": True},
     "trainable_recompute": {"recipe": "trainable", "recompute_messages": True},
+    # nor: Adam's eps 1e-8 for the critics and mixers alone (the relay game's critics learn the game
+    # only with it; on every component it let the pre-tanh penalty stop predator-prey's actors)
+    "trainable_recompute_critic_eps": {"recipe": "trainable", "recompute_messages": True, "critic_adam_eps": 1e-08},
+    "trainable_recompute_critic_state_critic_eps": {
+        "recipe": "trainable",
+        "recompute_messages": True,
+        "critic_state": True,
+        "critic_adam_eps": 1e-08,
+    },
 }
 
 
