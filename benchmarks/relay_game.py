@@ -122,6 +122,15 @@ SETTINGS: dict[str, tuple[str, dict]] = {
         {"recipe": "trainable", "critic_state": True, "critic_adam_eps": 1e-8},
     ),
     "ccfpg-trainable-recompute-critic_eps": ("ccfpg", {"recipe": "trainable_recompute", "critic_adam_eps": 1e-8}),
+    # room in the messages for whom they come from, and a sharper attention from the start
+    "ccfpg-trainable-critic_state-recompute-critic_eps-D8": (
+        "ccfpg",
+        {"recipe": "trainable_recompute", "critic_state": True, "critic_adam_eps": 1e-8, "message_dim": 8},
+    ),
+    "ccfpg-trainable-critic_state-recompute-critic_eps-gain3": (
+        "ccfpg",
+        {"recipe": "trainable_recompute", "critic_state": True, "critic_adam_eps": 1e-8, "attention_init_gain": 3.0},
+    ),
 }
 COLUMNS = [
     "private",
