@@ -92,6 +92,15 @@ def test_trainable_recompute_is_trainable_with_critics_fitted_on_todays_messages
     assert th.equal(*moved)
 
 
+def test_state_critics_is_trainable_recompute_with_critics_that_see_the_state_at_eps_1e_8():
+    assert presets.recipe("state_critics") == {
+        **presets.recipe("trainable_recompute"), "critic_state": True, "critic_adam_eps": 1e-8}  # fmt: skip
+    model = small(recipe="state_critics")
+    assert model.policy.critic_state and model._recomputes
+    assert all(g["eps"] == 1e-8 for g in model.policy.critic_optimizer.param_groups)
+    assert all(g["eps"] == 0.01 for g in model.policy.actor_optimizer.param_groups)
+
+
 def test_an_unknown_recipe_names_the_known_ones():
     with pytest.raises(ValueError, match=r"recipe must be one of \['paper', 'trainable'"):
         small(recipe="fast")

@@ -83,7 +83,7 @@ OPTIONAL = {
     # the recipes' ingredients (sb3_ccfpg/ccfpg/presets.yml): how the networks are trained
     # every recipe of presets.yml (a test keeps them in step); a study that tuned it before a recipe
     # was added cannot be resumed with the new one among the choices (Optuna's categorical is fixed)
-    "recipe": Param("categorical", choices=("paper", "trainable", "trainable_recompute")),
+    "recipe": Param("categorical", choices=("paper", "trainable", "trainable_recompute", "state_critics")),
     "pre_tanh_l2": Param("float", 1e-4, 1e-1, log=True),
     "action_l2": Param("float", 1e-4, 1e-1, log=True),
     "adam_eps": Param("float", 1e-8, 1e-2, log=True),

@@ -102,9 +102,18 @@ recipes:
     # Messages that learn: the encoders' and aggregator's gradients arrive through actors and
     # attention, orders of magnitude below eps = 0.01, which would scale their steps down as much.
     comm_adam_eps: 1.0e-8
-  trainable_recompute:
+  trainable_recompute: &trainable_recompute
     <<: *trainable
     # ...and critics fitted on today's messages: with encoders that move, the stored m_agg are as
     # far from today's as today's are from zero (results/observations/message_staleness.md), and
     # the actor loss would climb Q_i where it was never fitted. Nothing for FACMAC (no messages).
     recompute_messages: true
+  state_critics:
+    <<: *trainable_recompute
+    # ...and critics that know the game: each agent's critic also sees the state, Q_i(o_i, s, a_i,
+    # m_i^agg), so its action-gradient can say that the messages should tell more, and its Adam
+    # eps is 1e-8, so the small gradients of a reward that one agent's action moves by little are
+    # not scaled down (results/README.md, the relay game). Not for lr 0.01 (predator-prey's):
+    # there eps 1e-8 lets those critics stop the actors.
+    critic_state: true
+    critic_adam_eps: 1.0e-8
