@@ -107,8 +107,8 @@ SETTINGS: dict[str, tuple[str, dict]] = {
     ),
     "facmac-trainable-critic_state-eps": ("facmac", {"recipe": "trainable", "critic_state": True, "adam_eps": 1e-8}),
     "facmac-trainable-critic_state-vdn": ("facmac", {"recipe": "trainable", "critic_state": True, "mixer": "vdn"}),
-    # eps 1e-8 for the critics and mixers alone: on predator-prey, eps 1e-8 on the actors too lets
-    # the pre-tanh penalty beat the critic's push (results/README.md, "Recipes")
+    # eps 1e-8 for the critics and mixers alone, the actors at FACMAC's 0.01 (results/README.md,
+    # "Recipes": which component needed it)
     "ccfpg-trainable-critic_state-recompute-critic_eps": (
         "ccfpg",
         {"recipe": "trainable_recompute", "critic_state": True, "critic_adam_eps": 1e-8},

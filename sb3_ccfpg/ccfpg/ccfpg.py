@@ -78,8 +78,8 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         Their gradients reach them through actors and attention, orders of magnitude below the
         actors' own, and an eps of 0.01 scales such steps down by as much
     :param critic_adam_eps: Adam's eps for the critics and mixers only (0: as ``adam_eps``). With
-        eps 0.01 a critic that sees the state does not fit the relay game; with 1e-8 on the actors
-        too, the pre-tanh penalty beats the critic's push on predator-prey (results/README.md)
+        eps 0.01 a critic that sees the state does not fit the relay game; at predator-prey's
+        learning rate of 0.01, eps 1e-8 lets the critics stop the actors (results/README.md)
     :param max_grad_norm: gradient-norm clip of every component (FACMAC's 0.5)
     :param critic_layer_norm: a LayerNorm after every hidden layer of the critics
     :param critic_state: each agent's critic also sees the global state, ``Q_i(o_i, s, a_i, m_i^agg)``:
