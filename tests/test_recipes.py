@@ -338,6 +338,13 @@ def test_critic_adam_eps_sets_the_critics_and_mixers_optimizer_only():
     assert all(g["eps"] == 0.01 for g in small().policy.critic_optimizer.param_groups)
 
 
+@pytest.mark.parametrize("cls", [FACMAC, G2ANet])
+def test_critic_adam_eps_is_an_argument_of_the_methods_without_messages_too(cls):
+    model = small(cls, critic_adam_eps=1e-8)
+    assert all(g["eps"] == 1e-8 for g in model.policy.critic_optimizer.param_groups)
+    assert all(g["eps"] == 0.01 for g in model.policy.actor_optimizer.param_groups)
+
+
 def test_critic_adam_eps_survives_save_and_load(tmp_path):
     small(critic_adam_eps=1e-8).save(tmp_path / "model")
     loaded = CCFPG.load(tmp_path / "model")
