@@ -392,6 +392,12 @@ class SingleAgentTeam(HeterogeneousTeam):
 
 
 @pytest.mark.slow
+def evaluate_bit_game(model, episodes: int = 1000) -> float:
+    env = JointView(PrivateBitGame())
+    env.reset(seed=2024)  # evaluate_policy's resets then draw from this generator
+    return evaluate_policy(model, env, n_eval_episodes=episodes, warn=False)[0]
+
+
 def test_only_communication_solves_the_private_bit_game():
     """Each agent must output the bit only the other sees: no-communication optimum is -1."""
     kwargs = dict(
@@ -410,8 +416,9 @@ def test_only_communication_solves_the_private_bit_game():
     )
     ccfpg = CCFPG(PrivateBitGame(), message_dim=2, attention_dim=8, comm_lr=3e-3, **kwargs).learn(2500)
     facmac = FACMAC(PrivateBitGame(), **kwargs).learn(2500)
-    ccfpg_return, _ = evaluate_policy(ccfpg, JointView(PrivateBitGame()), n_eval_episodes=200, warn=False)
-    facmac_return, _ = evaluate_policy(facmac, JointView(PrivateBitGame()), n_eval_episodes=200, warn=False)
+    # 1,000 episodes from a seeded env: a return's std over episodes is about 0.47, so 200 unseeded
+    # ones left the mean a standard error of 0.03 (-0.446 over 2,000 episodes; one CI run saw -0.502)
+    ccfpg_return, facmac_return = (evaluate_bit_game(model) for model in (ccfpg, facmac))
     assert ccfpg_return > -0.5, "CCFPG should beat the no-communication optimum of -1 clearly"
     assert facmac_return < -0.9, "without messages no policy can beat -1"
 
