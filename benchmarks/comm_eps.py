@@ -58,7 +58,7 @@ def train_arm(env_id: str, eps: float | None, timesteps: int, every: int, seed: 
     from sb3_ccfpg import greedy_returns, registry
     from sb3_ccfpg.experiment import runs
 
-    model = registry.get("ccfpg").make(env_id, seed=seed)
+    model = registry.get("ccfpg").make(env_id, seed=seed, recipe="paper")  # eps 0.01 whatever the task's recipe
     if eps is not None:
         for group in model.policy.comm_optimizer.param_groups:
             group["eps"] = eps

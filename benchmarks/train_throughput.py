@@ -237,6 +237,8 @@ def main() -> None:
             kwargs = {"seed": 0, "n_threads": args.threads}
             if algorithm.off_policy:
                 kwargs.update(off_policy_kwargs)
+            if "recipe" in algorithm.arguments:  # the paper's networks on every task, whatever its default
+                kwargs["recipe"] = "paper"
             name, model = algorithm.label, algorithm.make(env_id, **kwargs)
             warm_up(model)
             full, bare = [], []

@@ -61,7 +61,7 @@ def gradient_rms(env_id: str) -> pd.DataFrame:
     for algo in registry.names():
         if not registry.get(algo).off_policy:  # no actor loss of Eq. 3 to differentiate
             continue
-        model = registry.get(algo).make(env_id, seed=0)
+        model = registry.get(algo).make(env_id, seed=0, recipe="paper")  # as the grid's runs it explains
         model.learn(model.learning_starts + 250)  # 10 episodes of updates
         loss = model._actor_loss(model._steps(model.replay_buffer.sample(model.batch_size)))[0]
         loss.backward()

@@ -45,6 +45,11 @@ def test_the_grid_is_the_papers_comparison_and_sweep_at_each_budget():
     assert {c.seed for c in paper} == set(range(9)) and len(paper) == 9 * 3 * 5
     assert {c.timesteps for c in paper} == {3_000_000, 1_500_000}
     assert [c.env for c in cells[:15]] == ["PredatorPrey-6"] * 15  # one task's comparison completes first
+    # the comparison keeps the paper's settings where a task's default recipe is another
+    assert {(c.algo, c.settings) for c in cells if c.env == "MultiAgentHalfCheetah-2x3"} == {
+        *((a, (("recipe", "paper"),)) for a in ("ccfpg", "ccfpg-concat", "facmac", "g2anet")),
+        ("fcmnet", ()),
+    }
     # a recipe is given to every algorithm that takes one: FCMNet trains with its authors' settings
     trainable = grid.recipe_grid("machine", "trainable")
     assert {c.algo for c in trainable} == {"ccfpg", "ccfpg-concat", "facmac", "g2anet"} and len(trainable) == 36
@@ -424,7 +429,8 @@ def test_the_ablation_and_recipe_grids_train_their_settings_in_folders_of_their_
     keys = {c.key for c in cells}
     assert len(keys) == len(cells) and not keys & {c.key for c in grid.grid("machine")}
     training, _ = runner._training(next(c for c in cells if c.part == "ablation_layer_norm"), tmp_path / "run")
-    assert training.args[0]["settings"] == {"critic_layer_norm": True}
+    assert training.args[0]["settings"] == {"recipe": "paper", "critic_layer_norm": True}  # over the paper's
+    assert {c.settings for c in cells if c.part == "ablation_trainable"} == {(("recipe", "trainable"),)}
     recipe = grid.recipe_grid("machine", "trainable")
     assert len(recipe) == 36 and {c.settings for c in recipe} == {(("recipe", "trainable"),)}
     assert recipe[0].run_dir(tmp_path).parent.name == "recipe_trainable"

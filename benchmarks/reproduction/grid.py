@@ -114,15 +114,28 @@ def grid(budget: str, envs=ENVS, algos=ALGOS, seeds=None, sweep: bool = True) ->
     """Every cell, in the order workers take them: the comparison task by task, then the sweep."""
     steps, default_seeds, sweep_algos = BUDGETS[budget]
     seeds = default_seeds if seeds is None else seeds
-    cells = [Cell(e, a, s, steps[e.split("-")[0]]) for e in envs for s in seeds for a in algos]
+    family = {e: steps[e.split("-")[0]] for e in envs}
+    cells = [Cell(e, a, s, family[e], settings=paper_settings(a)) for e in envs for s in seeds for a in algos]
     if sweep:
         from sb3_ccfpg import preset_for
 
         for env, dims in SWEEP.items():
             default = preset_for(env)["message_dim"]  # that run is the comparison's own
             for algo in (a for a in sweep_algos if a in algos and env in envs):
-                cells += [Cell(env, algo, s, steps[env.split("-")[0]], d) for d in dims if d != default for s in seeds]
+                cells += [
+                    Cell(env, algo, s, steps[env.split("-")[0]], d, settings=paper_settings(algo))
+                    for d in dims
+                    if d != default
+                    for s in seeds
+                ]
     return cells
+
+
+def paper_settings(algo: str) -> tuple[tuple[str, object], ...]:
+    """``recipe=paper`` for an algorithm that takes recipes: the comparison with the paper's settings
+    and the ablation's arms over them keep those settings on a task whose default recipe is another
+    (``sb3_ccfpg/ccfpg/presets.yml``); FCMNet has its authors' settings and no recipe."""
+    return (("recipe", "paper"),) if "recipe" in registry.get(algo).arguments else ()
 
 
 def recipe_home(recipe: str, algo: str) -> str:
@@ -167,8 +180,13 @@ def ablation_grid(budget: str, envs=ABLATION_ENVS, seeds=None) -> list[Cell]:
     seeds = default_seeds if seeds is None else seeds
     ordered = sorted(envs, key=lambda e: not e.startswith("MultiAgentHalfCheetah"))
     return [
-        Cell(env, "ccfpg", seed, steps[env.split("-")[0]], part=f"ablation_{arm}", settings=tuple(overrides.items()))
+        Cell(env, "ccfpg", seed, steps[env.split("-")[0]], part=f"ablation_{arm}", settings=_arm_settings(overrides))
         for seed in seeds
         for env in ordered
         for arm, overrides in ABLATION.items()
     ]
+
+
+def _arm_settings(overrides: dict[str, object]) -> tuple[tuple[str, object], ...]:
+    """An arm's ``--set`` overrides, over the paper's settings where it names no recipe."""
+    return tuple({**dict(paper_settings("ccfpg")), **overrides}.items())
