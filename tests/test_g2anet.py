@@ -124,7 +124,7 @@ def test_g2anet_is_facmac_s_actors_with_critics_that_see_the_other_agents():
     policy = model.policy
     assert isinstance(policy, RecurrentG2ANetPolicy) and not policy.communicates
     assert isinstance(policy.critic, G2ANetCritic) and isinstance(policy.target["critic"], G2ANetCritic)
-    mlp = G2ANet("MultiAgentHalfCheetah-2x3", n_critics=2, critic_attention_dim=16, seed=0)
+    mlp = G2ANet("MultiAgentHalfCheetah-2x3", recipe="paper", n_critics=2, critic_attention_dim=16, seed=0)
     assert isinstance(mlp.policy, G2ANetPolicy)
     assert all(isinstance(c, G2ANetCritic) and c.attention_dim == 16 for c in (mlp.policy.critic, mlp.policy.critic_2))
     assert mlp.hyperparameters["critic_attention_dim"] == 16 and mlp.hyperparameters["gumbel_temperature"] == 1.0

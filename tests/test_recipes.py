@@ -25,6 +25,8 @@ PAPER_TRAINING = {
 
 
 def small(cls=CCFPG, env="MultiAgentHalfCheetah-2x3", **kwargs):
+    """A small model over the paper's settings (HalfCheetah-2x3's default recipe is another)."""
+    kwargs.setdefault("recipe", "paper")
     kwargs.setdefault("policy_kwargs", SMALL)
     kwargs.setdefault("learning_starts", 32)
     kwargs.setdefault("warmup_steps", 0)
@@ -39,13 +41,36 @@ def displacement(model) -> th.Tensor:
 # ---------------------------------------------------------------------- the paper recipe changes nothing
 
 
-@pytest.mark.parametrize("env_id", presets.preset_ids())
-def test_every_task_defaults_to_the_paper_recipe_with_the_paper_settings(env_id):
-    resolved = presets.resolve(env_id, {})
-    assert resolved["recipe"] == "paper"
-    assert {k: resolved[k] for k in PAPER_TRAINING} == PAPER_TRAINING
-    assert presets.resolve(env_id, {"recipe": "paper"}) == resolved
+#: the tasks whose default recipe is not the paper's, since that recipe won there (results/README.md)
+RECIPE_DEFAULTS = {"MultiAgentHalfCheetah-2x3": "state_critics"}
+
+
+@pytest.mark.parametrize("env_id", [*presets.preset_ids(), None])
+def test_the_paper_recipe_gives_the_paper_settings_on_every_task(env_id):
+    paper = presets.resolve(env_id, {"recipe": "paper"})
+    assert paper["recipe"] == "paper"
+    assert {k: paper[k] for k in PAPER_TRAINING} == PAPER_TRAINING
     assert presets.recipe("paper") == {}
+
+
+@pytest.mark.parametrize("env_id", [*presets.preset_ids(), None])
+def test_a_task_defaults_to_the_paper_recipe_unless_another_won_there(env_id):
+    resolved = presets.resolve(env_id, {})
+    name = RECIPE_DEFAULTS.get(env_id, "paper")
+    assert resolved["recipe"] == name
+    assert resolved == presets.resolve(env_id, {"recipe": name})
+    if name != "paper":  # the recipe's settings, over the task's own networks and learning rates
+        paper = presets.resolve(env_id, {"recipe": "paper"})
+        assert {k: v for k, v in resolved.items() if paper[k] != v} == {**presets.recipe(name), "recipe": name}
+
+
+def test_halfcheetah_2x3_trains_every_method_with_state_critics_unless_told_otherwise():
+    for cls in (CCFPG, FACMAC, G2ANet):
+        for recipe, critic_state, n_critics in [(None, True, 2), ("paper", False, 1)]:
+            model = cls("MultiAgentHalfCheetah-2x3", buffer_size=100, recipe=recipe)
+            assert model.recipe == (recipe or "state_critics")
+            assert (model.policy.critic_state, model.policy.n_critics) == (critic_state, n_critics)
+    assert CCFPG("MultiAgentHalfCheetah-6x1", buffer_size=100).recipe == "paper"  # it has not won there yet
 
 
 @pytest.mark.parametrize(
@@ -361,7 +386,7 @@ def test_attention_init_gain_scales_the_attentions_initial_weights_only():
     th.testing.assert_close(scaled.policy.encoder.mlp.net[0].weight, plain.policy.encoder.mlp.net[0].weight)
 
 
-def test_a_model_saved_before_recipes_keeps_the_papers_settings_whatever_the_tasks_default(tmp_path, monkeypatch):
+def test_a_model_saved_before_recipes_keeps_the_papers_settings_whatever_the_tasks_default(tmp_path):
     import json
     import zipfile
 
@@ -377,9 +402,7 @@ def test_a_model_saved_before_recipes_keeps_the_papers_settings_whatever_the_tas
     with zipfile.ZipFile(tmp_path / "old.zip", "w") as archive:
         for name, content in files.items():
             archive.writestr(name, content)
-    real = presets.preset_for
-    monkeypatch.setattr(presets, "preset_for", lambda env_id: {**real(env_id), "recipe": "trainable"})
-    assert CCFPG("MultiAgentHalfCheetah-2x3").pre_tanh_l2 == 0.01  # a task whose default became trainable
+    assert CCFPG("MultiAgentHalfCheetah-2x3").pre_tanh_l2 == 0.01  # the task's default is now another recipe
     loaded = CCFPG.load(tmp_path / "old.zip", env=model.env)
     assert (loaded.recipe, loaded.pre_tanh_l2, loaded.policy_delay, loaded.target_noise) == ("paper", 0.0, 1, 0.0)
 

@@ -45,7 +45,11 @@ default: &mujoco
   target_noise_clip: 0.5      # its clip
   recipe: paper
 
-MultiAgentHalfCheetah-2x3: *mujoco
+MultiAgentHalfCheetah-2x3:
+  <<: *mujoco
+  # Not the paper's: the recipe that won on this task (results/README.md, "Recipes"), for every
+  # method alike. recipe="paper" (--set recipe=paper) trains with the paper's settings.
+  recipe: state_critics
 MultiAgentHalfCheetah-6x1: *mujoco
 
 predator_prey: &predator_prey
