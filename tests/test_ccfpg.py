@@ -391,13 +391,13 @@ class SingleAgentTeam(HeterogeneousTeam):
 # ---------------------------------------------------------------------- what communication buys
 
 
-@pytest.mark.slow
 def evaluate_bit_game(model, episodes: int = 1000) -> float:
     env = JointView(PrivateBitGame())
     env.reset(seed=2024)  # evaluate_policy's resets then draw from this generator
     return evaluate_policy(model, env, n_eval_episodes=episodes, warn=False)[0]
 
 
+@pytest.mark.slow
 def test_only_communication_solves_the_private_bit_game():
     """Each agent must output the bit only the other sees: no-communication optimum is -1."""
     kwargs = dict(

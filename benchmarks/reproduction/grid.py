@@ -180,13 +180,13 @@ def ablation_grid(budget: str, envs=ABLATION_ENVS, seeds=None) -> list[Cell]:
     seeds = default_seeds if seeds is None else seeds
     ordered = sorted(envs, key=lambda e: not e.startswith("MultiAgentHalfCheetah"))
     return [
-        Cell(env, "ccfpg", seed, steps[env.split("-")[0]], part=f"ablation_{arm}", settings=_arm_settings(overrides))
+        Cell(env, "ccfpg", seed, steps[env.split("-")[0]], part=f"ablation_{arm}", settings=_over_paper(overrides))
         for seed in seeds
         for env in ordered
         for arm, overrides in ABLATION.items()
     ]
 
 
-def _arm_settings(overrides: dict[str, object]) -> tuple[tuple[str, object], ...]:
+def _over_paper(overrides: dict[str, object]) -> tuple[tuple[str, object], ...]:
     """An arm's ``--set`` overrides, over the paper's settings where it names no recipe."""
-    return tuple({**dict(paper_settings("ccfpg")), **overrides}.items())
+    return tuple({"recipe": "paper", **overrides}.items())
