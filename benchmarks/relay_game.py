@@ -5,28 +5,28 @@
     python benchmarks/relay_game.py --private uniform      # private real values instead of bits
     python benchmarks/relay_game.py --private uniform --agents 6   # more senders than D = 3
 
-``ccfpg_envs.RelayGame(N)`` (``--agents``, default 4): every agent sees a private bit
-(``--private uniform``: a value drawn from U(-1, 1)) and must output the value of the next agent.
-Without messages the best team return is 0.75 (uniform: 0.917); relaying perfectly gives 1.0.
-Bits superpose: senders that tag their bit with their id let a receiver decode its sender's from
-a uniform average of the messages, so on bits a high return does not show an attention that
-selects. Real values superpose too while there are no more senders than message dimensions: with
-4 agents each receiver's 3 senders can each write along a direction of their own in D = 3, and a
-uniform average keeps all three values apart. With ``--agents 6`` five real values do not fit an
-average of 3 dimensions, and only there does picking the sender pay. Each setting trains
-with the library's defaults for an unregistered env (10,000 random warm-up steps, so the
-``--steps`` all act randomly and updates start at step 1,000) and the relay test's small networks
-(actor and critic 64x64, encoder 32), then plays 200 greedy episodes. The table gives the greedy
-return, the same with every ``m_agg`` set to zero (what the messages are worth), the attention's
-mean weight on the sender each receiver needs (1/3 when uniform) and its entropy (ln 3 = 1.099
-when uniform; with N agents 1 / (N - 1) and ln(N - 1)), and the listening share
-(``sb3_ccfpg.common.aggregator.listening_shares``: the needed sender's share of the Jacobian of
-``m_i^agg`` with respect to the messages, 1 / (N - 1) when the receiver's aggregate depends on its
-senders alike, 1 when only on the needed one; for the
-attention only, since a concatenation passes every sender on alike by construction), and the
-critic fit (``critic_fit``: the correlation of Q_tot with the team reward on fresh games played
-with random actions; 1 for critics that know the game, whose action-gradients then point where
-the reward's do; empty for rows from before it).
+``ccfpg_envs.RelayGame(N)`` (``--agents``, default 4): every agent sees a private bit (``--private
+uniform``: a value drawn from U(-1, 1)) and must output the value of the next agent. Without
+messages the best team return is 0.75 (uniform: 0.917); relaying perfectly gives 1.0. Bits
+superpose: senders that tag their bit with their id let a receiver decode its sender's from a
+uniform average of the messages, so on bits a high return does not show an attention that selects.
+Real values superpose too while there are no more senders than message dimensions: with 4 agents
+each receiver's 3 senders can each write along a direction of their own in D = 3, and a uniform
+average keeps all three values apart. With ``--agents 6`` five real values do not fit an average of
+3 dimensions, and only there does picking the sender pay. Each setting trains with the paper's
+settings for an unregistered env (the recipe ``paper``: 10,000 random warm-up steps, so the
+``--steps`` all act randomly and updates start at step 1,000), changed by the setting's own
+arguments (``-state_critics``: the library's defaults for an unregistered env today), and the relay
+test's small networks (actor and critic 64x64, encoder 32), then plays 200 greedy episodes. The
+table gives the greedy return, the same with every ``m_agg`` set to zero (what the messages are
+worth), the attention's mean weight on the sender each receiver needs (1/3 when uniform) and its
+entropy (ln 3 = 1.099 when uniform; with N agents 1 / (N - 1) and ln(N - 1)), and the listening
+share (``sb3_ccfpg.common.aggregator.listening_shares``: the needed sender's share of the Jacobian
+of ``m_i^agg`` with respect to the messages, 1 / (N - 1) when the receiver's aggregate depends on
+its senders alike, 1 when only on the needed one; for the attention only, since a concatenation
+passes every sender on alike by construction), and the critic fit (``critic_fit``: the correlation
+of Q_tot with the team reward on fresh games played with random actions; 1 for critics that know the
+game, whose action-gradients then point where the reward's do; empty for rows from before it).
 
 Rows are appended to ``relay_game.csv`` as runs finish, and a game, setting and seed already there
 is not run again: an interrupted call resumes. ``relay_game.md`` is remade from the CSV each time.
@@ -121,6 +121,11 @@ SETTINGS: dict[str, tuple[str, dict]] = {
         "facmac",
         {"recipe": "trainable", "critic_state": True, "critic_adam_eps": 1e-8},
     ),
+    # the library's defaults for an unregistered env since the eighth session: the settings of the
+    # three rows above, by name (tests/test_relay_game.py checks that they are the same)
+    "ccfpg-state_critics": ("ccfpg", {"recipe": "state_critics"}),
+    "ccfpg-concat-state_critics": ("ccfpg-concat", {"recipe": "state_critics"}),
+    "facmac-state_critics": ("facmac", {"recipe": "state_critics"}),
     "ccfpg-trainable-recompute-critic_eps": ("ccfpg", {"recipe": "trainable_recompute", "critic_adam_eps": 1e-8}),
     # room in the messages for whom they come from, and a sharper attention from the start
     "ccfpg-trainable-critic_state-recompute-critic_eps-D8": (
@@ -204,13 +209,20 @@ def critic_fit(model, private: str, games: int = 1000, seed: int = 7) -> float:
     return float(np.corrcoef(p.mix(q, s).flatten().numpy(), rewards)[0, 1])
 
 
-def run(setting: str, seed: int, steps: int, private: str = "bit", agents: int = 4) -> dict[str, float | str | int]:
-    from ccfpg_envs import JointView, RelayGame
+def make_model(setting: str, env, seed: int):
+    """The setting's model: its arguments over the paper's settings (an unregistered env's default
+    recipe is another since the eighth session; the rows before it were made over the paper's)."""
     from sb3_ccfpg import registry
 
     algo, settings = SETTINGS[setting]
+    return registry.get(algo).make(env, seed=seed, policy_kwargs=SMALL, **{"recipe": "paper", **settings})
+
+
+def run(setting: str, seed: int, steps: int, private: str = "bit", agents: int = 4) -> dict[str, float | str | int]:
+    from ccfpg_envs import JointView, RelayGame
+
     game = RelayGame(agents, private)
-    model = registry.get(algo).make(JointView(game), seed=seed, policy_kwargs=SMALL, **settings)
+    model = make_model(setting, JointView(game), seed)
     model.learn(steps)
     with th.no_grad():
         row = evaluate(model, private)

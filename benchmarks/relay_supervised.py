@@ -30,10 +30,11 @@ import pandas as pd
 import torch as th
 from relay_game import REPO_ROOT, SMALL, agent_count, evaluate, fill, game_sections, number, read_table
 
-#: name -> the CCFPG arguments of the relay benchmark's settings of the same name
+#: name -> the CCFPG arguments of the relay benchmark's settings of the same name (over the paper's
+#: settings, as there: an unregistered env's default recipe is another)
 SETTINGS: dict[str, dict] = {
-    "paper": {},  # Adam eps 0.01 everywhere, as FACMAC
-    "comm_eps": {"comm_adam_eps": 1e-8},
+    "paper": {"recipe": "paper"},  # Adam eps 0.01 everywhere, as FACMAC
+    "comm_eps": {"recipe": "paper", "comm_adam_eps": 1e-8},
     "trainable": {"recipe": "trainable"},
 }
 COLUMNS = ["private", "agents", "setting", "seed", "updates", "greedy_return", "attention_on_needed"]

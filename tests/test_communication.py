@@ -68,11 +68,13 @@ def test_concatenated_messages_relay_and_no_messages_cannot():
 
 
 @pytest.mark.slow
-def test_critics_that_see_the_state_let_attended_messages_relay():
+def test_with_the_library_defaults_attended_messages_relay():
     # With the paper's critics Q_i(o_i, a_i, m_i^agg), a critic knows of b_{i+1} only what the
     # aggregated messages already tell, and CCFPG stays under the no-communication optimum
-    # (benchmarks/relay_game.py); with critic_state it knows, and its gradient teaches the messages.
-    model = CCFPG(JointView(RelayGame(4)), critic_state=True, seed=0, policy_kwargs=SMALL)
+    # (benchmarks/relay_game.py). An unregistered env's default recipe, state_critics, gives every
+    # critic the state: it knows the game, and its gradient teaches the messages (Eq. 5).
+    model = CCFPG(JointView(RelayGame(4)), seed=0, policy_kwargs=SMALL)
+    assert model.recipe == "state_critics" and model.policy.critic_state
     model.learn(6000)
     assert greedy_return(model) > 0.85
     with model.policy.zeroed_messages():

@@ -101,3 +101,26 @@ def test_the_benchmarks_evaluation_plays_the_game_of_the_model(tmp_path):
     model = CCFPG(JointView(RelayGame(6, "uniform")), seed=0, policy_kwargs=relay_game.SMALL)
     row = relay_game.evaluate(model, "uniform", episodes=5)
     assert 0.0 < row["listening_on_needed"] < 1.0 and row["attention_entropy"] <= 1.61
+
+
+def test_every_setting_is_over_the_papers_settings_and_state_critics_names_the_library_defaults():
+    """The published rows were made over the paper's settings; an unregistered env's default recipe
+    is state_critics now, which is what three of the rows measured under longer names."""
+    from ccfpg_envs import JointView
+    from sb3_ccfpg import CCFPG
+
+    def hyperparameters(setting):
+        return relay_game.make_model(setting, JointView(RelayGame(4)), 0).hyperparameters
+
+    assert hyperparameters("ccfpg")["recipe"] == "paper" and hyperparameters("facmac")["recipe"] == "paper"
+    defaults = CCFPG(JointView(RelayGame(4)), seed=0, policy_kwargs=relay_game.SMALL).hyperparameters
+    assert hyperparameters("ccfpg-state_critics") == defaults
+    # FACMAC sends no messages: recompute_messages does nothing there (tests/test_recipes.py)
+    longer = {"ccfpg": "-trainable-critic_state-recompute-critic_eps", "facmac": "-trainable-critic_state-critic_eps"}
+    longer["ccfpg-concat"] = longer["ccfpg"]
+    for algo, suffix in longer.items():
+        ignored = {"recipe", "recompute_messages"} if algo == "facmac" else {"recipe"}
+        named, spelled_out = (hyperparameters(algo + s) for s in ("-state_critics", suffix))
+        assert {k: v for k, v in named.items() if k not in ignored} == {
+            k: v for k, v in spelled_out.items() if k not in ignored
+        }

@@ -18,7 +18,7 @@ def _presets() -> dict[str, dict[str, Any]]:
         return yaml.safe_load(f)
 
 
-_NOT_TASKS = ("default", "predator_prey", "recipes")
+_NOT_TASKS = ("default", "mujoco", "predator_prey", "recipes")
 
 
 def preset_ids() -> list[str]:

@@ -4,7 +4,7 @@
 # `default`. Keys are the algorithm's own argument names, so a tuned YAML has the same shape.
 # A task's entry names its default recipe (`recipe`); the recipes are at the end of this file.
 
-default: &mujoco
+mujoco: &mujoco             # HalfCheetah's settings, and the base of every entry
   policy: CCFPGPolicy         # MLP actors
   gamma: 0.99
   tau: 0.001
@@ -44,6 +44,12 @@ default: &mujoco
   target_noise: 0.0           # std of the clipped noise on the target actions (TD3: 0.2)
   target_noise_clip: 0.5      # its clip
   recipe: paper
+
+default:                      # any env without an entry of its own
+  <<: *mujoco
+  # Not the paper's: the recipe under which attended messages relay on a game that needs them
+  # (results/README.md, the relay game), where the paper's does not. recipe="paper" keeps the paper's.
+  recipe: state_critics
 
 MultiAgentHalfCheetah-2x3:
   <<: *mujoco
