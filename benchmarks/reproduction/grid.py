@@ -65,6 +65,10 @@ ABLATION = {  # in the order workers take them: the paper and the whole recipe f
         "critic_state": True,
         "critic_adam_eps": 1e-08,
     },
+    # nor: the recipe state_critics with a tenth of predator-prey's critic learning rate (on
+    # HalfCheetah, whose rate is 0.001 already, it is the arm above): with 0.01 and eps 1e-8 the
+    # critics stopped predator-prey's actors (the two arms above)
+    "state_critics_critic_lr": {"recipe": "state_critics", "critic_lr": 0.001},
 }
 
 
