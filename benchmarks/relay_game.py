@@ -39,9 +39,11 @@ import sys
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import pandas as pd
 import torch as th
+from stable_baselines3.common.base_class import BaseAlgorithm
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 SMALL = {"net_arch": {"actor": [64, 64], "critic": [64, 64], "encoder": [32]}}
@@ -209,7 +211,7 @@ def critic_fit(model, private: str, games: int = 1000, seed: int = 7) -> float:
     return float(np.corrcoef(p.mix(q, s).flatten().numpy(), rewards)[0, 1])
 
 
-def make_model(setting: str, env, seed: int):
+def make_model(setting: str, env: gym.Env, seed: int) -> BaseAlgorithm:
     """The setting's model: its arguments over the paper's settings (an unregistered env's default
     recipe is another since the eighth session; the rows before it were made over the paper's)."""
     from sb3_ccfpg import registry
