@@ -116,11 +116,13 @@ def test_every_setting_is_over_the_papers_settings_and_state_critics_names_the_l
     defaults = CCFPG(JointView(RelayGame(4)), seed=0, policy_kwargs=relay_game.SMALL).hyperparameters
     assert hyperparameters("ccfpg-state_critics") == defaults
     # FACMAC sends no messages: recompute_messages does nothing there (tests/test_recipes.py)
-    longer = {"ccfpg": "-trainable-critic_state-recompute-critic_eps", "facmac": "-trainable-critic_state-critic_eps"}
-    longer["ccfpg-concat"] = longer["ccfpg"]
-    for algo, suffix in longer.items():
-        ignored = {"recipe", "recompute_messages"} if algo == "facmac" else {"recipe"}
-        named, spelled_out = (hyperparameters(algo + s) for s in ("-state_critics", suffix))
-        assert {k: v for k, v in named.items() if k not in ignored} == {
-            k: v for k, v in spelled_out.items() if k not in ignored
-        }
+    spelled_out = {
+        "ccfpg": ("-trainable-critic_state-recompute-critic_eps", {"recipe"}),
+        "ccfpg-concat": ("-trainable-critic_state-recompute-critic_eps", {"recipe"}),
+        "facmac": ("-trainable-critic_state-critic_eps", {"recipe", "recompute_messages"}),
+    }
+    for algo, (suffix, ignored) in spelled_out.items():
+        named, longer = (
+            {k: v for k, v in hyperparameters(algo + s).items() if k not in ignored} for s in ("-state_critics", suffix)
+        )
+        assert named == longer
