@@ -26,7 +26,9 @@ of ``m_i^agg`` with respect to the messages, 1 / (N - 1) when the receiver's agg
 its senders alike, 1 when only on the needed one; for the attention only, since a concatenation
 passes every sender on alike by construction), and the critic fit (``critic_fit``: the correlation
 of Q_tot with the team reward on fresh games played with random actions; 1 for critics that know the
-game, whose action-gradients then point where the reward's do; empty for rows from before it).
+game, whose action-gradients then point where the reward's do; empty for rows from before it),
+and the listening share receiver by receiver (agent 0 first; the mean of two seeds can hide that
+some receivers pick their sender and others average; empty for rows from before it).
 
 Rows are appended to ``relay_game.csv`` as runs finish, and a game, setting and seed already there
 is not run again: an interrupted call resumes. ``relay_game.md`` is remade from the CSV each time.
@@ -151,6 +153,7 @@ COLUMNS = [
     "attention_entropy",
     "listening_on_needed",
     "critic_fit",
+    "listening_by_receiver",
 ]
 
 
@@ -176,15 +179,16 @@ def evaluate(model, private: str, episodes: int = 200, seed: int = 123) -> dict[
             entropy.append(float(sender_entropy(alpha[None])[0].mean()))
         returns.append(env.step(action)[1])
     nan = float("nan")
-    listening = nan
+    listening, by_receiver = nan, ""
     if messages:
-        shares = listening_shares(model.policy.aggregator, th.cat(messages))
-        listening = float(shares[range(game.n_agents), needed].mean())
+        shares = listening_shares(model.policy.aggregator, th.cat(messages))[range(game.n_agents), needed]
+        listening, by_receiver = float(shares.mean()), "/".join(f"{float(x):.2f}" for x in shares)
     return {
         "greedy_return": float(np.mean(returns)),
         "attention_on_needed": float(np.mean(on_needed)) if on_needed else nan,
         "attention_entropy": float(np.mean(entropy)) if entropy else nan,
         "listening_on_needed": listening,
+        "listening_by_receiver": by_receiver,
     }
 
 
@@ -251,10 +255,11 @@ def markdown(table: pd.DataFrame) -> str:
     def cells(row: pd.Series) -> list[str]:
         attention = not np.isnan(row.attention_on_needed)  # (a concatenation's share is 1 / (N - 1) by construction)
         shares = [number(row[c]) if attention else "—" for c in columns]
-        return [number(row.return_m_agg_zero), *shares, number(row.critic_fit)]
+        by_receiver = row.listening_by_receiver if isinstance(row.listening_by_receiver, str) else "—"
+        return [number(row.return_m_agg_zero), *shares, number(row.critic_fit), by_receiver or "—"]
 
     header = ["with m_agg = 0", "attention on the needed sender", "attention entropy"]
-    header += ["listening share of the needed sender", "critic fit"]
+    header += ["listening share of the needed sender", "critic fit", "the same by receiver (first seed)"]
     return "\n".join(lines + game_sections(table, "steps", header, cells)) + "\n"
 
 
@@ -280,7 +285,9 @@ def game_sections(
             "|---|---:|---|---:|" + "---:|" * len(header),
         ]
         for (setting, n), seeds in games.groupby(["setting", budget], sort=False):
-            row = seeds.drop(columns=["private", "agents", "setting", "seed", budget]).mean()
+            row = seeds.drop(columns=["private", "agents", "setting", "seed", budget])
+            numeric = row.select_dtypes("number").columns
+            row = pd.concat([row[numeric].mean(), row.drop(columns=numeric).iloc[0]])  # texts: the first seed's
             per_seed = " / ".join(f"{r:.3f}" for r in seeds.greedy_return)
             returns = f"{row.greedy_return:.3f} ({per_seed})"
             lines.append(f"| {setting} | {int(n):,} | {len(seeds)} | {returns} | " + " | ".join(cells(row)) + " |")
@@ -320,7 +327,7 @@ def read_table(csv: Path, columns: list[str] = COLUMNS) -> pd.DataFrame:
         table.insert(0, "private", "bit")
     if "agents" not in table:
         table.insert(1, "agents", 4)
-    for column in ("listening_on_needed", "critic_fit"):  # rows from before them
+    for column in ("listening_on_needed", "critic_fit", "listening_by_receiver"):  # rows from before them
         if column not in table:
             table[column] = float("nan")
     return table[columns]

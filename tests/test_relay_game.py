@@ -30,6 +30,8 @@ def test_the_benchmark_measures_each_setting_once_and_resumes(tmp_path, monkeypa
     ccfpg, facmac = table.iloc[0], table.iloc[1]
     assert 0.0 < ccfpg.attention_on_needed < 1.0 and ccfpg.attention_entropy > 0.0
     assert 0.0 < ccfpg.listening_on_needed < 1.0
+    by_receiver = [float(x) for x in ccfpg.listening_by_receiver.split("/")]  # receivers 0 to 3, one each
+    assert len(by_receiver) == 4 and abs(sum(by_receiver) / 4 - ccfpg.listening_on_needed) < 0.01
     assert pd.isna(facmac.attention_on_needed) and pd.isna(facmac.listening_on_needed)  # FACMAC sends nothing
     assert facmac.greedy_return == facmac.return_m_agg_zero
     relay_game.main(argv)
@@ -81,14 +83,15 @@ def test_a_game_of_six_agents_is_a_game_of_its_own(tmp_path, monkeypatch):
     monkeypatch.setattr(relay_game, "run", lambda *a: trained.append(a) or {
         **dict(zip(relay_game.COLUMNS[:5], ("uniform", a[4], a[0], a[1], a[2]))),
         "greedy_return": 0.8, "return_m_agg_zero": 0.8, "attention_on_needed": 0.2,
-        "attention_entropy": 1.6, "listening_on_needed": 0.2, "critic_fit": 0.95})  # fmt: skip
+        "attention_entropy": 1.6, "listening_on_needed": 0.2, "critic_fit": 0.95,
+        "listening_by_receiver": "0.20/0.20/0.20/0.20/0.20/0.20"})  # fmt: skip
     argv = ["--private", "uniform", "--settings", "ccfpg", "--seeds", "0", "--steps", "1010", "--out", str(tmp_path)]
     for agents in ("4", "6", "6"):
         relay_game.main([*argv, "--agents", agents])
     assert [a[4] for a in trained] == [4, 6]
     report = (tmp_path / "relay_game.md").read_text()
     assert "`--private uniform --agents 6`" in report and "`--private uniform --agents 4`" in report
-    assert "| critic fit |" in report and report.count("| 0.950 |") == 2
+    assert "| critic fit |" in report and report.count("| 0.950 | 0.20/0.20/0.20/0.20/0.20/0.20 |") == 2
     with pytest.raises(SystemExit):
         relay_game.main([*argv, "--agents", "1"])
 
