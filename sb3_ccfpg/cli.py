@@ -167,9 +167,10 @@ def evaluate(args: argparse.Namespace) -> None:
     except ValueError:  # greedy_returns refuses a model without messages to set to zero
         name = type(model).__name__
         raise UsageError(f"{model_path} is a {name} model: it sends no messages to set to zero") from None
-    se = returns.std(ddof=1) / np.sqrt(len(returns)) if len(returns) > 1 else float("nan")
+    # one episode has no standard error: "—", as `ccfpg compare` writes it
+    se = f"{returns.std(ddof=1) / np.sqrt(len(returns)):.2f}" if len(returns) > 1 else "—"
     zeroed = ", every m_agg set to 0" if args.messages_zeroed else ""
-    summary = f"{returns.mean():.2f} ± {se:.2f} (mean ± standard error, {len(returns)} greedy episodes{zeroed})"
+    summary = f"{returns.mean():.2f} ± {se} (mean ± standard error, {len(returns)} greedy episodes{zeroed})"
     print(f"{model_path} on {env_id}: {summary}")
     if args.render:
         _render_gif(model, env_id, args.seed, Path(args.render))
@@ -180,14 +181,17 @@ def _render_gif(model, env_id: str, seed: int, out: Path) -> None:
 
     import ccfpg_envs
 
-    view = ccfpg_envs.make(env_id, render_mode="rgb_array")
+    try:  # MuJoCo envs check for offscreen GL when they are made
+        view = ccfpg_envs.make(env_id, render_mode="rgb_array")
+    except RuntimeError as error:
+        _no_gif(env_id, error)
+        return
     try:
         obs, _ = view.reset(seed=seed)
         try:
             frames = [view.render()]
-        except Exception as error:  # the env's own message says what is missing (MuJoCo: the GL packages)
-            reason = str(error).splitlines()[0] if str(error) else type(error).__name__
-            print(f"no GIF: {env_id} cannot render here ({reason})", file=sys.stderr)
+        except Exception as error:
+            _no_gif(env_id, error)
             return
         every = max(1, round(view.metadata.get("render_fps", GIF_FPS) / GIF_FPS))  # MuJoCo: every k-th frame
         state, start, done, t = None, True, False, 0
@@ -203,7 +207,13 @@ def _render_gif(model, env_id: str, seed: int, out: Path) -> None:
     images = [Image.fromarray(f) for f in frames]
     out.parent.mkdir(parents=True, exist_ok=True)
     images[0].save(out, save_all=True, append_images=images[1:], duration=1000 // GIF_FPS, loop=0)
-    print(f"wrote {out} ({len(frames)} frames)")
+    print(f"wrote {out} (an episode of {t} steps, {len(frames)} frames drawn)")
+
+
+def _no_gif(env_id: str, error: Exception) -> None:
+    """The env's own message says what is missing (MuJoCo: the GL packages to install)."""
+    reason = str(error).splitlines()[0] if str(error) else type(error).__name__
+    print(f"no GIF: {env_id} cannot render here ({reason})", file=sys.stderr)
 
 
 def compare(args: argparse.Namespace) -> None:

@@ -1,8 +1,8 @@
 """Test-suite wide setup.
 
-mujoco writes ``MUJOCO_LOG.TXT`` into the working directory whenever its model compiler warns
-(HalfCheetah's XML always does): every test runs from a temporary directory so that the file
-never lands in the repository.
+Every test runs from a temporary directory, so that nothing a test writes to a relative path (a
+run folder, a GIF) lands in the repository. (mujoco's own ``MUJOCO_LOG.TXT`` goes to ccfpg_envs'
+cache folder, not the working directory: ``tests/test_mamujoco.py`` checks that.)
 """
 
 from __future__ import annotations

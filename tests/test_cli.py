@@ -243,6 +243,32 @@ def test_evaluate_a_run_prints_mean_and_standard_error_and_renders(tmp_path, cap
     assert Image.open(tmp_path / "episode.gif").n_frames == 26
 
 
+def test_evaluate_without_offscreen_gl_still_prints_the_return_and_says_in_one_line_what_to_install(
+    tmp_path, capsys, monkeypatch
+):
+    """On a headless machine without EGL or OSMesa, the HalfCheetah env refuses rgb_array when made:
+    the evaluation still prints, and the GIF is declined in one line naming the packages."""
+    import os
+
+    from ccfpg_envs import rendering
+    from sb3_ccfpg import CCFPG
+
+    monkeypatch.setattr(rendering, "_chosen_backend", None)
+    monkeypatch.setattr(rendering, "display_available", lambda: False)
+    monkeypatch.setattr(rendering, "offscreen_gl_available", lambda backend: False)
+    for name in ("MUJOCO_GL", "PYOPENGL_PLATFORM"):
+        monkeypatch.delenv(name, raising=False)
+    run = tmp_path / "hc"
+    run.mkdir()
+    CCFPG("MultiAgentHalfCheetah-2x3", buffer_size=100, seed=0).save(run / "model.zip")
+    main(["evaluate", str(run), "--episodes", "1", "--render", str(run / "episode.gif")])
+    out, err = capsys.readouterr()
+    assert "on MultiAgentHalfCheetah-2x3: " in out and " ± — (mean ± standard error, 1 greedy episodes)" in out
+    assert err.startswith("no GIF: MultiAgentHalfCheetah-2x3 cannot render here (MuJoCo cannot render offscreen")
+    assert "apt-get install" in err and len(err.splitlines()) == 1
+    assert not (run / "episode.gif").exists() and "MUJOCO_GL" not in os.environ
+
+
 def test_evaluate_takes_any_folder_with_a_model_and_knows_the_task_it_was_trained_on(tmp_path, capsys):
     run = train(tmp_path)
     demo = tmp_path / "demo"  # as `make demo` writes it: a model and its curve, no config.yaml
