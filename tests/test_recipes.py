@@ -43,7 +43,7 @@ def displacement(model) -> th.Tensor:
 
 #: the tasks whose default recipe is not the paper's, since another won there (results/README.md);
 #: None: any env without a preset, where attended messages relay only with state_critics
-RECIPE_DEFAULTS = {"MultiAgentHalfCheetah-2x3": "state_critics", None: "state_critics"}
+RECIPE_DEFAULTS = {"MultiAgentHalfCheetah-2x3": "state_critics", "MultiAgentHalfCheetah-6x1": "state_critics", None: "state_critics"}
 
 
 @pytest.mark.parametrize("env_id", [*presets.preset_ids(), None])
@@ -65,13 +65,13 @@ def test_a_task_defaults_to_the_paper_recipe_unless_another_won_there(env_id):
         assert {k: v for k, v in resolved.items() if paper[k] != v} == {**presets.recipe(name), "recipe": name}
 
 
-def test_halfcheetah_2x3_trains_every_method_with_state_critics_unless_told_otherwise():
+@pytest.mark.parametrize("env_id", ["MultiAgentHalfCheetah-2x3", "MultiAgentHalfCheetah-6x1"])
+def test_halfcheetah_trains_every_method_with_state_critics_unless_told_otherwise(env_id):
     for cls in (CCFPG, FACMAC, G2ANet):
         for recipe, critic_state, n_critics in [(None, True, 2), ("paper", False, 1)]:
-            model = cls("MultiAgentHalfCheetah-2x3", buffer_size=100, recipe=recipe)
+            model = cls(env_id, buffer_size=100, recipe=recipe)
             assert model.recipe == (recipe or "state_critics")
             assert (model.policy.critic_state, model.policy.n_critics) == (critic_state, n_critics)
-    assert CCFPG("MultiAgentHalfCheetah-6x1", buffer_size=100).recipe == "paper"  # it has not won there yet
 
 
 @pytest.mark.parametrize(

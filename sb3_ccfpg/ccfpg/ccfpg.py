@@ -70,7 +70,7 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
     :param recipe: a named set of the training settings below (``presets.yml``, ``recipes``):
         ``"paper"`` (the paper's and FACMAC's settings, unchanged) or another of
         ``presets.recipe_names()`` (departures, README's "Recipes"); default: the task's own
-        (``state_critics`` on HalfCheetah-2x3 and on an env without a preset, else ``paper``)
+        (``state_critics`` on both HalfCheetah tasks and on an env without a preset, else ``paper``)
     :param action_l2: weight of ``mean(a^2)``, ``a`` the tanh output, in the actor loss (FACMAC's 1e-3)
     :param pre_tanh_l2: weight of ``mean(x^2)``, ``x`` the actors' pre-tanh output, in the actor loss
         (MADDPG's code; 0 in the paper). Its gradient does not vanish where tanh saturates

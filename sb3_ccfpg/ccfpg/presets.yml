@@ -56,7 +56,10 @@ MultiAgentHalfCheetah-2x3:
   # Not the paper's: the recipe that won on this task (results/README.md, "Recipes"), for every
   # method alike. recipe="paper" (--set recipe=paper) trains with the paper's settings.
   recipe: state_critics
-MultiAgentHalfCheetah-6x1: *mujoco
+MultiAgentHalfCheetah-6x1:
+  <<: *mujoco
+  # Not the paper's: the recipe that won on this task too (results/README.md, "Recipes").
+  recipe: state_critics
 
 predator_prey: &predator_prey
   <<: *mujoco
