@@ -157,7 +157,7 @@ COLUMNS = [
 ]
 
 
-def evaluate(model, private: str, episodes: int = 200, seed: int = 123) -> dict[str, float]:
+def evaluate(model, private: str, episodes: int = 200, seed: int = 123) -> dict[str, float | str]:
     """Greedy return; for the attention its weight on each receiver's needed sender, its entropy
     and the needed sender's listening share."""
     from ccfpg_envs import JointView, RelayGame
@@ -285,7 +285,8 @@ def game_sections(
             "|---|---:|---|---:|" + "---:|" * len(header),
         ]
         for (setting, n), seeds in games.groupby(["setting", budget], sort=False):
-            row = seeds.drop(columns=["private", "agents", "setting", "seed", budget])
+            # infer_objects: rows appended to an empty table keep its object columns
+            row = seeds.drop(columns=["private", "agents", "setting", "seed", budget]).infer_objects()
             numeric = row.select_dtypes("number").columns
             row = pd.concat([row[numeric].mean(), row.drop(columns=numeric).iloc[0]])  # texts: the first seed's
             per_seed = " / ".join(f"{r:.3f}" for r in seeds.greedy_return)

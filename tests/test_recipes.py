@@ -43,7 +43,11 @@ def displacement(model) -> th.Tensor:
 
 #: the tasks whose default recipe is not the paper's, since another won there (results/README.md);
 #: None: any env without a preset, where attended messages relay only with state_critics
-RECIPE_DEFAULTS = {"MultiAgentHalfCheetah-2x3": "state_critics", "MultiAgentHalfCheetah-6x1": "state_critics", None: "state_critics"}
+RECIPE_DEFAULTS = {
+    "MultiAgentHalfCheetah-2x3": "state_critics",
+    "MultiAgentHalfCheetah-6x1": "state_critics",
+    None: "state_critics",
+}
 
 
 @pytest.mark.parametrize("env_id", [*presets.preset_ids(), None])

@@ -39,6 +39,18 @@ def test_the_benchmark_measures_each_setting_once_and_resumes(tmp_path, monkeypa
     assert "| ccfpg | 1,010 | 1 |" in (tmp_path / "relay_game.md").read_text()
 
 
+def test_a_fresh_table_averages_its_seeds_and_shows_the_first_seeds_receivers(tmp_path, monkeypatch):
+    def fake_run(setting, seed, steps, private, agents):
+        key = dict(zip(relay_game.COLUMNS[:5], (private, agents, setting, seed, steps)))
+        value = 0.2 + 0.6 * seed  # seeds 0 and 1: 0.2 and 0.8, mean 0.5
+        return {**key, **dict.fromkeys(relay_game.COLUMNS[5:-1], value), "listening_by_receiver": f"{value:.2f}/x"}
+
+    monkeypatch.setattr(relay_game, "run", fake_run)
+    assert relay_game.main(["--settings", "ccfpg", "--seeds", "0,1", "--steps", "1010", "--out", str(tmp_path)]) == 0
+    report = (tmp_path / "relay_game.md").read_text()
+    assert "| ccfpg | 1,010 | 2 | 0.500 (0.200 / 0.800) | 0.500 |" in report and report.endswith("| 0.20/x |\n")
+
+
 def test_rows_from_before_the_real_valued_game_are_kept_as_bit_games(tmp_path, monkeypatch):
     old = "setting,seed,steps,greedy_return,return_m_agg_zero,attention_on_needed,attention_entropy\n"
     (tmp_path / "relay_game.csv").write_text(old + "ccfpg,0,1010,0.7,0.7,0.33,1.09\n")
