@@ -255,8 +255,9 @@ def markdown(table: pd.DataFrame) -> str:
     def cells(row: pd.Series) -> list[str]:
         attention = not np.isnan(row.attention_on_needed)  # (a concatenation's share is 1 / (N - 1) by construction)
         shares = [number(row[c]) if attention else "—" for c in columns]
-        by_receiver = row.listening_by_receiver if isinstance(row.listening_by_receiver, str) else "—"
-        return [number(row.return_m_agg_zero), *shares, number(row.critic_fit), by_receiver or "—"]
+        by_receiver = row.listening_by_receiver  # NaN for rows from before it, "" for a concatenation
+        by_receiver = by_receiver if isinstance(by_receiver, str) and by_receiver else "—"
+        return [number(row.return_m_agg_zero), *shares, number(row.critic_fit), by_receiver]
 
     header = ["with m_agg = 0", "attention on the needed sender", "attention entropy"]
     header += ["listening share of the needed sender", "critic fit", "the same by receiver (first seed)"]
