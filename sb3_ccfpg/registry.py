@@ -200,7 +200,7 @@ register(Algorithm("ccfpg", "CCFPG", CCFPG, {"aggregator": "attention"}))
 register(
     Algorithm(
         "ccfpg-concat", "CCFPG w/o attention", CCFPG, {"aggregator": "concat"},
-        absent={"attention_dim", "attention_init_gain"},
+        absent={"attention_dim", "attention_init_gain", "attention_score"},
     )
 )  # fmt: skip
 register(Algorithm("facmac", "FACMAC", FACMAC, absent=COMMUNICATION_ARGS))

@@ -21,7 +21,7 @@ from toy_envs import DiscreteTeam, HeterogeneousTeam, PrivateBitGame
 import ccfpg_envs
 from ccfpg_envs import JointView, predator_prey_v0
 from sb3_ccfpg import CCFPG, FACMAC
-from sb3_ccfpg.common.aggregator import AttentionAggregator
+from sb3_ccfpg.common.aggregator import AttentionAggregator, DotProductAttentionAggregator
 from sb3_ccfpg.common.mixers import QMixer
 
 SMALL = {"net_arch": {"actor": [16], "critic": [16], "encoder": [8]}, "mixer_embed_dim": 8}
@@ -114,6 +114,78 @@ def test_attention_gradients_are_the_papers_formulas_gradients():
     for got, expected in zip(ours, reference, strict=True):
         th.testing.assert_close(got, expected)
     assert not agg(m)[1].requires_grad  # alpha is for inspection: no gradient path through it
+
+
+def test_the_papers_attention_ranks_the_senders_alike_for_receivers_whose_queries_share_a_sign():
+    """Entry d of alpha_ij is softmax_j(q_i[d] k_j[d]): monotonic in k_j[d], so two receivers whose
+    q[d] share a sign order their common senders alike, whatever the weights. No entry can send each
+    receiver to a sender of its own (the relay game's i -> i + 1)."""
+    th.manual_seed(0)
+    agg = AttentionAggregator(n_agents=6, message_dim=3, attention_dim=8).double()
+    m = th.randn(16, 6, 3, dtype=th.float64)  # weights without ties, so that the orders are defined
+    _, alpha = agg(m)
+    q, k = agg.w_q(m), agg.w_k(m)
+    for i, other in [(0, 1), (2, 5), (3, 4)]:
+        common = [j for j in range(6) if j not in (i, other)]
+        same_sign = (q[:, i] * q[:, other]) > 0  # (B, D')
+        for b, d in same_sign.nonzero().tolist():
+            order_i = alpha[b, i, common, d].argsort()
+            th.testing.assert_close(order_i, alpha[b, other, common, d].argsort())
+            expected = k[b, common, d].argsort(descending=bool(q[b, i, d] < 0))
+            th.testing.assert_close(order_i, expected)
+
+
+def dot_product_attention(agg, m: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+    """The dot-product score receiver by receiver: one weight per pair, shared by the D' entries."""
+    q, k, v = agg.w_q(m), agg.w_k(m), th.relu(agg.w_v(m))
+    n, width = m.shape[1], q.shape[-1]
+    m_agg, alpha = [], th.zeros(*m.shape[:2], n, width, dtype=m.dtype)
+    for i in range(n):
+        senders = [j for j in range(n) if j != i]
+        scores = th.stack([(q[:, i] * k[:, j]).sum(-1) / width**0.5 for j in senders], dim=1)  # (B, senders)
+        weights = th.softmax(scores, dim=1)
+        m_agg.append(agg.w_p(sum(weights[:, s, None] * v[:, j] for s, j in enumerate(senders))))
+        alpha[:, i, senders] = weights.detach()[..., None].expand(-1, -1, width)
+    return th.stack(m_agg, dim=1), alpha
+
+
+def test_dot_product_attention_is_one_scaled_softmax_per_pair_of_agents_and_trains():
+    agg = DotProductAttentionAggregator(n_agents=5, message_dim=3, attention_dim=4).double()
+    m = th.randn(6, 5, 3, dtype=th.float64, requires_grad=True)
+    m_agg, alpha = agg(m)
+    expected_m_agg, expected_alpha = dot_product_attention(agg, m)
+    th.testing.assert_close(m_agg, expected_m_agg)
+    th.testing.assert_close(alpha, expected_alpha)
+    th.testing.assert_close(alpha.sum(dim=2), th.ones(6, 5, 4, dtype=th.float64))
+    assert (alpha[:, th.eye(5, dtype=th.bool)] == 0).all() and not alpha.requires_grad
+    assert th.autograd.gradcheck(lambda x: agg(x)[0], (m,))
+    grads = th.autograd.grad(m_agg.sum(), [agg.w_q.weight, agg.w_k.weight])
+    assert all(g.abs().sum() > 0 for g in grads)  # the score is trained, unlike alpha's copy
+
+
+def test_dot_product_attention_can_send_each_receiver_to_a_sender_of_its_own():
+    """What the paper's score cannot (above): keys that name their sender and queries that name the
+    needed one put nearly all of receiver i's weight on agent i + 1."""
+    n = 4
+    agg = DotProductAttentionAggregator(n_agents=n, message_dim=n, attention_dim=n)
+    with th.no_grad():
+        agg.w_k.weight.copy_(th.eye(n))
+        agg.w_q.weight.copy_(20.0 * th.eye(n).roll(1, dims=0))  # q_i = 20 e_{i+1}
+    _, alpha = agg(th.eye(n)[None])  # m^i = e_i: each message names its sender
+    needed = alpha[0, th.arange(n), (th.arange(n) + 1) % n, 0]
+    assert (needed > 0.99).all()
+
+
+def test_the_attention_score_is_a_saved_argument_of_ccfpg_alone(tmp_path):
+    model = small(attention_score="dot")
+    assert isinstance(model.policy.aggregator, DotProductAttentionAggregator)
+    assert type(small().policy.aggregator) is AttentionAggregator  # the paper's, by default
+    model.save(tmp_path / "dot")
+    assert isinstance(CCFPG.load(tmp_path / "dot").policy.aggregator, DotProductAttentionAggregator)
+    with pytest.raises(ValueError, match=r"attention_score must be one of \['elementwise', 'dot'\], got 'cosine'"):
+        small(attention_score="cosine")
+    with pytest.raises(TypeError, match="attention_score"):
+        FACMAC("PredatorPrey-3", attention_score="dot")
 
 
 def test_qmix_is_monotonic_in_every_agent_utility():

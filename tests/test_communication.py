@@ -12,8 +12,8 @@ SMALL = {"net_arch": {"actor": [64, 64], "critic": [64, 64], "encoder": [32]}}
 NO_COMMUNICATION_OPTIMUM = 0.75  # every a_i = 0: 1 - E[(0 - b)^2] / 4
 
 
-def greedy_return(model, episodes: int = 200) -> float:
-    env = JointView(RelayGame(4))
+def greedy_return(model, game: RelayGame | None = None, episodes: int = 200) -> float:
+    env = JointView(game or RelayGame(4))
     env.reset(seed=123)
     total = 0.0
     for _ in range(episodes):
@@ -74,8 +74,39 @@ def test_with_the_library_defaults_attended_messages_relay():
     # (benchmarks/relay_game.py). An unregistered env's default recipe, state_critics, gives every
     # critic the state: it knows the game, and its gradient teaches the messages (Eq. 5).
     model = CCFPG(JointView(RelayGame(4)), seed=0, policy_kwargs=SMALL)
-    assert model.recipe == "state_critics" and model.policy.critic_state
+    assert model.recipe == "state_critics_dot" and model.policy.critic_state
     model.learn(6000)
     assert greedy_return(model) > 0.85
     with model.policy.zeroed_messages():
         assert greedy_return(model) < NO_COMMUNICATION_OPTIMUM  # the return is the messages' doing
+
+
+def attention_on_needed_sender(model, game: RelayGame, episodes: int = 100) -> np.ndarray:
+    """Each receiver's mean attention weight (over episodes and the D' entries) on its needed sender."""
+    env = JointView(game)
+    env.reset(seed=321)
+    needed = [game.needed_sender(i) for i in range(game.n_agents)]
+    weights = []
+    for _ in range(episodes):
+        obs, _ = env.reset()
+        alpha = model.policy.communicate({k: v[None] for k, v in obs.items()}).alpha[0].mean(dim=-1)
+        weights.append(alpha[range(game.n_agents), needed].numpy())
+    return np.mean(weights, axis=0)
+
+
+@pytest.mark.slow
+def test_with_the_library_defaults_each_receiver_attends_mostly_to_the_sender_it_needs():
+    # Six agents with real private values: five senders do not fit a 3-dimensional average, so a
+    # receiver relays well only by picking its sender. An unregistered env's default recipe,
+    # state_critics_dot, scores sender j by W_Q m^i . W_K m^j, a direction of each receiver's own;
+    # the paper's element-wise score cannot pick (tests/test_ccfpg.py), and FACMAC has nothing to relay.
+    game = RelayGame(6, private="uniform")
+    model = CCFPG(JointView(game), seed=0, policy_kwargs=SMALL)
+    assert model.recipe == "state_critics_dot"
+    model.learn(6000)
+    assert greedy_return(model, game) > game.no_communication_optimum + 0.05
+    on_needed = attention_on_needed_sender(model, game)
+    assert on_needed.mean() > 0.5 and (on_needed > 0.5).sum() >= 4  # 1/5 each when weighing alike
+    silent = FACMAC(JointView(game), seed=0, policy_kwargs=SMALL)
+    silent.learn(6000)
+    assert greedy_return(silent, game) < game.no_communication_optimum + 0.01

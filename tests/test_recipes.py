@@ -8,6 +8,7 @@ import torch as th
 
 from sb3_ccfpg import CCFPG, FACMAC, G2ANet, PaperEvaluation, greedy_returns
 from sb3_ccfpg.ccfpg import presets
+from sb3_ccfpg.common.aggregator import AttentionAggregator, DotProductAttentionAggregator
 
 SMALL = {"net_arch": {"actor": [16], "critic": [16], "encoder": [8]}, "mixer_embed_dim": 8}
 
@@ -42,11 +43,12 @@ def displacement(model) -> th.Tensor:
 
 
 #: the tasks whose default recipe is not the paper's, since another won there (results/README.md);
-#: None: any env without a preset, where attended messages relay only with state_critics
+#: None: any env without a preset, where attended messages relay only with state_critics and the
+#: attention picks its senders only with state_critics_dot's dot-product score
 RECIPE_DEFAULTS = {
     "MultiAgentHalfCheetah-2x3": "state_critics",
     "MultiAgentHalfCheetah-6x1": "state_critics",
-    None: "state_critics",
+    None: "state_critics_dot",
 }
 
 
@@ -129,6 +131,19 @@ def test_state_critics_is_trainable_recompute_with_critics_that_see_the_state_at
     assert model.policy.critic_state and model._recomputes
     assert all(g["eps"] == 1e-8 for g in model.policy.critic_optimizer.param_groups)
     assert all(g["eps"] == 0.01 for g in model.policy.actor_optimizer.param_groups)
+
+
+def test_state_critics_dot_is_state_critics_with_the_dot_product_attention_for_ccfpg_alone():
+    assert presets.recipe("state_critics_dot") == {**presets.recipe("state_critics"), "attention_score": "dot"}
+    assert isinstance(small(recipe="state_critics_dot").policy.aggregator, DotProductAttentionAggregator)
+    assert type(small(recipe="state_critics").policy.aggregator) is AttentionAggregator
+    # the methods without an attention train exactly as with state_critics
+    for cls, kwargs in [(FACMAC, {}), (CCFPG, {"aggregator": "concat"})]:
+        moved = []
+        for recipe in ("state_critics", "state_critics_dot"):
+            model = small(cls, recipe=recipe, learning_starts=20, **kwargs)
+            moved.append(displacement(model.learn(60)))
+        assert th.equal(*moved)
 
 
 def test_an_unknown_recipe_names_the_known_ones():

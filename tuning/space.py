@@ -83,7 +83,9 @@ OPTIONAL = {
     # the recipes' ingredients (sb3_ccfpg/ccfpg/presets.yml): how the networks are trained
     # every recipe of presets.yml (a test keeps them in step); a study that tuned it before a recipe
     # was added cannot be resumed with the new one among the choices (Optuna's categorical is fixed)
-    "recipe": Param("categorical", choices=("paper", "trainable", "trainable_recompute", "state_critics")),
+    "recipe": Param(
+        "categorical", choices=("paper", "trainable", "trainable_recompute", "state_critics", "state_critics_dot")
+    ),
     "pre_tanh_l2": Param("float", 1e-4, 1e-1, log=True),
     "action_l2": Param("float", 1e-4, 1e-1, log=True),
     "adam_eps": Param("float", 1e-8, 1e-2, log=True),
@@ -91,6 +93,7 @@ OPTIONAL = {
     "critic_adam_eps": Param("float", 1e-8, 1e-2, log=True),
     "mixer_state_norm": Param("categorical", choices=(False, True)),
     "attention_init_gain": Param("float", 0.5, 4.0, log=True),
+    "attention_score": Param("categorical", choices=("elementwise", "dot")),
     "critic_layer_norm": Param("categorical", choices=(False, True)),
     "critic_state": Param("categorical", choices=(False, True)),
     "zero_init_messages": Param("categorical", choices=(False, True)),

@@ -69,6 +69,10 @@ ABLATION = {  # in the order workers take them: the paper and the whole recipe f
     # HalfCheetah, whose rate is 0.001 already, it is the arm above): with 0.01 and eps 1e-8 the
     # critics stopped predator-prey's actors (the two arms above)
     "state_critics_critic_lr": {"recipe": "state_critics", "critic_lr": 0.001},
+    # nor: one dot-product weight per pair of agents instead of the paper's element-wise score, the
+    # attention that picks each receiver's sender on the relay game (results/README.md); with
+    # HalfCheetah-2x3's two agents it is the paper's (one sender, alpha = 1)
+    "dot": {"attention_score": "dot"},
 }
 
 

@@ -70,7 +70,8 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
     :param recipe: a named set of the training settings below (``presets.yml``, ``recipes``):
         ``"paper"`` (the paper's and FACMAC's settings, unchanged) or another of
         ``presets.recipe_names()`` (departures, README's "Recipes"); default: the task's own
-        (``state_critics`` on both HalfCheetah tasks and on an env without a preset, else ``paper``)
+        (``state_critics`` on both HalfCheetah tasks, ``state_critics_dot`` on an env without a
+        preset, else ``paper``)
     :param action_l2: weight of ``mean(a^2)``, ``a`` the tanh output, in the actor loss (FACMAC's 1e-3)
     :param pre_tanh_l2: weight of ``mean(x^2)``, ``x`` the actors' pre-tanh output, in the actor loss
         (MADDPG's code; 0 in the paper). Its gradient does not vanish where tanh saturates
@@ -81,6 +82,13 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
     :param critic_adam_eps: Adam's eps for the critics and mixers only (0: as ``adam_eps``). With
         eps 0.01 a critic that sees the state does not fit the relay game; at predator-prey's
         learning rate of 0.01, eps 1e-8 lets the critics stop the actors (results/README.md)
+    :param attention_init_gain: the attention's four matrices start at ``nn.Linear``'s init times this
+    :param attention_score: ``"elementwise"`` (the paper: ``alpha_ij = softmax_j(W_Q m^i * W_K m^j)``,
+        one softmax per entry of D') or ``"dot"`` (a departure: one weight per pair of agents,
+        ``softmax_j(W_Q m^i . W_K m^j / sqrt(D'))``, shared by the D' entries). On each entry the
+        paper's score ranks the senders alike for every receiver whose query has the same sign,
+        so it cannot send each receiver to a sender of its own; the dot product can
+        (:class:`~sb3_ccfpg.common.aggregator.DotProductAttentionAggregator`)
     :param max_grad_norm: gradient-norm clip of every component (FACMAC's 0.5)
     :param critic_layer_norm: a LayerNorm after every hidden layer of the critics
     :param critic_state: each agent's critic also sees the global state, ``Q_i(o_i, s, a_i, m_i^agg)``:
@@ -149,6 +157,7 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         comm_adam_eps: float | None = None,
         critic_adam_eps: float | None = None,
         attention_init_gain: float | None = None,
+        attention_score: str | None = None,
         max_grad_norm: float | None = None,
         critic_layer_norm: bool | None = None,
         critic_state: bool | None = None,
@@ -182,7 +191,7 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
             batch_size=batch_size, tau=tau, gamma=gamma, train_freq=train_freq, gradient_steps=gradient_steps,
             action_noise_std=action_noise_std, message_noise_std=message_noise_std, policy=policy,
             recipe=recipe, action_l2=action_l2, pre_tanh_l2=pre_tanh_l2, adam_eps=adam_eps, comm_adam_eps=comm_adam_eps,
-            critic_adam_eps=critic_adam_eps, attention_init_gain=attention_init_gain,
+            critic_adam_eps=critic_adam_eps, attention_init_gain=attention_init_gain, attention_score=attention_score,
             max_grad_norm=max_grad_norm, critic_layer_norm=critic_layer_norm, critic_state=critic_state,
             zero_init_messages=zero_init_messages, recompute_messages=recompute_messages,
             n_critics=n_critics, mixer_state_norm=mixer_state_norm, policy_delay=policy_delay,
@@ -293,6 +302,7 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
             comm_eps=hp["comm_adam_eps"] or None,
             critic_eps=hp["critic_adam_eps"] or None,
             attention_init_gain=hp["attention_init_gain"],
+            attention_score=hp["attention_score"],
             zero_init_messages=hp["zero_init_messages"],
             optimizer_kwargs={"eps": hp["adam_eps"], "foreach": True},  # foreach: one kernel per group
         )

@@ -15,6 +15,7 @@ COMMUNICATION_ARGS = frozenset(
         "comm_lr",
         "comm_adam_eps",
         "attention_init_gain",
+        "attention_score",
         "message_noise_std",
         "zero_init_messages",
         "recompute_messages",

@@ -22,12 +22,14 @@ from torch import nn
 from sb3_ccfpg.ccfpg.actor import Actor
 from sb3_ccfpg.ccfpg.critic import FactorizedCritic
 from sb3_ccfpg.ccfpg.encoder import MessageEncoder
-from sb3_ccfpg.common.aggregator import AttentionAggregator, ConcatAggregator
+from sb3_ccfpg.common.aggregator import AttentionAggregator, ConcatAggregator, DotProductAttentionAggregator
 from sb3_ccfpg.common.joint_view import joint_view_dims
 from sb3_ccfpg.common.mixers import QMixer, RunningNorm, VDNMixer
 from sb3_ccfpg.common.trajectory import TrajectoryEncoder
 
 AGGREGATORS = ("attention", "concat", "none")
+#: ``attention_score`` -> the attention it builds (``"elementwise"``: the paper's)
+ATTENTION_SCORES = {"elementwise": AttentionAggregator, "dot": DotProductAttentionAggregator}
 MIXERS = ("qmix", "vdn")
 DEFAULT_NET_ARCH = {"actor": [400, 400], "critic": [400, 400], "encoder": [100]}
 
@@ -69,6 +71,8 @@ class CCFPGPolicy(BasePolicy):
     :param comm_eps: Adam's eps of the encoders and the aggregator (``None``: the other components')
     :param critic_eps: Adam's eps of the critics and mixers (``None``: the other components')
     :param attention_init_gain: the attention's initial weights times this (1: ``nn.Linear``'s)
+    :param attention_score: ``"elementwise"`` (the paper's ``W_Q m^i * W_K m^j``, a softmax per entry)
+        or ``"dot"`` (one scaled dot-product weight per pair of agents, a departure)
     :param zero_init_messages: the actors' first-layer weights on ``m_i^agg`` start at 0
     :param optimizer_class: optimiser of every component
     :param optimizer_kwargs: its keyword arguments (default: FACMAC's ``eps=0.01``, ``foreach``)
@@ -99,6 +103,7 @@ class CCFPGPolicy(BasePolicy):
         comm_eps: float | None = None,
         critic_eps: float | None = None,
         attention_init_gain: float = 1.0,
+        attention_score: str = "elementwise",
         zero_init_messages: bool = False,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
@@ -114,6 +119,7 @@ class CCFPGPolicy(BasePolicy):
         )
         check_choice("aggregator", aggregator, AGGREGATORS)
         check_choice("mixer", mixer, MIXERS)
+        check_choice("attention_score", attention_score, tuple(ATTENTION_SCORES))
         if isinstance(message_dim, bool) or not isinstance(message_dim, int) or message_dim < 1:
             raise ValueError(f"message_dim (D) must be an integer >= 1, got {message_dim!r}")
         self.n_agents, self.obs_dim, self.action_width, self.state_dim = joint_view_dims(
@@ -134,7 +140,7 @@ class CCFPGPolicy(BasePolicy):
         self.n_critics = n_critics
         self.mixer_state_norm = mixer_state_norm
         self.comm_eps, self.critic_eps = comm_eps, critic_eps
-        self.attention_init_gain = attention_init_gain
+        self.attention_init_gain, self.attention_score = attention_init_gain, attention_score
         self.zero_init_messages = zero_init_messages
         #: while True (see :meth:`zeroed_messages`) every receiver gets m_agg = 0
         self.messages_zeroed = False
@@ -162,7 +168,8 @@ class CCFPGPolicy(BasePolicy):
         if self.communicates:
             self.encoder = MessageEncoder(n, features + ids, arch["encoder"], self.message_dim, shared)
             if self.aggregator_name == "attention":
-                self.aggregator = AttentionAggregator(n, self.message_dim, self.attention_dim, self.attention_init_gain)
+                attention = ATTENTION_SCORES[self.attention_score]
+                self.aggregator = attention(n, self.message_dim, self.attention_dim, self.attention_init_gain)
             else:
                 self.aggregator = ConcatAggregator(n, self.message_dim)
             m_agg = self.aggregator.output_dim
@@ -247,6 +254,7 @@ class CCFPGPolicy(BasePolicy):
             comm_eps=self.comm_eps,
             critic_eps=self.critic_eps,
             attention_init_gain=self.attention_init_gain,
+            attention_score=self.attention_score,
             zero_init_messages=self.zero_init_messages,
         )
         data.pop("squash_output", None)

@@ -33,6 +33,7 @@ mujoco: &mujoco             # HalfCheetah's settings, and the base of every entr
   comm_adam_eps: 0            # ...but the encoders and the aggregator, where set (0: the same)
   critic_adam_eps: 0          # ...and the critics and mixers, where set (0: the same)
   attention_init_gain: 1.0    # the attention's initial weights times this (1: nn.Linear's)
+  attention_score: elementwise  # the paper's W_Q m^i * W_K m^j; dot: one scaled dot product per pair
   max_grad_norm: 0.5          # gradient-norm clip, every component
   critic_layer_norm: false    # LayerNorm after every hidden layer of the critics
   critic_state: false         # each agent's critic also sees the global state s (the paper: o_i only)
@@ -47,9 +48,10 @@ mujoco: &mujoco             # HalfCheetah's settings, and the base of every entr
 
 default:                      # any env without an entry of its own
   <<: *mujoco
-  # Not the paper's: the recipe under which attended messages relay on a game that needs them
-  # (results/README.md, the relay game), where the paper's does not. recipe="paper" keeps the paper's.
-  recipe: state_critics
+  # Not the paper's: the recipe under which attended messages relay on a game that needs them and
+  # the attention picks the sender each receiver needs (results/README.md, the relay game), where
+  # the paper's does neither. recipe="paper" keeps the paper's.
+  recipe: state_critics_dot
 
 MultiAgentHalfCheetah-2x3:
   <<: *mujoco
@@ -121,7 +123,7 @@ recipes:
     # far from today's as today's are from zero (results/observations/message_staleness.md), and
     # the actor loss would climb Q_i where it was never fitted. Nothing for FACMAC (no messages).
     recompute_messages: true
-  state_critics:
+  state_critics: &state_critics
     <<: *trainable_recompute
     # ...and critics that know the game: each agent's critic also sees the state, Q_i(o_i, s, a_i,
     # m_i^agg), so its action-gradient can say that the messages should tell more, and its Adam
@@ -130,3 +132,10 @@ recipes:
     # there eps 1e-8 lets those critics stop the actors.
     critic_state: true
     critic_adam_eps: 1.0e-8
+  state_critics_dot:
+    <<: *state_critics
+    # ...and an attention that can select: one scaled dot-product weight per pair of agents instead
+    # of the paper's element-wise score, whose softmax per entry ranks the senders alike for every
+    # receiver whose query has the same sign, so that no receiver can pick a sender of its own
+    # (results/README.md, the relay game). Nothing for CCFPG w/o attention and FACMAC (no attention).
+    attention_score: dot

@@ -1,11 +1,14 @@
 """Message aggregators: what each receiver makes of the other agents' messages m^{-i}.
 
 - :class:`AttentionAggregator` is CCFPG's (section 4, "Attentional Continuous Communication").
+- :class:`DotProductAttentionAggregator` is the same with one scaled dot-product weight per pair of
+  agents (a departure from the paper: ``attention_score="dot"``).
 - :class:`ConcatAggregator` is "CCFPG w/o attention": the receiver gets m^{-i} concatenated.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import torch as th
@@ -53,8 +56,35 @@ class AttentionAggregator(nn.Module):
         if m.shape[1] < 2:
             raise ValueError(f"the attention needs 2 agents or more (each receiver needs a sender), got {m.shape[1]}")
         query, key, value = self.w_q(m), self.w_k(m), F.relu(self.w_v(m))
-        weighted, alpha = _SenderAttention.apply(query, key, value)  # sum_{j != i} alpha_ij * value_j
+        weighted, alpha = self.attend(query, key, value)  # sum_{j != i} alpha_ij * value_j
         return self.w_p(weighted), alpha
+
+    def attend(self, query: th.Tensor, key: th.Tensor, value: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """``sum_{j != i} alpha_ij * value_j`` and ``alpha`` ``(B, N, N, D')``, from ``(B, N, D')`` each."""
+        return _SenderAttention.apply(query, key, value)
+
+
+class DotProductAttentionAggregator(AttentionAggregator):
+    """CCFPG's aggregator with ``alpha_ij = softmax_{j != i}(W_Q m^i . W_K m^j / sqrt(D'))``: one
+    weight per pair of agents, shared by the D' value dimensions (a Transformer's scaled dot-product
+    attention), in place of the paper's element-wise ``W_Q m^i * W_K m^j`` with a softmax per entry.
+
+    Why it exists: with the paper's score, entry d of ``alpha_ij`` is ``softmax_j(q_i[d] k_j[d])``,
+    which is monotonic in ``k_j[d]``. Every receiver whose ``q_i[d]`` has the same sign ranks the
+    senders alike on that entry, so no entry can send each receiver to a sender of its own (the relay
+    game's i -> i + 1, results/README.md). A dot product gives each receiver its own direction in key
+    space, so any assignment of receivers to senders is a set of weights. A departure from the paper,
+    named ``attention_score="dot"``; ``alpha`` comes back expanded to ``(B, N, N, D')``, so that
+    every diagnostic reads it as it reads the paper's.
+    """
+
+    def attend(self, query: th.Tensor, key: th.Tensor, value: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        n, width = query.shape[1], query.shape[2]
+        scores = th.einsum("bid,bjd->bij", query, key) / math.sqrt(width)
+        self_pairs = th.eye(n, dtype=th.bool, device=query.device)
+        alpha = th.softmax(scores.masked_fill(self_pairs, -math.inf), dim=2)  # over senders j != i
+        weighted = th.einsum("bij,bjd->bid", alpha, value)
+        return weighted, alpha.detach().unsqueeze(-1).expand(-1, -1, -1, width)
 
 
 class _SenderAttention(th.autograd.Function):

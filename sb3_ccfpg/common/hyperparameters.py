@@ -111,6 +111,7 @@ SPEC: dict[str, tuple[Check, str]] = {
     "comm_adam_eps": _number(0.0),
     "critic_adam_eps": _number(0.0),
     "attention_init_gain": _number(0.0, low_open=True),
+    "attention_score": _one_of("elementwise", "dot"),
     "max_grad_norm": _number(0.0, low_open=True),
     "critic_layer_norm": _boolean(),
     "critic_state": _boolean(),
