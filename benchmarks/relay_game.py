@@ -16,7 +16,7 @@ average keeps all three values apart. With ``--agents 6`` five real values do no
 3 dimensions, and only there does picking the sender pay. Each setting trains with the paper's
 settings for an unregistered env (the recipe ``paper``: 10,000 random warm-up steps, so the
 ``--steps`` all act randomly and updates start at step 1,000), changed by the setting's own
-arguments (``-state_critics``: the library's defaults for an unregistered env today), and the relay
+arguments (``ccfpg-state_critics_dot``: the library's defaults for an unregistered env today), and the relay
 test's small networks (actor and critic 64x64, encoder 32), then plays 200 greedy episodes. The
 table gives the greedy return, the same with every ``m_agg`` set to zero (what the messages are
 worth), the attention's mean weight on the sender each receiver needs (1/3 when uniform) and its
@@ -125,12 +125,17 @@ SETTINGS: dict[str, tuple[str, dict]] = {
         "facmac",
         {"recipe": "trainable", "critic_state": True, "critic_adam_eps": 1e-8},
     ),
-    # the library's defaults for an unregistered env since the eighth session: the settings of the
-    # three rows above, by name (tests/test_relay_game.py checks that they are the same)
+    # the library's defaults for an unregistered env in the eighth and ninth sessions: the settings
+    # of the three rows above, by name (tests/test_relay_game.py checks that they are the same)
     "ccfpg-state_critics": ("ccfpg", {"recipe": "state_critics"}),
     "ccfpg-concat-state_critics": ("ccfpg-concat", {"recipe": "state_critics"}),
     "facmac-state_critics": ("facmac", {"recipe": "state_critics"}),
     "ccfpg-trainable-recompute-critic_eps": ("ccfpg", {"recipe": "trainable_recompute", "critic_adam_eps": 1e-8}),
+    # one scaled dot-product weight per pair of agents instead of the paper's element-wise score,
+    # whose softmax per entry ranks the senders alike for receivers whose queries share a sign;
+    # state_critics_dot is the library's default for an unregistered env since the tenth session
+    "ccfpg-state_critics_dot": ("ccfpg", {"recipe": "state_critics_dot"}),
+    "ccfpg-dot": ("ccfpg", {"attention_score": "dot"}),
     # room in the messages for whom they come from, and a sharper attention from the start
     "ccfpg-trainable-critic_state-recompute-critic_eps-D8": (
         "ccfpg",

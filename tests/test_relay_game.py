@@ -118,9 +118,10 @@ def test_the_benchmarks_evaluation_plays_the_game_of_the_model(tmp_path):
     assert 0.0 < row["listening_on_needed"] < 1.0 and row["attention_entropy"] <= 1.61
 
 
-def test_every_setting_is_over_the_papers_settings_and_state_critics_names_the_library_defaults():
+def test_every_setting_is_over_the_papers_settings_and_state_critics_dot_names_the_library_defaults():
     """The published rows were made over the paper's settings; an unregistered env's default recipe
-    is state_critics now, which is what three of the rows measured under longer names."""
+    is state_critics_dot now, state_critics with the dot-product attention, and state_critics is
+    what three of the rows measured under longer names."""
     from ccfpg_envs import JointView
     from sb3_ccfpg import CCFPG
 
@@ -129,7 +130,9 @@ def test_every_setting_is_over_the_papers_settings_and_state_critics_names_the_l
 
     assert hyperparameters("ccfpg")["recipe"] == "paper" and hyperparameters("facmac")["recipe"] == "paper"
     defaults = CCFPG(JointView(RelayGame(4)), seed=0, policy_kwargs=relay_game.SMALL).hyperparameters
-    assert hyperparameters("ccfpg-state_critics") == defaults
+    assert hyperparameters("ccfpg-state_critics_dot") == defaults
+    before = hyperparameters("ccfpg-state_critics")
+    assert {k for k in defaults if defaults[k] != before[k]} == {"recipe", "attention_score"}
     # FACMAC sends no messages: recompute_messages does nothing there (tests/test_recipes.py)
     spelled_out = {
         "ccfpg": ("-trainable-critic_state-recompute-critic_eps", {"recipe"}),
