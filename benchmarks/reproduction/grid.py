@@ -70,10 +70,15 @@ ABLATION = {  # in the order workers take them: the paper and the whole recipe f
     # critics stopped predator-prey's actors (the two arms above)
     "state_critics_critic_lr": {"recipe": "state_critics", "critic_lr": 0.001},
     # nor: one dot-product weight per pair of agents instead of the paper's element-wise score, the
-    # attention that picks each receiver's sender on the relay game (results/README.md); with
-    # HalfCheetah-2x3's two agents it is the paper's (one sender, alpha = 1)
+    # attention that picks each receiver's sender on the relay game (results/README.md), alone and
+    # over predator-prey's best recipe at 300,000 steps
     "dot": {"attention_score": "dot"},
+    "trainable_recompute_dot": {"recipe": "trainable_recompute", "attention_score": "dot"},
 }
+
+#: tasks of two agents: each receiver has one sender, so alpha = 1 whatever the score, and an arm
+#: that changes only the score would train the arm without it again
+TWO_AGENT_ENVS = ("MultiAgentHalfCheetah-2x3",)
 
 
 ABLATION_ENVS = ("PredatorPrey-6", "MultiAgentHalfCheetah-2x3")
@@ -192,6 +197,7 @@ def ablation_grid(budget: str, envs=ABLATION_ENVS, seeds=None) -> list[Cell]:
         for seed in seeds
         for env in ordered
         for arm, overrides in ABLATION.items()
+        if not (env in TWO_AGENT_ENVS and "attention_score" in overrides)
     ]
 
 
