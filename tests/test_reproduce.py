@@ -538,3 +538,14 @@ def test_publish_draws_the_cheetah_of_the_best_run_of_each_method(tmp_path):
 
     strip = Image.open(tmp_path / "results" / "frames" / "main" / "MultiAgentHalfCheetah-2x3__ccfpg.png")
     assert strip.size[0] == 6 * strip.size[1]  # six square frames side by side
+    # a published run of the method trained elsewhere (CSVs only) that returned more keeps its frames
+    strip_path = tmp_path / "results" / "frames" / "main" / "MultiAgentHalfCheetah-2x3__ccfpg.png"
+    strip_path.write_bytes(b"the frames of the best run, published earlier")
+    elsewhere = tmp_path / "results" / "runs" / "main" / "MultiAgentHalfCheetah-2x3__ccfpg__seed2"
+    elsewhere.mkdir(parents=True)
+    here = runs / "main" / "MultiAgentHalfCheetah-2x3__ccfpg__seed0"
+    (elsewhere / "config.yaml").write_text((here / "config.yaml").read_text().replace("seed: 0", "seed: 2"))
+    evaluations = pd.read_csv(here / "evaluations.csv")
+    evaluations.assign(mean=1e6).to_csv(elsewhere / "evaluations.csv", index=False)
+    publishing.write_frames(runs, tmp_path / "results")
+    assert strip_path.read_bytes() == b"the frames of the best run, published earlier"

@@ -52,17 +52,33 @@ def publish(runs: Path, results: Path) -> None:
 def write_frames(runs: Path, results: Path) -> None:
     """``results/frames/<part>/<env>__<algo>.png``: frames of one greedy episode of the best run of
     each method on each MuJoCo task, among the comparison's runs here that kept their model
-    (published runs keep only CSVs, so a part trained elsewhere keeps the frames published then)."""
+    (published runs keep only CSVs, so a part trained elsewhere keeps the frames published then).
+    A method whose best published run was trained elsewhere keeps its frames too: a run here that
+    returned less does not replace them."""
     from PIL import Image
 
     from sb3_ccfpg.experiment import analysis
+
+    def final(run: analysis.Run) -> float:
+        return float(run.curve[-LAST:].mean())
 
     for part in [runs / "main", *sorted(runs.glob("recipe_*"))]:
         # a run that has not reached its first evaluation has no curve to load: it is not finished either
         folders = sorted(c.parent for c in part.glob("MultiAgentHalfCheetah*/config.yaml"))
         found = [analysis.load_run(run) for run in folders if (run / "evaluations.csv").exists()]
         found = [r for r in found if _finished(r.path, int(r.config["timesteps"]))]
+        published = {
+            c.parent.name: c.parent for c in (results / "runs" / part.name).glob("MultiAgentHalfCheetah*/config.yaml")
+        }
+        everything = {name: analysis.load_run(path) for name, path in sorted(published.items())}
+        everything.update({Path(r.path).name: r for r in found})  # a run here is its published copy, with its model
+        best_of_all = {
+            key: max(group, key=final) for key, group in analysis.grouped_runs([*everything.values()]).items()
+        }
         for (env, label), run in sorted(analysis.best_runs(found, last=LAST).items()):
+            if final(best_of_all[(env, label)]) > final(run):
+                print(f"{part.name} {env} {label}: {run.path.name} is not the best published run; its frames stay")
+                continue
             frames, episode_return = analysis.episode_frames(analysis.load_model(run), env, seed=0)
             out = results / "frames" / part.name / f"{env}__{label}.png"
             out.parent.mkdir(parents=True, exist_ok=True)
