@@ -1,16 +1,14 @@
 env: PredatorPrey-6
 algo: ccfpg
-seed: 1
+seed: 0
 timesteps: 100000
 eval_every: null
 eval_episodes: 10
 checkpoint_every: 10000
 n_envs: 1
 settings:
-  recipe: trainable
-  recompute_messages: true
-  critic_state: true
-  critic_adam_eps: 1.0e-08
+  recipe: trainable_recompute
+  attention_score: dot
 hyperparameters:
   policy: RecurrentPolicy
   gamma: 0.85
@@ -44,11 +42,12 @@ hyperparameters:
   pre_tanh_l2: 0.01
   adam_eps: 0.01
   comm_adam_eps: 1.0e-08
-  critic_adam_eps: 1.0e-08
+  critic_adam_eps: 0
   attention_init_gain: 1.0
+  attention_score: dot
   max_grad_norm: 0.5
   critic_layer_norm: true
-  critic_state: true
+  critic_state: false
   zero_init_messages: false
   recompute_messages: true
   n_critics: 2
@@ -56,4 +55,4 @@ hyperparameters:
   policy_delay: 2
   target_noise: 0.2
   target_noise_clip: 0.5
-  recipe: trainable
+  recipe: trainable_recompute
