@@ -22,6 +22,9 @@ PAPER_TRAINING = {
     "n_critics": 1,
     "policy_delay": 1,
     "target_noise": 0.0,
+    "critic_state": False,
+    "recompute_messages": False,
+    "attention_score": "elementwise",  # the paper's score, on an env without a preset too
 }
 
 
