@@ -304,6 +304,10 @@ def test_the_search_space():
     from sb3_ccfpg.ccfpg.presets import recipe_names
 
     assert search_space.build("ccfpg", True, tune=["recipe"])["recipe"].choices == tuple(recipe_names())  # every one
+    from sb3_ccfpg.common.aggregator import ATTENTION_SCORES
+
+    scores = search_space.build("ccfpg", True, tune=["attention_score"])["attention_score"].choices
+    assert scores == tuple(ATTENTION_SCORES)
     with pytest.raises(ValueError, match=r"--space: no registered algorithm has \['gama'\]"):
         search_space.build("ccfpg", True, overrides={"gama": {"type": "float", "low": 0.9, "high": 0.99}})
     with pytest.raises(ValueError, match="choose from"):

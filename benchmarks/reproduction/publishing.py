@@ -76,7 +76,7 @@ def write_frames(runs: Path, results: Path) -> None:
             key: max(group, key=final) for key, group in analysis.grouped_runs([*everything.values()]).items()
         }
         for (env, label), run in sorted(analysis.best_runs(found, last=LAST).items()):
-            if final(best_of_all[(env, label)]) > final(run):
+            if final(best_of_all.get((env, label), run)) > final(run):
                 print(f"{part.name} {env} {label}: {run.path.name} is not the best published run; its frames stay")
                 continue
             frames, episode_return = analysis.episode_frames(analysis.load_model(run), env, seed=0)

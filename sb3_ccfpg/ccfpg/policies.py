@@ -22,14 +22,12 @@ from torch import nn
 from sb3_ccfpg.ccfpg.actor import Actor
 from sb3_ccfpg.ccfpg.critic import FactorizedCritic
 from sb3_ccfpg.ccfpg.encoder import MessageEncoder
-from sb3_ccfpg.common.aggregator import AttentionAggregator, ConcatAggregator, DotProductAttentionAggregator
+from sb3_ccfpg.common.aggregator import ATTENTION_SCORES, ConcatAggregator
 from sb3_ccfpg.common.joint_view import joint_view_dims
 from sb3_ccfpg.common.mixers import QMixer, RunningNorm, VDNMixer
 from sb3_ccfpg.common.trajectory import TrajectoryEncoder
 
 AGGREGATORS = ("attention", "concat", "none")
-#: ``attention_score`` -> the attention it builds (``"elementwise"``: the paper's)
-ATTENTION_SCORES = {"elementwise": AttentionAggregator, "dot": DotProductAttentionAggregator}
 MIXERS = ("qmix", "vdn")
 DEFAULT_NET_ARCH = {"actor": [400, 400], "critic": [400, 400], "encoder": [100]}
 

@@ -78,13 +78,23 @@ class DotProductAttentionAggregator(AttentionAggregator):
     every diagnostic reads it as it reads the paper's.
     """
 
+    def __init__(self, n_agents: int, message_dim: int, attention_dim: int, init_gain: float = 1.0):
+        super().__init__(n_agents, message_dim, attention_dim, init_gain)
+        self.register_buffer("self_pairs", th.eye(n_agents, dtype=th.bool), persistent=False)  # i == j
+
     def attend(self, query: th.Tensor, key: th.Tensor, value: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        n, width = query.shape[1], query.shape[2]
+        width = query.shape[2]
         scores = th.einsum("bid,bjd->bij", query, key) / math.sqrt(width)
-        self_pairs = th.eye(n, dtype=th.bool, device=query.device)
-        alpha = th.softmax(scores.masked_fill(self_pairs, -math.inf), dim=2)  # over senders j != i
+        alpha = th.softmax(scores.masked_fill(self.self_pairs, -math.inf), dim=2)  # over senders j != i
         weighted = th.einsum("bij,bjd->bid", alpha, value)
         return weighted, alpha.detach().unsqueeze(-1).expand(-1, -1, -1, width)
+
+
+#: ``attention_score`` -> the attention it builds (``"elementwise"``: the paper's)
+ATTENTION_SCORES: dict[str, type[AttentionAggregator]] = {
+    "elementwise": AttentionAggregator,
+    "dot": DotProductAttentionAggregator,
+}
 
 
 class _SenderAttention(th.autograd.Function):

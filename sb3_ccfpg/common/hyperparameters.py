@@ -76,6 +76,12 @@ def _policy() -> tuple[Check, str]:
     return (lambda v: isinstance(v, (str, type))), "a policy name or class"
 
 
+def _attention_score() -> tuple[Check, str]:
+    from sb3_ccfpg.common.aggregator import ATTENTION_SCORES
+
+    return _one_of(*ATTENTION_SCORES)
+
+
 def _recipe() -> tuple[Check, str]:
     from sb3_ccfpg.ccfpg.presets import recipe_names
 
@@ -111,7 +117,7 @@ SPEC: dict[str, tuple[Check, str]] = {
     "comm_adam_eps": _number(0.0),
     "critic_adam_eps": _number(0.0),
     "attention_init_gain": _number(0.0, low_open=True),
-    "attention_score": _one_of("elementwise", "dot"),
+    "attention_score": _attention_score(),
     "max_grad_norm": _number(0.0, low_open=True),
     "critic_layer_norm": _boolean(),
     "critic_state": _boolean(),
