@@ -268,3 +268,34 @@ def test_the_unrolled_history_feeds_the_previous_action():
     th.testing.assert_close(prev[:, 1:], x.a)
     assert (prev[:, 0] == 0).all()
     th.testing.assert_close(o_all[:, 1:], x.o_next)  # step t's next observation is step t + 1's
+
+
+def _velocity_residual(v: np.ndarray, v_next: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """|v' - (0.75 v + 0.3 a)| per predator: the reference's integration (damping 0.25, accel 3,
+    dt 0.1), exact where no contact force and no speed cap intervene."""
+    return np.linalg.norm(v_next - (0.75 * v + 0.3 * a), axis=-1)
+
+
+def test_each_stored_action_is_the_one_the_env_applied_after_the_stored_observation():
+    # The critics learn Q(o_t, a_t): an action stored beside the wrong observation would teach them
+    # nothing about what an action does. The physics tells which action moved each predator.
+    model = recurrent(learning_starts=10_000, action_noise_std=0.5)
+    model.learn(250)  # ten 25-step episodes
+    episodes, n = model.replay_buffer.episodes, model.replay_buffer.size()
+    o = episodes["observations"]["obs"][:n].reshape(n, -1, 3, 16)
+    a = episodes["actions"][:n].reshape(n, 25, 3, 2)
+    v, v_next = o[:, :24, :, 0:2], o[:, 1:25, :, 0:2]
+    free = np.linalg.norm(v_next, axis=-1) < 0.9
+    assert np.median(_velocity_residual(v, v_next, a[:, :24])[free]) < 1e-5
+    assert np.median(_velocity_residual(v, v_next, a[:, 1:25])[free]) > 1e-2  # one step off: wrong
+
+
+def test_each_stored_transition_pairs_an_action_with_the_observations_around_it():
+    model = recurrent(policy="CCFPGPolicy", policy_kwargs=None, learning_starts=10_000, action_noise_std=0.5)
+    model.learn(250)
+    buffer, n = model.replay_buffer, model.replay_buffer.size()
+    o = buffer.observations["obs"][:n, 0].reshape(n, 3, 16)
+    o_next = buffer.next_observations["obs"][:n, 0].reshape(n, 3, 16)
+    a = buffer.actions[:n, 0].reshape(n, 3, 2)
+    free = np.linalg.norm(o_next[..., 0:2], axis=-1) < 0.9
+    assert np.median(_velocity_residual(o[..., 0:2], o_next[..., 0:2], a)[free]) < 1e-5
