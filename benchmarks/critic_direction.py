@@ -54,11 +54,10 @@ def layouts(env, n: int, seed: int = 0) -> list[dict[str, np.ndarray]]:
         prey = rng.uniform(-1, 1, (env.n_prey, 2))
         angle, distance = rng.uniform(0, 2 * np.pi), rng.uniform(0.15, 0.6)
         prey[0] = predators[0] + distance * np.array([np.cos(angle), np.sin(angle)])
-        prey[1:] = np.where(  # no other prey nearer to predator 0 than prey 0
-            np.linalg.norm(prey[1:] - predators[0], axis=1, keepdims=True) < distance,
-            predators[0] + 1.4 * (prey[1:] - predators[0]) / distance,
-            prey[1:],
-        )
+        # No other prey nearer to predator 0 than prey 0: a nearer one moves out along its bearing.
+        offsets = prey[1:] - predators[0]
+        norms = np.maximum(np.linalg.norm(offsets, axis=1, keepdims=True), 1e-8)
+        prey[1:] = np.where(norms < distance, predators[0] + (distance + 0.5) * offsets / norms, prey[1:])
         out.append({"predator_positions": predators, "prey_positions": prey, "angle": angle})
     return out
 

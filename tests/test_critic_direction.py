@@ -17,8 +17,8 @@ import critic_direction
 
 
 def test_layouts_put_a_prey_near_predator_0_nearer_than_every_other_prey():
-    env = PredatorPreyEnv(n_predators=6)
-    for layout in critic_direction.layouts(env, 50, seed=1):
+    env = PredatorPreyEnv(n_predators=12)  # four prey: other prey often start nearer and are moved
+    for layout in critic_direction.layouts(env, 200, seed=1):
         offsets = layout["prey_positions"] - layout["predator_positions"][0]
         distances = np.linalg.norm(offsets, axis=1)
         assert 0.15 <= distances[0] <= 0.6
