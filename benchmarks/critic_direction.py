@@ -30,6 +30,7 @@ holds them.
 from __future__ import annotations
 
 import argparse
+import functools
 import sys
 from pathlib import Path
 
@@ -66,14 +67,10 @@ def _heading(angle: float) -> np.ndarray:
     return np.array([np.cos(angle), np.sin(angle)], dtype=np.float32)
 
 
-def _policy(model):
-    """A function from (joint observation, recurrent state) to (greedy joint action, next state)."""
-
-    def act(obs, state):
-        action, state = model.predict(obs, state=state, deterministic=True)
-        return np.asarray(action, dtype=np.float32).reshape(-1, 2), state  # (N, 2)
-
-    return act
+def _greedy(model, obs, state):
+    """The greedy joint action ``(N, 2)`` and the next recurrent state."""
+    action, state = model.predict(obs, state=state, deterministic=True)
+    return np.asarray(action, dtype=np.float32).reshape(-1, 2), state
 
 
 def _critic_q_tot(model, obs, action: np.ndarray) -> float:
@@ -123,7 +120,7 @@ def survey(target: Path, n_layouts: int) -> tuple[pd.DataFrame, float]:
         raise SystemExit(f"{target}: a {type(model).__name__} model; this reads CCFPG, CCFPG w/o attention and FACMAC")
     env = gymnasium.make(env_id).unwrapped
     raw = env.par_env
-    policy, gamma = _policy(model), float(model.gamma)
+    policy, gamma = functools.partial(_greedy, model), float(model.gamma)
 
     def chasers(obs, state):
         o = obs["obs"].reshape(raw.n_predators, -1)
@@ -140,7 +137,6 @@ def survey(target: Path, n_layouts: int) -> tuple[pd.DataFrame, float]:
             joint[0] = _heading(layout["angle"] + h)
             rows.append(
                 {
-                    "layout": k,
                     "heading": round(float(np.degrees(h))),
                     "critic": _critic_q_tot(model, obs, joint),
                     "policy MC": _rollout(env, layout, k, joint, policy, gamma, _went_on(model, state_after, joint)),
