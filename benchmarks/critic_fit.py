@@ -1,0 +1,199 @@
+"""How much of a predator's effect on the return a critic learns from predator-prey data.
+
+    python benchmarks/critic_fit.py                     # PredatorPrey-6, noise 0.1 and 0.5, 2,000 episodes
+    python benchmarks/critic_fit.py --noise 0.3 --episodes 500 --epochs 10 --out results/observations
+
+``critic_direction.py`` found the learned critics blind to heading for the prey. This asks whether a
+critic can see it even in the best case for its targets: data from a team that does chase, and
+targets without bootstrapping.
+
+The behaviour is the scripted chaser of ``scripted_predators.py`` (full force towards the nearest
+seen prey) with Gaussian noise of std ``sigma`` on every action entry, clipped to [-1, 1] as the
+env clips. ``G_t`` is the discounted return from step t, at the task preset's gamma.
+
+- **The effect in the data.** The noise is drawn apart from the state, so the slope of ``G_t`` on
+  the noise's component along the prey's direction ``u_i`` (the unit offset of the nearest prey
+  agent i sees; steps where it sees none are left out) estimates the causal effect on the return
+  of predator i heading one unit further towards its prey, with its standard error.
+- **What critics learn of it.** Two critics of the preset's critic widths are fitted by regression
+  on ``G_t`` (unbiased targets, though noisier than TD's): *independent*, ``Q(o_i, a_i) ~ G_t`` for
+  every agent, and *factorised*, ``sum_i Q(o_i, a_i) ~ G_t`` (VDN). Each one's slope is
+  ``dQ/da_i . u_i`` at the chaser's noise-free action ``a_i = u_i``, the gradient a deterministic
+  policy gradient would follow, averaged over the steps where a prey is seen; with the mean cosine
+  between ``dQ/da_i`` and ``u_i``. A critic that had learned the effect would show the data's slope
+  and a cosine near 1.
+
+The table goes to stdout, and with ``--out DIR`` to ``DIR/critic_fit.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+import torch as th
+from scripted_predators import chase, prey_offsets  # benchmarks/, beside this file
+
+from ccfpg_envs import PredatorPreyEnv
+from sb3_ccfpg.ccfpg import presets
+
+
+class Data(NamedTuple):
+    """``obs`` ``(E, T, N, d)``, ``actions`` and ``u`` ``(E, T, N, 2)``, ``seen`` and ``noise_along_u``
+    ``(E, T, N)``, ``rewards`` ``(E, T)``."""
+
+    obs: np.ndarray
+    actions: np.ndarray
+    u: np.ndarray
+    seen: np.ndarray
+    noise_along_u: np.ndarray
+    rewards: np.ndarray
+
+
+def collect(env: PredatorPreyEnv, sigma: float, episodes: int, seed: int = 0) -> Data:
+    """``episodes`` episodes of the noisy chaser, episode ``k`` from ``reset(seed=seed + k)``."""
+    rng = np.random.default_rng(seed)
+    rows: dict[str, list[np.ndarray]] = {name: [] for name in Data._fields}
+    for k in range(episodes):
+        observations, _ = env.reset(seed=seed + k)
+        while env.agents:
+            o = np.stack([observations[agent] for agent in env.possible_agents])
+            u = np.stack([chase(env, o_i) for o_i in o])
+            a = np.clip(u + rng.normal(0.0, sigma, u.shape), -1.0, 1.0).astype(np.float32)
+            seen = np.abs(np.stack([prey_offsets(env, o_i) for o_i in o])).sum(axis=(1, 2)) > 0
+            observations, rewards, _, _, _ = env.step(dict(zip(env.possible_agents, a)))
+            step = {"obs": o, "actions": a, "u": u, "seen": seen, "noise_along_u": ((a - u) * u).sum(1)}
+            for name, value in step.items():
+                rows[name].append(value)
+            rows["rewards"].append(np.float32(next(iter(rewards.values()))))  # the team reward
+    steps = len(rows["rewards"]) // episodes
+    return Data(**{name: np.array(v).reshape(episodes, steps, *np.shape(v[0])) for name, v in rows.items()})
+
+
+def discounted(rewards: np.ndarray, gamma: float) -> np.ndarray:
+    """``G_t = sum_k gamma^k r_{t+k}`` to the episode's end, for ``rewards`` ``(E, T)``."""
+    returns = np.zeros_like(rewards)
+    running = np.zeros(rewards.shape[0], dtype=rewards.dtype)
+    for t in range(rewards.shape[1] - 1, -1, -1):
+        running = rewards[:, t] + gamma * running
+        returns[:, t] = running
+    return returns
+
+
+def causal_slope(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """The least-squares slope of ``y`` on ``x`` and its standard error."""
+    x, y = x - x.mean(), y - y.mean()
+    slope = float((x * y).sum() / (x * x).sum())
+    residual = y - slope * x
+    return slope, float(math.sqrt((residual**2).sum() / (len(x) - 2) / (x * x).sum()))
+
+
+def data_effect(data: Data, returns: np.ndarray) -> tuple[float, float]:
+    """The causal slope of ``G_t`` on each predator's noise along ``u_i``, pooled over predators."""
+    per_agent = np.broadcast_to(returns[..., None], data.seen.shape)
+    return causal_slope(data.noise_along_u[data.seen], per_agent[data.seen])
+
+
+def _critic(inputs: int, widths: list[int]) -> th.nn.Sequential:
+    layers: list[th.nn.Module] = []
+    for width in widths:
+        layers += [th.nn.Linear(inputs, width), th.nn.ReLU()]
+        inputs = width
+    return th.nn.Sequential(*layers, th.nn.Linear(inputs, 1))
+
+
+def fit_critic(
+    data: Data, returns: np.ndarray, factorised: bool, widths: list[int], epochs: int, seed: int = 0
+) -> th.nn.Sequential:
+    """A critic ``Q(o_i, a_i)`` fitted to ``G_t``, alone per agent or summed over agents (VDN)."""
+    th.manual_seed(seed)
+    x = th.as_tensor(np.concatenate([data.obs, data.actions], axis=-1), dtype=th.float32)
+    x = x.reshape(-1, *x.shape[2:])  # (E * T, N, d + 2)
+    y = th.as_tensor(returns.reshape(-1), dtype=th.float32)
+    if not factorised:  # every agent's row its own sample of G_t
+        x, y = x.reshape(-1, 1, x.shape[-1]), y.repeat_interleave(data.obs.shape[2])
+    net = _critic(x.shape[-1], widths)
+    optimizer = th.optim.Adam(net.parameters(), lr=1e-3)
+    for _ in range(epochs):
+        for batch in th.randperm(len(y)).split(1024):
+            loss = ((net(x[batch]).squeeze(-1).sum(-1) - y[batch]) ** 2).mean()
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+    return net
+
+
+def critic_slope(net: th.nn.Module, obs: np.ndarray, u: np.ndarray) -> tuple[float, float]:
+    """The mean of ``dQ/da . u`` and of ``cos(dQ/da, u)`` at ``a = u``, over rows of ``obs`` ``(n, d)``."""
+    o, direction = th.as_tensor(obs, dtype=th.float32), th.as_tensor(u, dtype=th.float32)
+    a = direction.clone().requires_grad_(True)
+    (gradient,) = th.autograd.grad(net(th.cat([o, a], dim=-1)).sum(), a)
+    along = (gradient * direction).sum(-1)
+    cosine = along / gradient.norm(dim=-1).clamp_min(1e-12)
+    return float(along.mean()), float(cosine.mean())
+
+
+def survey(n_predators: int, sigma: float, episodes: int, epochs: int) -> dict[str, float]:
+    """One row of the table: the data's effect and what each critic makes of it."""
+    hp = presets.resolve(f"PredatorPrey-{n_predators}", {})
+    data = collect(PredatorPreyEnv(n_predators=n_predators), sigma, episodes)
+    returns = discounted(data.rewards, hp["gamma"])
+    slope, se = data_effect(data, returns)
+    row = {"sigma": sigma, "return": float(data.rewards.sum(1).mean()), "slope": slope, "se": se}
+    obs, u = data.obs[data.seen], data.u[data.seen]
+    for name, factorised in (("independent", False), ("factorised", True)):
+        net = fit_critic(data, returns, factorised, hp["net_arch"]["critic"], epochs)
+        row[f"{name}_slope"], row[f"{name}_cos"] = critic_slope(net, obs, u)
+    return row
+
+
+def markdown(rows: list[dict[str, float]], command: str) -> str:
+    lines = [
+        f"`{command}`",
+        "",
+        "| noise std | chaser's return | effect in the data (dG/du) | independent critic: slope, cos "
+        "| factorised critic: slope, cos |",
+        "|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['sigma']:g} | {r['return']:.1f} | {r['slope']:.2f} ± {r['se']:.2f} "
+            f"| {r['independent_slope']:.2f}, {r['independent_cos']:.2f} "
+            f"| {r['factorised_slope']:.2f}, {r['factorised_cos']:.2f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--predators", type=int, default=6, choices=(3, 6, 9, 12))
+    parser.add_argument("--noise", default="0.1,0.5", help="comma-separated stds of the action noise")
+    parser.add_argument("--episodes", type=int, default=2000)
+    parser.add_argument("--epochs", type=int, default=30, help="passes of each critic's fit over the data")
+    parser.add_argument("--out", type=Path, default=None, help="folder for critic_fit.md")
+    args = parser.parse_args(argv)
+    try:
+        sigmas = [float(s) for s in args.noise.split(",")]
+    except ValueError:
+        parser.error(f"--noise must be comma-separated numbers, got {args.noise!r}")
+    if any(not math.isfinite(s) or s <= 0 for s in sigmas):  # no noise, no effect to measure
+        parser.error(f"--noise must hold finite stds > 0, got {args.noise!r}")
+    if args.episodes < 2 or args.epochs < 1:
+        parser.error(f"--episodes must be >= 2 and --epochs >= 1, got {args.episodes} and {args.epochs}")
+    command = (
+        f"python benchmarks/critic_fit.py --predators {args.predators} --noise {','.join(f'{s:g}' for s in sigmas)}"
+        f" --episodes {args.episodes} --epochs {args.epochs}"
+    )
+    rows = [survey(args.predators, sigma, args.episodes, args.epochs) for sigma in sigmas]
+    table = markdown(rows, command)
+    print(table)
+    if args.out is not None:
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "critic_fit.md").write_text(table)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,77 @@
+"""What benchmarks/critic_fit.py measures: the heading's effect in the data, and critics' slopes."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch as th
+
+from ccfpg_envs import PredatorPreyEnv
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+import critic_fit
+import scripted_predators
+
+
+def test_discounted_returns_run_to_the_episode_end():
+    rewards = np.array([[1.0, 0.0, 2.0], [0.0, 0.0, 0.0]])
+    np.testing.assert_allclose(critic_fit.discounted(rewards, 0.5), [[1.5, 1.0, 2.0], [0.0, 0.0, 0.0]])
+
+
+def test_the_causal_slope_recovers_a_known_effect_with_its_error():
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=20_000)
+    y = 2.0 * x + rng.normal(scale=3.0, size=x.size) + 5.0
+    slope, se = critic_fit.causal_slope(x, y)
+    assert abs(slope - 2.0) < 4 * se
+    assert se == pytest.approx(3.0 / np.sqrt(x.size), rel=0.05)
+
+
+def test_without_noise_the_behaviour_is_the_chaser():
+    env = PredatorPreyEnv(n_predators=3)
+    data = critic_fit.collect(env, sigma=0.0, episodes=2)
+    assert data.obs.shape == (2, 25, 3, 16) and data.rewards.shape == (2, 25)
+    np.testing.assert_allclose(data.actions, data.u, atol=1e-6)
+    assert not data.noise_along_u.any()
+    returns = [scripted_predators.play(env, "chase", seed) for seed in range(2)]
+    np.testing.assert_allclose(data.rewards.sum(1), returns)
+
+
+def test_the_prey_direction_is_recorded_where_a_prey_is_seen():
+    env = PredatorPreyEnv(n_predators=3)
+    data = critic_fit.collect(env, sigma=0.3, episodes=3, seed=7)
+    norms = np.linalg.norm(data.u[data.seen], axis=-1)
+    np.testing.assert_allclose(norms, 1.0, atol=1e-5)  # unit offsets of the nearest seen prey
+    noise = data.actions - data.u
+    np.testing.assert_allclose(data.noise_along_u, (noise * data.u).sum(-1), atol=1e-6)
+
+
+def test_a_critic_linear_in_the_action_has_its_weights_as_slope():
+    net = th.nn.Linear(4 + 2, 1)
+    with th.no_grad():
+        net.weight.copy_(th.tensor([[9.0, -9.0, 9.0, -9.0, 3.0, 4.0]]))
+    u = np.array([[1.0, 0.0], [0.0, 1.0], [0.6, 0.8]])
+    slope, cos = critic_fit.critic_slope(net, np.random.default_rng(0).normal(size=(3, 4)), u)
+    assert slope == pytest.approx((3.0 + 4.0 + 5.0) / 3)
+    assert cos == pytest.approx((0.6 + 0.8 + 1.0) / 3)
+
+
+def test_both_critics_fit_on_the_data_and_give_a_finite_slope():
+    env = PredatorPreyEnv(n_predators=3)
+    data = critic_fit.collect(env, sigma=0.5, episodes=4)
+    returns = critic_fit.discounted(data.rewards, 0.85)
+    for factorised in (False, True):
+        net = critic_fit.fit_critic(data, returns, factorised, [8], epochs=1)
+        slope, cos = critic_fit.critic_slope(net, data.obs[data.seen], data.u[data.seen])
+        assert np.isfinite(slope) and -1.0 <= cos <= 1.0
+
+
+@pytest.mark.parametrize("args", [["--noise", "0"], ["--noise", "x"], ["--episodes", "1"], ["--epochs", "0"]])
+def test_bad_arguments_exit_2(args, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        critic_fit.main(args)
+    assert exit_info.value.code == 2
+    assert "--" in capsys.readouterr().err
