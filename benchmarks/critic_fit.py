@@ -2,6 +2,7 @@
 
     python benchmarks/critic_fit.py                     # PredatorPrey-6, noise 0.1 and 0.5, 2,000 episodes
     python benchmarks/critic_fit.py --noise 0.3 --episodes 500 --epochs 10 --out results/observations
+    python benchmarks/critic_fit.py --runs RUN [RUN ...]   # learned runs: their critics, their data
 
 ``critic_direction.py`` found the learned critics blind to heading for the prey. This asks whether a
 critic can see it even in the best case for its targets: data from a team that does chase, and
@@ -23,22 +24,34 @@ env clips. ``G_t`` is the discounted return from step t, at the task preset's ga
   between ``dQ/da_i`` and ``u_i``. A critic that had learned the effect would show the data's slope
   and a cosine near 1.
 
-The table goes to stdout, and with ``--out DIR`` to ``DIR/critic_fit.md``.
+With ``--runs``, the same for learned predator-prey runs (CCFPG, CCFPG w/o attention, FACMAC; their
+model and the replay buffer of their last checkpoint): the slope and cosine of the run's own
+``Q_tot`` in predator 0's action at its greedy joint action, in ``critic_direction.py``'s layouts,
+and those of the two critics above fitted to ``G_t`` of the run's own buffer, at the buffer's
+actions (the noise of the stored actions is not stored, so the buffer gives no causal slope).
+
+The tables go to stdout, and with ``--out DIR`` to ``DIR/critic_fit.md`` (``critic_fit_runs.md``).
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import pickle
+import re
 from pathlib import Path
 from typing import NamedTuple
 
+import gymnasium
 import numpy as np
 import torch as th
-from scripted_predators import chase, prey_offsets  # benchmarks/, beside this file
+from critic_direction import _greedy, _heading, _placement, layouts  # benchmarks/, beside this file
+from scripted_predators import chase, prey_offsets
 
+import ccfpg_envs  # noqa: F401  (registers the tasks)
 from ccfpg_envs import PredatorPreyEnv
 from sb3_ccfpg.ccfpg import presets
+from sb3_ccfpg.experiment.runs import find_model, load_model
 
 
 class Data(NamedTuple):
@@ -126,14 +139,91 @@ def fit_critic(
     return net
 
 
-def critic_slope(net: th.nn.Module, obs: np.ndarray, u: np.ndarray) -> tuple[float, float]:
-    """The mean of ``dQ/da . u`` and of ``cos(dQ/da, u)`` at ``a = u``, over rows of ``obs`` ``(n, d)``."""
+def critic_slope(
+    net: th.nn.Module, obs: np.ndarray, u: np.ndarray, actions: np.ndarray | None = None
+) -> tuple[float, float]:
+    """The mean of ``dQ/da . u`` and of ``cos(dQ/da, u)`` at ``a = actions`` (default ``a = u``),
+    over rows of ``obs`` ``(n, d)``."""
     o, direction = th.as_tensor(obs, dtype=th.float32), th.as_tensor(u, dtype=th.float32)
-    a = direction.clone().requires_grad_(True)
+    a = (direction if actions is None else th.as_tensor(actions, dtype=th.float32)).clone().requires_grad_(True)
     (gradient,) = th.autograd.grad(net(th.cat([o, a], dim=-1)).sum(), a)
+    return _along(gradient, direction)
+
+
+def _along(gradient: th.Tensor, direction: th.Tensor) -> tuple[float, float]:
     along = (gradient * direction).sum(-1)
     cosine = along / gradient.norm(dim=-1).clamp_min(1e-12)
     return float(along.mean()), float(cosine.mean())
+
+
+def buffer_data(buffer, env: PredatorPreyEnv) -> Data:
+    """The stored episodes of a run's :class:`~sb3_ccfpg.common.buffers.EpisodeReplayBuffer` as
+    :class:`Data` (``noise_along_u`` NaN: the buffer holds only the noisy actions)."""
+    count = buffer.buffer_size if buffer.full else buffer.pos
+    steps = buffer.max_episode_steps
+    if count < 2 or (buffer.lengths[:count] != steps).any():
+        raise SystemExit(f"the replay buffer holds {count} episodes, not all of {steps} steps: nothing to fit")
+    n = env.n_predators
+    obs = buffer.episodes["observations"]["obs"][:count, :steps].reshape(count, steps, n, -1)
+    flat = obs.reshape(-1, obs.shape[-1])
+    offsets = np.stack([prey_offsets(env, o) for o in flat])
+    return Data(
+        obs=obs,
+        actions=buffer.episodes["actions"][:count].reshape(count, steps, n, -1),
+        u=np.stack([chase(env, o) for o in flat]).reshape(count, steps, n, 2),
+        seen=(np.abs(offsets).sum(axis=(1, 2)) > 0).reshape(count, steps, n),
+        noise_along_u=np.full((count, steps, n), np.nan),
+        rewards=buffer.episodes["rewards"][:count].astype(np.float32),
+    )
+
+
+def latest_buffer(run: Path) -> Path:
+    """The replay buffer of a run's last checkpoint."""
+    saved = {int(m.group(1)): p for p in (run / "checkpoints").glob("*replay_buffer_*_steps.pkl")
+             if (m := re.search(r"_(\d+)_steps\.pkl$", p.name))}  # fmt: skip
+    if not saved:
+        raise SystemExit(f"{run}: no replay buffer in checkpoints/ (runs save one with each checkpoint)")
+    return saved[max(saved)]
+
+
+def own_critic_gradient(model, env_id: str, n_layouts: int) -> tuple[float, float]:
+    """Slope and cosine of the model's ``Q_tot`` in predator 0's action, towards its nearest prey,
+    at the greedy joint action in ``critic_direction.py``'s layouts."""
+    env = gymnasium.make(env_id).unwrapped
+    policy, gradients, directions = model.policy, [], []
+    for k, layout in enumerate(layouts(env.par_env, n_layouts)):
+        obs, _ = env.reset(seed=k, options=_placement(layout))
+        greedy, _ = _greedy(model, obs, None)
+        tensors, _ = policy.obs_to_tensor(obs)
+        o, s = policy.split(tensors)
+        with th.no_grad():
+            m_agg = policy.communicate(tensors).aggregated
+        a = th.as_tensor(greedy.reshape(1, policy.n_agents, -1), dtype=th.float32).requires_grad_(True)
+        (gradient,) = th.autograd.grad(policy.mix(policy.q_values(policy.critic_view(o, s), a, m_agg), s).sum(), a)
+        gradients.append(gradient[0, 0])
+        directions.append(th.as_tensor(_heading(layout["angle"])))
+    return _along(th.stack(gradients), th.stack(directions))
+
+
+def survey_run(run: Path, epochs: int, n_layouts: int) -> dict[str, float | str]:
+    """One row of the runs' table."""
+    model_path, env_id = find_model(run)
+    if not env_id.startswith("PredatorPrey"):
+        raise SystemExit(f"{run}: trained on {env_id}; this diagnostic reads predator-prey runs")
+    model = load_model(model_path)
+    if not hasattr(model.policy, "q_values"):
+        raise SystemExit(f"{run}: a {type(model).__name__} model; this reads CCFPG, CCFPG w/o attention and FACMAC")
+    with open(latest_buffer(run), "rb") as file:
+        data = buffer_data(pickle.load(file), gymnasium.make(env_id).unwrapped.par_env)
+    row: dict[str, float | str] = {"run": str(run), "return": float(data.rewards.sum(1).mean())}
+    row["own_slope"], row["own_cos"] = own_critic_gradient(model, env_id, n_layouts)
+    returns = discounted(data.rewards, float(model.gamma))
+    widths = list(model.policy.net_arch["critic"])
+    obs, u, actions = data.obs[data.seen], data.u[data.seen], data.actions[data.seen]
+    for name, factorised in (("independent", False), ("factorised", True)):
+        net = fit_critic(data, returns, factorised, widths, epochs)
+        row[f"{name}_slope"], row[f"{name}_cos"] = critic_slope(net, obs, u, actions)
+    return row
 
 
 def survey(n_predators: int, sigma: float, episodes: int, epochs: int) -> dict[str, float]:
@@ -167,13 +257,29 @@ def markdown(rows: list[dict[str, float]], command: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def markdown_runs(rows: list[dict[str, float | str]], command: str) -> str:
+    lines = [
+        f"`{command}`",
+        "",
+        "| run | its data's return | its own critic: slope, cos | independent critic fitted to its data: slope, cos "
+        "| factorised critic fitted to its data: slope, cos |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        cells = [f"{r[f'{name}_slope']:.3f}, {r[f'{name}_cos']:.2f}" for name in ("own", "independent", "factorised")]
+        lines.append(f"| {r['run']} | {r['return']:.1f} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--predators", type=int, default=6, choices=(3, 6, 9, 12))
     parser.add_argument("--noise", default="0.1,0.5", help="comma-separated stds of the action noise")
     parser.add_argument("--episodes", type=int, default=2000)
     parser.add_argument("--epochs", type=int, default=30, help="passes of each critic's fit over the data")
-    parser.add_argument("--out", type=Path, default=None, help="folder for critic_fit.md")
+    parser.add_argument("--runs", nargs="+", type=Path, default=None, help="learned predator-prey runs instead")
+    parser.add_argument("--layouts", type=int, default=100, help="layouts for a run's own critic (--runs)")
+    parser.add_argument("--out", type=Path, default=None, help="folder for critic_fit.md (critic_fit_runs.md)")
     args = parser.parse_args(argv)
     try:
         sigmas = [float(s) for s in args.noise.split(",")]
@@ -181,18 +287,29 @@ def main(argv: list[str] | None = None) -> None:
         parser.error(f"--noise must be comma-separated numbers, got {args.noise!r}")
     if any(not math.isfinite(s) or s <= 0 for s in sigmas):  # no noise, no effect to measure
         parser.error(f"--noise must hold finite stds > 0, got {args.noise!r}")
-    if args.episodes < 2 or args.epochs < 1:
-        parser.error(f"--episodes must be >= 2 and --epochs >= 1, got {args.episodes} and {args.epochs}")
+    if args.episodes < 2 or args.epochs < 1 or args.layouts < 1:
+        parser.error(
+            f"--episodes must be >= 2, --epochs and --layouts >= 1, got {args.episodes}, {args.epochs}, {args.layouts}"
+        )
+    th.set_num_threads(1)  # small networks: more threads only contend with other jobs
+    if args.runs is not None:
+        command = f"python benchmarks/critic_fit.py --epochs {args.epochs} --layouts {args.layouts} --runs " + " ".join(
+            map(str, args.runs)
+        )
+        _write(markdown_runs([survey_run(r, args.epochs, args.layouts) for r in args.runs], command), args.out, "_runs")
+        return
     command = (
         f"python benchmarks/critic_fit.py --predators {args.predators} --noise {','.join(f'{s:g}' for s in sigmas)}"
         f" --episodes {args.episodes} --epochs {args.epochs}"
     )
-    rows = [survey(args.predators, sigma, args.episodes, args.epochs) for sigma in sigmas]
-    table = markdown(rows, command)
+    _write(markdown([survey(args.predators, sigma, args.episodes, args.epochs) for sigma in sigmas], command), args.out)
+
+
+def _write(table: str, out: Path | None, suffix: str = "") -> None:
     print(table)
-    if args.out is not None:
-        args.out.mkdir(parents=True, exist_ok=True)
-        (args.out / "critic_fit.md").write_text(table)
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / f"critic_fit{suffix}.md").write_text(table)
 
 
 if __name__ == "__main__":

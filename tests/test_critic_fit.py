@@ -5,13 +5,16 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+import gymnasium
 import numpy as np
 import pytest
 import torch as th
 
 from ccfpg_envs import PredatorPreyEnv
+from sb3_ccfpg import CCFPG
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+import critic_direction
 import critic_fit
 import scripted_predators
 
@@ -75,3 +78,64 @@ def test_bad_arguments_exit_2(args, capsys):
         critic_fit.main(args)
     assert exit_info.value.code == 2
     assert "--" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    """A briefly trained recurrent CCFPG on PredatorPrey-3, saved as a run folder with its buffer."""
+    folder = tmp_path_factory.mktemp("critic_fit_run")
+    model = CCFPG("PredatorPrey-3", seed=0, learning_starts=50)
+    model.learn(150)
+    model.save(folder / "model.zip")
+    (folder / "checkpoints").mkdir()
+    model.save_replay_buffer(folder / "checkpoints" / "rl_model_replay_buffer_150_steps.pkl")
+    return folder, model
+
+
+def test_the_buffer_gives_its_stored_episodes(run):
+    _, model = run
+    buffer = model.replay_buffer
+    data = critic_fit.buffer_data(buffer, PredatorPreyEnv(n_predators=3))
+    assert data.obs.shape == (6, 25, 3, 16) and data.actions.shape == (6, 25, 3, 2)
+    np.testing.assert_array_equal(data.obs[2, 7].reshape(-1), buffer.episodes["observations"]["obs"][2, 7])
+    np.testing.assert_array_equal(data.actions[2, 7].reshape(-1), buffer.episodes["actions"][2, 7])
+    np.testing.assert_allclose(np.linalg.norm(data.u[data.seen], axis=-1), 1.0, atol=1e-5)
+    assert np.isnan(data.noise_along_u).all()  # the buffer does not hold the noise
+
+
+def test_the_latest_buffer_is_the_last_checkpoints(tmp_path):
+    for steps in (900, 10_000, 2_000):
+        (tmp_path / "checkpoints").mkdir(exist_ok=True)
+        (tmp_path / "checkpoints" / f"rl_model_replay_buffer_{steps}_steps.pkl").touch()
+    assert critic_fit.latest_buffer(tmp_path).name == "rl_model_replay_buffer_10000_steps.pkl"
+    with pytest.raises(SystemExit, match="no replay buffer"):
+        critic_fit.latest_buffer(tmp_path / "checkpoints")
+
+
+def test_a_runs_own_critic_slope_is_q_tots_derivative_in_predator_0s_action(run):
+    _, model = run
+    slope, cosine = critic_fit.own_critic_gradient(model, "PredatorPrey-3", n_layouts=1)
+    env = gymnasium.make("PredatorPrey-3").unwrapped
+    layout = critic_direction.layouts(env.par_env, 1)[0]
+    obs, _ = env.reset(seed=0, options=critic_direction._placement(layout))
+    greedy, _ = critic_direction._greedy(model, obs, None)
+    u, eps = critic_direction._heading(layout["angle"]), 1e-3
+    ahead, behind = greedy.copy(), greedy.copy()
+    ahead[0] += eps * u
+    behind[0] -= eps * u
+    difference = critic_direction._critic_q_tot(model, obs, ahead) - critic_direction._critic_q_tot(model, obs, behind)
+    assert slope == pytest.approx(difference / (2 * eps), rel=0.05, abs=1e-4)
+    assert -1.0 <= cosine <= 1.0
+
+
+def test_the_runs_table_has_a_row_per_run(run, capsys):
+    folder, _ = run
+    critic_fit.main(["--runs", str(folder), "--epochs", "1", "--layouts", "2"])
+    out = capsys.readouterr().out
+    assert "its own critic" in out and str(folder) in out
+
+
+def test_a_halfcheetah_run_is_refused(tmp_path):
+    CCFPG("MultiAgentHalfCheetah-2x3", seed=0).save(tmp_path / "model.zip")
+    with pytest.raises(SystemExit, match="predator-prey"):
+        critic_fit.survey_run(tmp_path, epochs=1, n_layouts=1)
