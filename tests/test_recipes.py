@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch as th
+from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
 
 from sb3_ccfpg import CCFPG, FACMAC, G2ANet, PaperEvaluation, greedy_returns
 from sb3_ccfpg.ccfpg import presets
@@ -25,6 +26,7 @@ PAPER_TRAINING = {
     "critic_state": False,
     "recompute_messages": False,
     "attention_score": "elementwise",  # the paper's score, on an env without a preset too
+    "action_noise_correlation": 0.0,  # action noise drawn afresh every step
 }
 
 
@@ -556,3 +558,34 @@ def test_recompute_messages_is_saved_refused_by_facmac_and_off_for_models_saved_
     assert CCFPG.load(tmp_path / "old").recompute_messages is False
     with pytest.raises(TypeError, match="recompute_messages"):
         FACMAC("MultiAgentHalfCheetah-2x3", recompute_messages=True)
+
+
+def test_the_papers_action_noise_is_drawn_afresh_every_step():
+    noise = CCFPG("PredatorPrey-3", seed=0).action_noise
+    assert isinstance(noise, NormalActionNoise)
+    np.testing.assert_allclose(noise._sigma, 0.1)
+
+
+@pytest.mark.parametrize("cls", [CCFPG, FACMAC])
+def test_correlated_action_noise_keeps_its_std_and_has_the_correlation_asked(cls):
+    noise = cls("PredatorPrey-3", seed=0, action_noise_std=0.3, action_noise_correlation=0.8).action_noise
+    assert isinstance(noise, OrnsteinUhlenbeckActionNoise)
+    np.random.seed(0)
+    x = np.array([noise() for _ in range(40_000)])[2_000:, 0, 0]  # past the start at 0
+    assert x.std() == pytest.approx(0.3, rel=0.05)
+    assert np.corrcoef(x[1:], x[:-1])[0, 1] == pytest.approx(0.8, abs=0.02)
+
+
+def test_correlated_action_noise_restarts_at_zero_with_every_episode():
+    # MLP actors collect step by step (the recurrent setup collects whole episodes)
+    model = CCFPG("PredatorPrey-3", seed=0, policy="CCFPGPolicy", learning_starts=1_000, action_noise_correlation=0.9)
+    model.learn(30)  # an episode and 5 steps of the next
+    assert np.abs(model.action_noise.noise_prev).sum() > 0
+    model.learn(20, reset_num_timesteps=False)  # to the second episode's end
+    np.testing.assert_array_equal(model.action_noise.noise_prev, 0.0)
+
+
+@pytest.mark.parametrize("value", [1.0, -0.1, "high"])
+def test_a_correlation_outside_0_to_1_is_refused(value):
+    with pytest.raises(ValueError, match=r"action_noise_correlation must be a number in \[0, 1\)"):
+        CCFPG("PredatorPrey-3", action_noise_correlation=value)

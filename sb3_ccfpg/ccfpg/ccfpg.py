@@ -17,7 +17,7 @@ import gymnasium
 import numpy as np
 import torch as th
 from stable_baselines3.common.buffers import ReplayBuffer
-from stable_baselines3.common.noise import ActionNoise, NormalActionNoise
+from stable_baselines3.common.noise import ActionNoise, NormalActionNoise, OrnsteinUhlenbeckActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
@@ -66,6 +66,11 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
     :param action_noise: exploration noise on actions; ``"default"`` is N(0, ``action_noise_std``),
         ``None`` none
     :param action_noise_std: std of the default action noise
+    :param action_noise_correlation: rho, the default noise's correlation from one step to the next:
+        0 draws it afresh every step (the paper); above 0 it is an Ornstein-Uhlenbeck process (SB3's,
+        ``theta = 1 - rho``, ``dt = 1``) whose steady std stays ``action_noise_std``, restarting at 0
+        with every episode (a departure: exploration that keeps one heading for about 1 / (1 - rho)
+        steps)
     :param message_noise_std: std of the Gaussian noise on messages while collecting
     :param recipe: a named set of the training settings below (``presets.yml``, ``recipes``):
         ``"paper"`` (the paper's and FACMAC's settings, unchanged) or another of
@@ -149,6 +154,7 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         gradient_steps: int | None = None,
         action_noise: ActionNoise | str | None = _DEFAULT_NOISE,
         action_noise_std: float | None = None,
+        action_noise_correlation: float | None = None,
         message_noise_std: float | None = None,
         recipe: str | None = None,
         action_l2: float | None = None,
@@ -189,7 +195,8 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
             message_dim=message_dim, attention_dim=attention_dim, actor_lr=actor_lr, critic_lr=critic_lr,
             comm_lr=comm_lr, buffer_size=buffer_size, learning_starts=learning_starts, warmup_steps=warmup_steps,
             batch_size=batch_size, tau=tau, gamma=gamma, train_freq=train_freq, gradient_steps=gradient_steps,
-            action_noise_std=action_noise_std, message_noise_std=message_noise_std, policy=policy,
+            action_noise_std=action_noise_std, action_noise_correlation=action_noise_correlation,
+            message_noise_std=message_noise_std, policy=policy,
             recipe=recipe, action_l2=action_l2, pre_tanh_l2=pre_tanh_l2, adam_eps=adam_eps, comm_adam_eps=comm_adam_eps,
             critic_adam_eps=critic_adam_eps, attention_init_gain=attention_init_gain, attention_score=attention_score,
             max_grad_norm=max_grad_norm, critic_layer_norm=critic_layer_norm, critic_state=critic_state,
@@ -217,7 +224,7 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         self.actor_lr_schedule = FloatSchedule(hp["actor_lr"]) if not callable(hp["actor_lr"]) else hp["actor_lr"]
         self.comm_lr_schedule = FloatSchedule(hp["comm_lr"]) if not callable(hp["comm_lr"]) else hp["comm_lr"]
         if action_noise == _DEFAULT_NOISE:
-            action_noise = self._default_noise(env, hp["action_noise_std"])
+            action_noise = self._default_noise(env, hp["action_noise_std"], hp["action_noise_correlation"])
         policy_kwargs = self._policy_kwargs(env, hp, policy_kwargs or {})
         buffer_class, buffer_kwargs = self._replay_buffer(env, hp, aggregator)
         super().__init__(
@@ -276,11 +283,16 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
             print(f"{n_envs} envs: training every {freq[0] * steps} steps, {hp['gradient_steps']} updates each")
 
     @staticmethod
-    def _default_noise(env: Any, std: float) -> ActionNoise | None:
+    def _default_noise(env: Any, std: float, correlation: float = 0.0) -> ActionNoise | None:
         if env is None:
             return None
         shape = env.action_space.shape
-        return NormalActionNoise(np.zeros(shape, dtype=np.float32), np.full(shape, std, dtype=np.float32))
+        mean, sigma = np.zeros(shape, dtype=np.float32), np.full(shape, std, dtype=np.float32)
+        if correlation == 0:
+            return NormalActionNoise(mean, sigma)
+        theta = 1.0 - correlation
+        # x' = (1 - theta) x + sigma_ou e has the steady std sigma_ou / sqrt(1 - rho^2): scaled back to std
+        return OrnsteinUhlenbeckActionNoise(mean, sigma * np.sqrt(1.0 - correlation**2), theta=theta, dt=1.0)
 
     def _policy_kwargs(self, env: Any, hp: dict[str, Any], user: dict[str, Any]) -> dict[str, Any]:
         kwargs = dict(

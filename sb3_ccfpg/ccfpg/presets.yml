@@ -20,6 +20,7 @@ mujoco: &mujoco             # HalfCheetah's settings, and the base of every entr
   message_dim: 3              # D
   attention_dim: 32           # D'
   action_noise_std: 0.1       # N(0, 0.1) on actions...
+  action_noise_correlation: 0.0  # ...drawn afresh each step (above 0: Ornstein-Uhlenbeck, this step-to-step correlation)
   message_noise_std: 0.1      # ...and on messages, while collecting
   net_arch: {actor: [400, 400], critic: [400, 400], encoder: [100]}
   rnn_hidden_dim: 64          # used by RecurrentPolicy only

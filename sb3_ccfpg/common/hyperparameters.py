@@ -106,6 +106,7 @@ SPEC: dict[str, tuple[Check, str]] = {
     "message_dim": _integer(1),
     "attention_dim": _integer(1),
     "action_noise_std": _number(0.0),
+    "action_noise_correlation": ((lambda v: _number(0.0, 1.0)[0](v) and v < 1), "a number in [0, 1)"),
     "message_noise_std": _number(0.0),
     "net_arch": _net_arch(),
     "rnn_hidden_dim": _integer(1),
