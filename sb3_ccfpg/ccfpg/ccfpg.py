@@ -64,7 +64,7 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
     :param train_freq: update every ``train_freq`` steps (or ``(n, "episode")``)
     :param gradient_steps: updates per ``train_freq``
     :param action_noise: exploration noise on actions; ``"default"`` is N(0, ``action_noise_std``),
-        ``None`` none
+        correlated over steps as ``action_noise_correlation`` says; ``None`` none
     :param action_noise_std: std of the default action noise
     :param action_noise_correlation: rho, the default noise's correlation from one step to the next:
         0 draws it afresh every step (the paper); above 0 it is an Ornstein-Uhlenbeck process (SB3's,
