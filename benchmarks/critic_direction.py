@@ -110,14 +110,21 @@ def _placement(layout) -> dict[str, np.ndarray]:
     return {k: v for k, v in layout.items() if k != "angle"}
 
 
-def survey(target: Path, n_layouts: int) -> tuple[pd.DataFrame, float]:
-    """Per heading, the centred critic value and Monte Carlo returns; and the greedy cosine."""
+def predator_prey_model(target: Path):
+    """The model of a predator-prey run (CCFPG, CCFPG w/o attention or FACMAC) and its env id; a
+    one-line exit for any other."""
     model_path, env_id = find_model(target)
     if not env_id.startswith("PredatorPrey"):
         raise SystemExit(f"{target}: trained on {env_id}; this diagnostic reads predator-prey runs")
     model = load_model(model_path)
     if not hasattr(model.policy, "q_values"):
         raise SystemExit(f"{target}: a {type(model).__name__} model; this reads CCFPG, CCFPG w/o attention and FACMAC")
+    return model, env_id
+
+
+def survey(target: Path, n_layouts: int) -> tuple[pd.DataFrame, float]:
+    """Per heading, the centred critic value and Monte Carlo returns; and the greedy cosine."""
+    model, env_id = predator_prey_model(target)
     env = gymnasium.make(env_id).unwrapped
     raw = env.par_env
     policy, gamma = functools.partial(_greedy, model), float(model.gamma)

@@ -45,13 +45,12 @@ from typing import NamedTuple
 import gymnasium
 import numpy as np
 import torch as th
-from critic_direction import _greedy, _heading, _placement, layouts  # benchmarks/, beside this file
+from critic_direction import _greedy, _heading, _placement, layouts, predator_prey_model  # benchmarks/
 from scripted_predators import chase, prey_offsets
 
 import ccfpg_envs  # noqa: F401  (registers the tasks)
 from ccfpg_envs import PredatorPreyEnv
 from sb3_ccfpg.ccfpg import presets
-from sb3_ccfpg.experiment.runs import find_model, load_model
 
 
 class Data(NamedTuple):
@@ -207,12 +206,7 @@ def own_critic_gradient(model, env_id: str, n_layouts: int) -> tuple[float, floa
 
 def survey_run(run: Path, epochs: int, n_layouts: int) -> dict[str, float | str]:
     """One row of the runs' table."""
-    model_path, env_id = find_model(run)
-    if not env_id.startswith("PredatorPrey"):
-        raise SystemExit(f"{run}: trained on {env_id}; this diagnostic reads predator-prey runs")
-    model = load_model(model_path)
-    if not hasattr(model.policy, "q_values"):
-        raise SystemExit(f"{run}: a {type(model).__name__} model; this reads CCFPG, CCFPG w/o attention and FACMAC")
+    model, env_id = predator_prey_model(run)
     with open(latest_buffer(run), "rb") as file:
         data = buffer_data(pickle.load(file), gymnasium.make(env_id).unwrapped.par_env)
     row: dict[str, float | str] = {"run": str(run), "return": float(data.rewards.sum(1).mean())}
