@@ -73,16 +73,22 @@ def _greedy(model, obs, state):
     return np.asarray(action, dtype=np.float32).reshape(-1, 2), state
 
 
-def _critic_q_tot(model, obs, action: np.ndarray) -> float:
-    """``Q_tot`` of a joint action at an episode's first step (the critic's estimate of the
-    discounted return, in the units of the Monte Carlo returns)."""
+def q_tot(model, obs, a: th.Tensor) -> th.Tensor:
+    """``Q_tot`` ``(1,)`` of the joint action ``a`` ``(1, N, 2)`` at one joint observation, with the
+    messages as the encoders make them (differentiable in ``a``)."""
     policy = model.policy
     tensors, _ = policy.obs_to_tensor(obs)
     o, s = policy.split(tensors)
     with th.no_grad():
         m_agg = policy.communicate(tensors).aggregated
-        a = th.as_tensor(action.reshape(1, policy.n_agents, -1), dtype=th.float32)
-        return float(policy.mix(policy.q_values(policy.critic_view(o, s), a, m_agg), s)[0, 0])
+    return policy.mix(policy.q_values(policy.critic_view(o, s), a, m_agg), s)[0]
+
+
+def _critic_q_tot(model, obs, action: np.ndarray) -> float:
+    """``Q_tot`` of a joint action at an episode's first step (the critic's estimate of the
+    discounted return, in the units of the Monte Carlo returns)."""
+    with th.no_grad():
+        return float(q_tot(model, obs, th.as_tensor(action.reshape(1, model.policy.n_agents, -1), dtype=th.float32)))
 
 
 def _rollout(env, layout, seed: int, first: np.ndarray, then, gamma: float, state) -> float:

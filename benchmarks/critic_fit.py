@@ -37,20 +37,20 @@ from __future__ import annotations
 
 import argparse
 import math
-import pickle
-import re
 from pathlib import Path
 from typing import NamedTuple
 
 import gymnasium
 import numpy as np
 import torch as th
-from critic_direction import _greedy, _heading, _placement, layouts, predator_prey_model  # benchmarks/
+from critic_direction import _greedy, _heading, _placement, layouts, predator_prey_model, q_tot  # benchmarks/
 from scripted_predators import chase, prey_offsets
+from stable_baselines3.common.save_util import load_from_pkl
 
 import ccfpg_envs  # noqa: F401  (registers the tasks)
 from ccfpg_envs import PredatorPreyEnv
 from sb3_ccfpg.ccfpg import presets
+from sb3_ccfpg.experiment.runs import buffer_of, checkpoints_newest_first
 
 
 class Data(NamedTuple):
@@ -177,28 +177,23 @@ def buffer_data(buffer, env: PredatorPreyEnv) -> Data:
 
 
 def latest_buffer(run: Path) -> Path:
-    """The replay buffer of a run's last checkpoint."""
-    saved = {int(m.group(1)): p for p in (run / "checkpoints").glob("*replay_buffer_*_steps.pkl")
-             if (m := re.search(r"_(\d+)_steps\.pkl$", p.name))}  # fmt: skip
-    if not saved:
-        raise SystemExit(f"{run}: no replay buffer in checkpoints/ (runs save one with each checkpoint)")
-    return saved[max(saved)]
+    """The replay buffer of a run's newest checkpoint that has one."""
+    for checkpoint in checkpoints_newest_first(run):
+        if buffer_of(checkpoint).exists():
+            return buffer_of(checkpoint)
+    raise SystemExit(f"{run}: no replay buffer in checkpoints/ (runs save one with each checkpoint)")
 
 
 def own_critic_gradient(model, env_id: str, n_layouts: int) -> tuple[float, float]:
     """Slope and cosine of the model's ``Q_tot`` in predator 0's action, towards its nearest prey,
     at the greedy joint action in ``critic_direction.py``'s layouts."""
     env = gymnasium.make(env_id).unwrapped
-    policy, gradients, directions = model.policy, [], []
+    gradients, directions = [], []
     for k, layout in enumerate(layouts(env.par_env, n_layouts)):
         obs, _ = env.reset(seed=k, options=_placement(layout))
         greedy, _ = _greedy(model, obs, None)
-        tensors, _ = policy.obs_to_tensor(obs)
-        o, s = policy.split(tensors)
-        with th.no_grad():
-            m_agg = policy.communicate(tensors).aggregated
-        a = th.as_tensor(greedy.reshape(1, policy.n_agents, -1), dtype=th.float32).requires_grad_(True)
-        (gradient,) = th.autograd.grad(policy.mix(policy.q_values(policy.critic_view(o, s), a, m_agg), s).sum(), a)
+        a = th.as_tensor(greedy.reshape(1, model.policy.n_agents, -1), dtype=th.float32).requires_grad_(True)
+        (gradient,) = th.autograd.grad(q_tot(model, obs, a).sum(), a)
         gradients.append(gradient[0, 0])
         directions.append(th.as_tensor(_heading(layout["angle"])))
     return _along(th.stack(gradients), th.stack(directions))
@@ -207,8 +202,7 @@ def own_critic_gradient(model, env_id: str, n_layouts: int) -> tuple[float, floa
 def survey_run(run: Path, epochs: int, n_layouts: int) -> dict[str, float | str]:
     """One row of the runs' table."""
     model, env_id = predator_prey_model(run)
-    with open(latest_buffer(run), "rb") as file:
-        data = buffer_data(pickle.load(file), gymnasium.make(env_id).unwrapped.par_env)
+    data = buffer_data(load_from_pkl(latest_buffer(run)), gymnasium.make(env_id).unwrapped.par_env)
     row: dict[str, float | str] = {"run": str(run), "return": float(data.rewards.sum(1).mean())}
     row["own_slope"], row["own_cos"] = own_critic_gradient(model, env_id, n_layouts)
     returns = discounted(data.rewards, float(model.gamma))

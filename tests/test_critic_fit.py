@@ -87,7 +87,7 @@ def run(tmp_path_factory):
     model = CCFPG("PredatorPrey-3", seed=0, learning_starts=50)
     model.learn(150)
     model.save(folder / "model.zip")
-    (folder / "checkpoints").mkdir()
+    model.save(folder / "checkpoints" / "rl_model_150_steps.zip")  # as SB3's CheckpointCallback names them
     model.save_replay_buffer(folder / "checkpoints" / "rl_model_replay_buffer_150_steps.pkl")
     return folder, model
 
@@ -104,9 +104,11 @@ def test_the_buffer_gives_its_stored_episodes(run):
 
 
 def test_the_latest_buffer_is_the_last_checkpoints(tmp_path):
+    (tmp_path / "checkpoints").mkdir()
     for steps in (900, 10_000, 2_000):
-        (tmp_path / "checkpoints").mkdir(exist_ok=True)
+        (tmp_path / "checkpoints" / f"rl_model_{steps}_steps.zip").touch()
         (tmp_path / "checkpoints" / f"rl_model_replay_buffer_{steps}_steps.pkl").touch()
+    (tmp_path / "checkpoints" / "rl_model_20000_steps.zip").touch()  # a newer model without its buffer
     assert critic_fit.latest_buffer(tmp_path).name == "rl_model_replay_buffer_10000_steps.pkl"
     with pytest.raises(SystemExit, match="no replay buffer"):
         critic_fit.latest_buffer(tmp_path / "checkpoints")
