@@ -22,15 +22,15 @@ def _integer(low: int, high: float = math.inf) -> tuple[Check, str]:
     return (lambda v: isinstance(v, int) and not isinstance(v, bool) and low <= v <= high), f"an integer {bounds}"
 
 
-def _number(low: float, high: float = math.inf, low_open: bool = False) -> tuple[Check, str]:
+def _number(low: float, high: float = math.inf, low_open: bool = False, high_open: bool = False) -> tuple[Check, str]:
     def check(v: Any) -> bool:
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
             return False
-        return (v > low if low_open else v >= low) and v <= high
+        return (v > low if low_open else v >= low) and (v < high if high_open else v <= high)
 
     if high == math.inf:
         return check, f"a number {'>' if low_open else '>='} {low:g}"
-    return check, f"a number in {'(' if low_open else '['}{low:g}, {high:g}]"
+    return check, f"a number in {'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
 
 
 def _schedulable(low_open: bool) -> tuple[Check, str]:
@@ -106,7 +106,7 @@ SPEC: dict[str, tuple[Check, str]] = {
     "message_dim": _integer(1),
     "attention_dim": _integer(1),
     "action_noise_std": _number(0.0),
-    "action_noise_correlation": ((lambda v: _number(0.0, 1.0)[0](v) and v < 1), "a number in [0, 1)"),
+    "action_noise_correlation": _number(0.0, 1.0, high_open=True),
     "message_noise_std": _number(0.0),
     "net_arch": _net_arch(),
     "rnn_hidden_dim": _integer(1),
