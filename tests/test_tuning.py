@@ -383,3 +383,31 @@ def test_optuna_dashboard_reads_the_embedded_storage(sweep):
     finally:
         server.terminate()
         server.wait()
+
+
+def test_two_workers_never_claim_the_same_queued_trial(tmp_path):
+    # SQLite takes no row lock for SELECT ... FOR UPDATE, so Optuna's read-then-write claim of a
+    # waiting trial could hand it to two workers: here one pauses between the read and the write
+    import threading
+
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    first, second = open_storage(url, heartbeat=5), open_storage(url, heartbeat=5)
+    study = open_study(first, "q", {"env": "PredatorPrey-3"})
+    study.enqueue_trial({"x": 1})
+    trial_id = study.trials[0]._trial_id
+    reading = threading.Event()
+
+    def pause_after_reading(conn, cursor, statement, *args) -> None:
+        if statement.lstrip().upper().startswith("SELECT") and "FROM trials" in statement and not reading.is_set():
+            reading.set()
+            time.sleep(1.0)  # the other worker claims meanwhile, if it can
+
+    sqlalchemy.event.listen(first.engine, "after_cursor_execute", pause_after_reading)
+    claims: dict[str, bool] = {}
+    running = optuna.trial.TrialState.RUNNING
+    slow = threading.Thread(target=lambda: claims.update(first=first.set_trial_state_values(trial_id, running)))
+    slow.start()
+    assert reading.wait(10)
+    claims["second"] = second.set_trial_state_values(trial_id, running)
+    slow.join()
+    assert sorted(claims.values()) == [False, True], claims  # exactly one worker has it

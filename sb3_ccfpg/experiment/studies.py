@@ -72,19 +72,22 @@ def open_storage(url: str, heartbeat: int = 60, max_retry: int = 3) -> RDBStorag
     from sqlalchemy.exc import SQLAlchemyError
 
     check_url(url)
-    if url.startswith("sqlite"):
-        engine_kwargs: dict[str, Any] = {"connect_args": {"timeout": 60}}  # wait out another worker's write
+    if url.startswith("sqlite"):  # wait out another worker's write; transactions begun by us (below)
+        engine_kwargs: dict[str, Any] = {"connect_args": {"timeout": 60, "isolation_level": None}}
     else:  # a firewalled host fails in seconds instead of hanging
         engine_kwargs = {"pool_pre_ping": True, "connect_args": {"connect_timeout": 10}}
     for attempt in range(5):
         try:
-            return RDBStorage(
+            storage = RDBStorage(
                 url,
                 engine_kwargs=engine_kwargs,
                 heartbeat_interval=heartbeat,
                 grace_period=2 * heartbeat,
                 heartbeat_stale_trial_callback=RetryHeartbeatStaleTrialCallback(max_retry=max_retry),
             )
+            if url.startswith("sqlite"):
+                _lock_on_begin(storage)
+            return storage
         except (SQLAlchemyError, RuntimeError) as error:  # RuntimeError: a schema of another Optuna version
             reason = str(getattr(error, "orig", None) or error).strip().splitlines()[0]
             if attempt < 4 and _creating_tables_concurrently(reason):
@@ -94,6 +97,19 @@ def open_storage(url: str, heartbeat: int = 60, max_retry: int = 3) -> RDBStorag
                 f"cannot reach storage {shown(url)} ({reason}); check the host, port, user and that the database exists"
             ) from None
     raise AssertionError("unreachable")
+
+
+def _lock_on_begin(storage: RDBStorage) -> None:
+    """Every transaction takes SQLite's write lock when it begins (SQLAlchemy's recipe for pysqlite).
+
+    Optuna claims a waiting trial by reading its state and then writing RUNNING, relying on
+    ``SELECT ... FOR UPDATE``, which SQLite ignores: two workers could both read WAITING and both
+    run the trial (optuna/optuna#4621). Begun ``IMMEDIATE``, the second waits for the first's
+    commit and reads RUNNING. Server databases lock the row and need nothing of this.
+    """
+    from sqlalchemy import event
+
+    event.listen(storage.engine, "begin", lambda connection: connection.exec_driver_sql("BEGIN IMMEDIATE"))
 
 
 def _creating_tables_concurrently(reason: str) -> bool:
