@@ -2,6 +2,7 @@
 
     python benchmarks/critic_fit.py                     # PredatorPrey-6, noise 0.1 and 0.5, 2,000 episodes
     python benchmarks/critic_fit.py --noise 0.3 --episodes 500 --epochs 10 --out results/observations
+    python benchmarks/critic_fit.py --noise uniform,linear   # random actions; a random heading per episode
     python benchmarks/critic_fit.py --runs RUN [RUN ...]   # learned runs: their critics, their data
 
 ``critic_direction.py`` found the learned critics blind to heading for the prey. This asks whether a
@@ -10,12 +11,19 @@ targets without bootstrapping.
 
 The behaviour is the scripted chaser of ``scripted_predators.py`` (full force towards the nearest
 seen prey) with Gaussian noise of std ``sigma`` on every action entry, clipped to [-1, 1] as the
-env clips. ``G_t`` is the discounted return from step t, at the task preset's gamma.
+env clips. Two behaviours with no chaser set it apart: ``--noise uniform``, actions drawn
+uniformly in [-1, 1] as a warm-up draws them; ``--noise linear``, a heading relative to the prey
+drawn per predator and episode (``M u``, M random) and kept for the whole episode, with the
+paper's noise (std 0.1) on top, a stand-in for exploration that perturbs the policy rather than
+each action. ``G_t`` is the discounted return from step t, at the task preset's
+gamma.
 
 - **The effect in the data.** The noise is drawn apart from the state, so the slope of ``G_t`` on
   the noise's component along the prey's direction ``u_i`` (the unit offset of the nearest prey
   agent i sees; steps where it sees none are left out) estimates the causal effect on the return
-  of predator i heading one unit further towards its prey, with its standard error.
+  of predator i's noise pushing one unit further towards its prey, with its standard error. It
+  is the noise as drawn: the part the clip removes depends on the state (a heading already at the
+  bound is cut most), so the action's offset from its noise-free value would confound it.
 - **What critics learn of it.** Two critics of the preset's critic widths are fitted by regression
   on ``G_t`` (unbiased targets, though noisier than TD's): *independent*, ``Q(o_i, a_i) ~ G_t`` for
   every agent, and *factorised*, ``sum_i Q(o_i, a_i) ~ G_t`` (VDN). Each one's slope is
@@ -65,19 +73,31 @@ class Data(NamedTuple):
     rewards: np.ndarray
 
 
-def collect(env: PredatorPreyEnv, sigma: float, episodes: int, seed: int = 0) -> Data:
-    """``episodes`` episodes of the noisy chaser, episode ``k`` from ``reset(seed=seed + k)``."""
+def collect(env: PredatorPreyEnv, sigma: float, episodes: int, seed: int = 0, behaviour: str = "chaser") -> Data:
+    """``episodes`` episodes of ``behaviour``, episode ``k`` from ``reset(seed=seed + k)``.
+
+    :param sigma: the std of the Gaussian noise on every action entry (not with ``uniform``)
+    :param behaviour: what the noise is added to (``noise_along_u`` is the noise as drawn, before
+        the clip, which depends on the state):
+        ``chaser``, the scripted chaser; ``linear``, ``M u`` with ``M`` a 2 x 2 matrix of N(0, 1)
+        entries drawn per predator and episode, a consistent heading relative to the prey that is
+        random (towards, away, across) from episode to episode; ``uniform``, actions uniform in
+        [-1, 1] (the warm-up's random actions), all of each action counted as noise
+    """
     rng = np.random.default_rng(seed)
     rows: dict[str, list[np.ndarray]] = {name: [] for name in Data._fields}
     for k in range(episodes):
         observations, _ = env.reset(seed=seed + k)
+        m = rng.normal(size=(env.n_predators, 2, 2))  # this episode's M per predator (behaviour "linear")
         while env.agents:
             o = np.stack([observations[agent] for agent in env.possible_agents])
             u = np.stack([chase(env, o_i) for o_i in o])
-            a = np.clip(u + rng.normal(0.0, sigma, u.shape), -1.0, 1.0).astype(np.float32)
+            intended = {"chaser": u, "linear": np.einsum("nij,nj->ni", m, u), "uniform": np.zeros_like(u)}[behaviour]
+            noise = rng.uniform(-1.0, 1.0, u.shape) if behaviour == "uniform" else rng.normal(0.0, sigma, u.shape)
+            a = np.clip(intended + noise, -1.0, 1.0).astype(np.float32)
             seen = np.abs(np.stack([prey_offsets(env, o_i) for o_i in o])).sum(axis=(1, 2)) > 0
             observations, rewards, _, _, _ = env.step(dict(zip(env.possible_agents, a)))
-            step = {"obs": o, "actions": a, "u": u, "seen": seen, "noise_along_u": ((a - u) * u).sum(1)}
+            step = {"obs": o, "actions": a, "u": u, "seen": seen, "noise_along_u": (noise * u).sum(1)}
             for name, value in step.items():
                 rows[name].append(value)
             rows["rewards"].append(np.float32(next(iter(rewards.values()))))  # the team reward
@@ -214,13 +234,16 @@ def survey_run(run: Path, epochs: int, n_layouts: int) -> dict[str, float | str]
     return row
 
 
-def survey(n_predators: int, sigma: float, episodes: int, epochs: int) -> dict[str, float]:
-    """One row of the table: the data's effect and what each critic makes of it."""
+def survey(n_predators: int, behaviour: tuple[str, float], episodes: int, epochs: int) -> dict[str, float | str]:
+    """One row of the table: the data's effect and what each critic makes of it (``behaviour``:
+    :func:`collect`'s, with its noise std)."""
     hp = presets.resolve(f"PredatorPrey-{n_predators}", {})
-    data = collect(PredatorPreyEnv(n_predators=n_predators), sigma, episodes)
+    kind, sigma = behaviour
+    data = collect(PredatorPreyEnv(n_predators=n_predators), sigma, episodes, behaviour=kind)
     returns = discounted(data.rewards, hp["gamma"])
     slope, se = data_effect(data, returns)
-    row = {"sigma": sigma, "return": float(data.rewards.sum(1).mean()), "slope": slope, "se": se}
+    row: dict[str, float | str] = {"behaviour": describe(kind, sigma), "return": float(data.rewards.sum(1).mean())}
+    row["slope"], row["se"] = slope, se
     obs, u = data.obs[data.seen], data.u[data.seen]
     for name, factorised in (("independent", False), ("factorised", True)):
         net = fit_critic(data, returns, factorised, hp["net_arch"]["critic"], epochs)
@@ -228,17 +251,23 @@ def survey(n_predators: int, sigma: float, episodes: int, epochs: int) -> dict[s
     return row
 
 
-def markdown(rows: list[dict[str, float]], command: str) -> str:
+def describe(kind: str, sigma: float) -> str:
+    if kind == "uniform":
+        return "uniform actions in [-1, 1]"
+    return {"chaser": "chaser", "linear": "random linear heading M u"}[kind] + f", noise std {sigma:g}"
+
+
+def markdown(rows: list[dict[str, float | str]], command: str) -> str:
     lines = [
         f"`{command}`",
         "",
-        "| noise std | chaser's return | effect in the data (dG/du) | independent critic: slope, cos "
+        "| behaviour | its return | effect in the data (dG/du) | independent critic: slope, cos "
         "| factorised critic: slope, cos |",
-        "|---:|---:|---:|---:|---:|",
+        "|---|---:|---:|---:|---:|",
     ]
     for r in rows:
         lines.append(
-            f"| {r['sigma']:g} | {r['return']:.1f} | {r['slope']:.2f} ± {r['se']:.2f} "
+            f"| {r['behaviour']} | {r['return']:.1f} | {r['slope']:.2f} ± {r['se']:.2f} "
             f"| {r['independent_slope']:.2f}, {r['independent_cos']:.2f} "
             f"| {r['factorised_slope']:.2f}, {r['factorised_cos']:.2f} |"
         )
@@ -262,7 +291,12 @@ def markdown_runs(rows: list[dict[str, float | str]], command: str) -> str:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--predators", type=int, default=6, choices=(3, 6, 9, 12))
-    parser.add_argument("--noise", default="0.1,0.5", help="comma-separated stds of the action noise")
+    parser.add_argument(
+        "--noise",
+        default="0.1,0.5",
+        help="comma-separated stds of the chaser's action noise, or 'uniform' (uniformly random actions) "
+        "or 'linear' (a random linear heading M u per episode, with noise std 0.1)",
+    )
     parser.add_argument("--episodes", type=int, default=2000)
     parser.add_argument("--epochs", type=int, default=30, help="passes of each critic's fit over the data")
     parser.add_argument("--runs", nargs="+", type=Path, default=None, help="learned predator-prey runs instead")
@@ -270,11 +304,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, default=None, help="folder for critic_fit.md (critic_fit_runs.md)")
     args = parser.parse_args(argv)
     try:
-        sigmas = [float(s) for s in args.noise.split(",")]
+        behaviours = [_behaviour(token.strip()) for token in args.noise.split(",")]
     except ValueError:
-        parser.error(f"--noise must be comma-separated numbers, got {args.noise!r}")
-    if any(not math.isfinite(s) or s <= 0 for s in sigmas):  # no noise, no effect to measure
-        parser.error(f"--noise must hold finite stds > 0, got {args.noise!r}")
+        parser.error(f"--noise must be comma-separated numbers, 'uniform' or 'linear', got {args.noise!r}")
+    if any(not math.isfinite(s) or s <= 0 for _, s in behaviours):  # no noise, no effect to measure
+        parser.error(f"--noise must hold finite stds > 0, 'uniform' or 'linear', got {args.noise!r}")
     if args.episodes < 2 or args.epochs < 1 or args.layouts < 1:
         parser.error(
             f"--episodes must be >= 2, --epochs and --layouts >= 1, got {args.episodes}, {args.epochs}, {args.layouts}"
@@ -287,10 +321,18 @@ def main(argv: list[str] | None = None) -> None:
         _write(markdown_runs([survey_run(r, args.epochs, args.layouts) for r in args.runs], command), args.out, "_runs")
         return
     command = (
-        f"python benchmarks/critic_fit.py --predators {args.predators} --noise {','.join(f'{s:g}' for s in sigmas)}"
+        f"python benchmarks/critic_fit.py --predators {args.predators} --noise {args.noise.replace(' ', '')}"
         f" --episodes {args.episodes} --epochs {args.epochs}"
     )
-    _write(markdown([survey(args.predators, sigma, args.episodes, args.epochs) for sigma in sigmas], command), args.out)
+    rows = [survey(args.predators, behaviour, args.episodes, args.epochs) for behaviour in behaviours]
+    _write(markdown(rows, command), args.out)
+
+
+def _behaviour(token: str) -> tuple[str, float]:
+    """A ``--noise`` entry as :func:`collect`'s behaviour and noise std."""
+    if token in ("uniform", "linear"):
+        return token, 0.1  # uniform draws no Gaussian noise
+    return "chaser", float(token)
 
 
 def _write(table: str, out: Path | None, suffix: str = "") -> None:

@@ -48,8 +48,42 @@ def test_the_prey_direction_is_recorded_where_a_prey_is_seen():
     data = critic_fit.collect(env, sigma=0.3, episodes=3, seed=7)
     norms = np.linalg.norm(data.u[data.seen], axis=-1)
     np.testing.assert_allclose(norms, 1.0, atol=1e-5)  # unit offsets of the nearest seen prey
+    unclipped = np.abs(data.actions).max(-1) < 1  # where the clip did not act, the noise is a - u
     noise = data.actions - data.u
-    np.testing.assert_allclose(data.noise_along_u, (noise * data.u).sum(-1), atol=1e-6)
+    np.testing.assert_allclose(data.noise_along_u[unclipped], (noise * data.u).sum(-1)[unclipped], atol=1e-6)
+    clipped = np.abs(data.actions).max(-1) == 1  # the drawn noise, not what the clip left of it
+    assert clipped.any() and not np.allclose(data.noise_along_u[clipped], (noise * data.u).sum(-1)[clipped])
+
+
+def test_uniform_actions_are_all_noise_and_no_chase():
+    env = PredatorPreyEnv(n_predators=3)
+    data = critic_fit.collect(env, 0.1, episodes=4, seed=3, behaviour="uniform")
+    a = data.actions.reshape(-1)
+    assert a.min() >= -1.0 and a.max() <= 1.0 and abs(a.mean()) < 0.1
+    assert a.std() == pytest.approx(1 / np.sqrt(3), abs=0.05)  # U(-1, 1), not the chaser's unit steps
+    np.testing.assert_allclose(data.noise_along_u, (data.actions * data.u).sum(-1), atol=1e-6)
+
+
+def test_a_linear_heading_is_kept_for_the_episode_and_redrawn_for_the_next():
+    env = PredatorPreyEnv(n_predators=3)
+    data = critic_fit.collect(env, 1e-9, episodes=2, seed=5, behaviour="linear")
+    seen, u, a = data.seen, data.u, data.actions
+    for k in range(2):  # one M per predator and episode: a = M u wherever it is not clipped
+        for i in range(3):
+            rows = seen[k, :, i] & (np.abs(a[k, :, i]).max(-1) < 1)
+            if rows.sum() >= 2:
+                m, *_ = np.linalg.lstsq(u[k, rows, i], a[k, rows, i], rcond=None)
+                np.testing.assert_allclose(u[k, rows, i] @ m, a[k, rows, i], atol=1e-5)
+    assert not np.allclose(data.actions[0], data.actions[1])
+    table = critic_fit.markdown([critic_fit.survey(3, ("linear", 0.1), episodes=2, epochs=1)], "cmd")
+    assert "| random linear heading M u, noise std 0.1 |" in table
+
+
+def test_the_table_names_each_behaviour():
+    fits = {f"{critic}_{what}": 0.0 for critic in ("independent", "factorised") for what in ("slope", "cos")}
+    row = {"behaviour": critic_fit.describe("uniform", 0.1), "return": 1.0, "slope": 0.5, "se": 0.1, **fits}
+    assert "| uniform actions in [-1, 1] | 1.0 | 0.50 ± 0.10 |" in critic_fit.markdown([row], "cmd")
+    assert critic_fit.describe("chaser", 0.3) == "chaser, noise std 0.3"
 
 
 def test_a_critic_linear_in_the_action_has_its_weights_as_slope():
@@ -72,7 +106,9 @@ def test_both_critics_fit_on_the_data_and_give_a_finite_slope():
         assert np.isfinite(slope) and -1.0 <= cos <= 1.0
 
 
-@pytest.mark.parametrize("args", [["--noise", "0"], ["--noise", "x"], ["--episodes", "1"], ["--epochs", "0"]])
+@pytest.mark.parametrize(
+    "args", [["--noise", "0"], ["--noise", "x"], ["--noise", "0.1,unif"], ["--episodes", "1"], ["--epochs", "0"]]
+)
 def test_bad_arguments_exit_2(args, capsys):
     with pytest.raises(SystemExit) as exit_info:
         critic_fit.main(args)
