@@ -27,6 +27,7 @@ PAPER_TRAINING = {
     "recompute_messages": False,
     "attention_score": "elementwise",  # the paper's score, on an env without a preset too
     "action_noise_correlation": 0.0,  # action noise drawn afresh every step
+    "param_noise_distance": 0.0,  # no noise on the actors' parameters
 }
 
 

@@ -31,6 +31,7 @@ from sb3_ccfpg.common.aggregator import sender_entropy
 from sb3_ccfpg.common.algorithm import JointViewAlgorithm
 from sb3_ccfpg.common.buffers import CommReplayBuffer, EpisodeReplayBuffer
 from sb3_ccfpg.common.joint_view import action_dims, as_joint_env, max_episode_steps
+from sb3_ccfpg.common.param_noise import ParameterNoise
 from sb3_ccfpg.common.steps import Steps, mean_over_steps, steps_of
 
 _DEFAULT_NOISE = "default"
@@ -71,6 +72,11 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         ``theta = 1 - rho``, ``dt = 1``) whose steady std stays ``action_noise_std``, restarting at 0
         with every episode (a departure: exploration that keeps one heading for about 1 / (1 - rho)
         steps)
+    :param param_noise_distance: noise on the actors' parameters while collecting, drawn once per
+        episode and scaled so that the perturbed actions lie this RMS distance from the unperturbed
+        (Plappert et al., 2018; :mod:`sb3_ccfpg.common.param_noise`), on top of the action noise;
+        0: none (the paper). A departure: exploration that keeps a state-dependent deviation for a
+        whole episode, where action noise is drawn afresh every step
     :param message_noise_std: std of the Gaussian noise on messages while collecting
     :param recipe: a named set of the training settings below (``presets.yml``, ``recipes``):
         ``"paper"`` (the paper's and FACMAC's settings, unchanged) or another of
@@ -155,6 +161,7 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         action_noise: ActionNoise | str | None = _DEFAULT_NOISE,
         action_noise_std: float | None = None,
         action_noise_correlation: float | None = None,
+        param_noise_distance: float | None = None,
         message_noise_std: float | None = None,
         recipe: str | None = None,
         action_l2: float | None = None,
@@ -196,7 +203,7 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
             comm_lr=comm_lr, buffer_size=buffer_size, learning_starts=learning_starts, warmup_steps=warmup_steps,
             batch_size=batch_size, tau=tau, gamma=gamma, train_freq=train_freq, gradient_steps=gradient_steps,
             action_noise_std=action_noise_std, action_noise_correlation=action_noise_correlation,
-            message_noise_std=message_noise_std, policy=policy,
+            param_noise_distance=param_noise_distance, message_noise_std=message_noise_std, policy=policy,
             recipe=recipe, action_l2=action_l2, pre_tanh_l2=pre_tanh_l2, adam_eps=adam_eps, comm_adam_eps=comm_adam_eps,
             critic_adam_eps=critic_adam_eps, attention_init_gain=attention_init_gain, attention_score=attention_score,
             max_grad_norm=max_grad_norm, critic_layer_norm=critic_layer_norm, critic_state=critic_state,
@@ -221,6 +228,8 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         self.action_l2, self.pre_tanh_l2, self.max_grad_norm = hp["action_l2"], hp["pre_tanh_l2"], hp["max_grad_norm"]
         self.policy_delay, self.recompute_messages = hp["policy_delay"], hp["recompute_messages"]
         self.target_noise, self.target_noise_clip = hp["target_noise"], hp["target_noise_clip"]
+        self.param_noise_distance = hp["param_noise_distance"]
+        self.param_noise_scale: float | None = None  # sigma of the parameter noise, as adapted (saved)
         self.actor_lr_schedule = FloatSchedule(hp["actor_lr"]) if not callable(hp["actor_lr"]) else hp["actor_lr"]
         self.comm_lr_schedule = FloatSchedule(hp["comm_lr"]) if not callable(hp["comm_lr"]) else hp["comm_lr"]
         if action_noise == _DEFAULT_NOISE:
@@ -349,9 +358,15 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
     ) -> tuple[np.ndarray, np.ndarray]:
         # SB3's version asks predict() for the action; CCFPG also needs the aggregated messages of
         # the very same forward pass (same message noise), to store them with the transition.
+        perturbation = None
+        if self._param_noise is not None and self.num_timesteps >= self.warmup_steps:
+            perturbation = self._param_noise
+            perturbation.redraw(n_envs, self._episode_start)  # one draw per env and episode
         actions, m_agg, self._recurrent_state = self.policy.explore(  # lines 5-7, before action noise
-            self._last_obs, self._recurrent_state, self._episode_start
+            self._last_obs, self._recurrent_state, self._episode_start, perturbation
         )
+        if perturbation is not None:
+            self.param_noise_scale = perturbation.scale
         if self.num_timesteps < self.warmup_steps:
             actions = np.array([self.action_space.sample() for _ in range(n_envs)])
         elif action_noise is not None:
@@ -406,6 +421,11 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         super()._setup_model()
         policy = self.policy
         self._action_mask = policy.actor.action_mask.cpu().numpy()  # hoisted out of every collection step
+        self._param_noise = None
+        if getattr(self, "param_noise_distance", 0.0):  # a save from before the setting has none
+            self._param_noise = ParameterNoise(
+                policy.actor, self.param_noise_distance, scale=self.param_noise_scale, seed=self.seed
+            )
         self._online = [q for name in policy.target for q in getattr(policy, name).parameters()]
         self._targets = list(policy.target.parameters())
 
@@ -429,6 +449,9 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         for key, value in diagnostics.items():
             self.logger.record(f"train/{key}", value)
         self._last_update_stats.update(diagnostics)  # with policy_delay, the actors' from their last update
+        if self._param_noise is not None and self.param_noise_scale is not None:
+            self.logger.record("train/param_noise_scale", self.param_noise_scale)
+            self.logger.record("train/param_noise_distance", self._param_noise.last_distance)
 
     @property
     def last_diagnostics(self) -> dict[str, float]:
@@ -723,6 +746,7 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
 
     def _excluded_save_params(self) -> list[str]:
         transient = ["_online", "_targets", "_action_mask", "_last_aggregated", "_recurrent_state", "_episode_start"]
+        transient.append("_param_noise")  # remade from param_noise_distance and param_noise_scale
         return [*super()._excluded_save_params(), *transient]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
@@ -747,7 +771,14 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
 
 
 #: the algorithm's own settings (not the policy's) that later versions added to the saves
-_LATER_SETTINGS = ("pre_tanh_l2", "policy_delay", "target_noise", "target_noise_clip", "recompute_messages")
+_LATER_SETTINGS = (
+    "pre_tanh_l2",
+    "policy_delay",
+    "target_noise",
+    "target_noise_clip",
+    "recompute_messages",
+    "param_noise_distance",
+)
 
 
 def _flat(module: th.nn.Module) -> np.ndarray:

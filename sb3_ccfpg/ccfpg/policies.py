@@ -25,6 +25,7 @@ from sb3_ccfpg.ccfpg.encoder import MessageEncoder
 from sb3_ccfpg.common.aggregator import ATTENTION_SCORES, ConcatAggregator
 from sb3_ccfpg.common.joint_view import joint_view_dims
 from sb3_ccfpg.common.mixers import QMixer, RunningNorm, VDNMixer
+from sb3_ccfpg.common.param_noise import ParameterNoise
 from sb3_ccfpg.common.trajectory import TrajectoryEncoder
 
 AGGREGATORS = ("attention", "concat", "none")
@@ -301,8 +302,13 @@ class CCFPGPolicy(BasePolicy):
             return Communication(*(None if x is None else x.reshape(*lead, *x.shape[1:]) for x in (m, m_agg, alpha)))
         return Communication(m, m_agg, alpha)
 
-    def act(self, features: th.Tensor, m_agg: th.Tensor, target: bool = False) -> th.Tensor:
-        """``a_i = pi_i(o_i, m_i^agg)`` ``(..., N, a_max)``, zero on padded entries (Figure 1b)."""
+    def act(
+        self, features: th.Tensor, m_agg: th.Tensor, target: bool = False, perturbation: ParameterNoise | None = None
+    ) -> th.Tensor:
+        """``a_i = pi_i(o_i, m_i^agg)`` ``(..., N, a_max)``, zero on padded entries (Figure 1b);
+        with ``perturbation``, each env's perturbed actor (``features`` ``(n_envs, N, ...)``)."""
+        if perturbation is not None:
+            return perturbation.act(self._with_id(features, m_agg))
         return (self.target["actor"] if target else self.actor)(self._with_id(features, m_agg))
 
     def act_and_pre_tanh(self, features: th.Tensor, m_agg: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
@@ -353,7 +359,11 @@ class CCFPGPolicy(BasePolicy):
         return self.act(o, communication.aggregated)
 
     def explore(
-        self, observation: dict[str, np.ndarray], state: Any = None, episode_start: np.ndarray | None = None
+        self,
+        observation: dict[str, np.ndarray],
+        state: Any = None,
+        episode_start: np.ndarray | None = None,
+        perturbation: ParameterNoise | None = None,
     ) -> tuple[np.ndarray, np.ndarray, Any]:
         """Actions, the aggregated messages they were chosen from (with message noise), and the
         actors' state after this step: what collection stores (Algorithm 1, lines 5-9); action
@@ -361,13 +371,14 @@ class CCFPGPolicy(BasePolicy):
 
         :param state: the actors' state before this step, as this method last returned it
         :param episode_start: which envs begin an episode at this step
+        :param perturbation: the actors' parameter noise, if any (the messages are unperturbed)
         """
         self.set_training_mode(False)
         obs, _ = self.obs_to_tensor(observation)
         with th.no_grad():
             communication = self.communicate(obs, self.message_noise_std)
             o, _ = self.split(obs)
-            actions = self.act(o, communication.aggregated)
+            actions = self.act(o, communication.aggregated, perturbation=perturbation)
         return actions.cpu().numpy(), communication.aggregated.cpu().numpy(), None
 
     def continue_with(self, state: Any, actions: np.ndarray) -> Any:
@@ -437,13 +448,18 @@ class RecurrentCCFPGPolicy(CCFPGPolicy):
         return trajectory(self._with_id(o, prev_actions), h0)
 
     def step(
-        self, obs: PyTorchObs, hidden: th.Tensor, prev_action: th.Tensor, noise_std: float = 0.0
+        self,
+        obs: PyTorchObs,
+        hidden: th.Tensor,
+        prev_action: th.Tensor,
+        noise_std: float = 0.0,
+        perturbation: ParameterNoise | None = None,
     ) -> tuple[th.Tensor, Communication, th.Tensor]:
         """One env step for a batch of envs: actions, communication and the next hidden state."""
         o, _ = self.split(obs)
         h, h_next = self.unroll(o[:, None], prev_action[:, None], hidden)
         communication = self.communicate_from(h[:, 0], noise_std)
-        return self.act(h[:, 0], communication.aggregated), communication, h_next
+        return self.act(h[:, 0], communication.aggregated, perturbation=perturbation), communication, h_next
 
     def communicate(self, obs, noise_std: float = 0.0, target: bool = False, state=None) -> Communication:
         """As :meth:`CCFPGPolicy.communicate`, from ``state`` (default: an episode's first step)."""
@@ -455,14 +471,21 @@ class RecurrentCCFPGPolicy(CCFPGPolicy):
         return self.communicate_from(h[:, 0], noise_std, target)
 
     def explore(
-        self, observation: dict[str, np.ndarray], state: Any = None, episode_start: np.ndarray | None = None
+        self,
+        observation: dict[str, np.ndarray],
+        state: Any = None,
+        episode_start: np.ndarray | None = None,
+        perturbation: ParameterNoise | None = None,
     ) -> tuple[np.ndarray, np.ndarray, Any]:
         """As :meth:`CCFPGPolicy.explore`, stepping every env's GRU: ``state`` holds one hidden
         state and last action per env and agent, restarted where an episode begins (all of them
-        without a state)."""
+        without a state). ``perturbation`` perturbs the actor head, not the GRU, which the
+        encoders read too."""
         self.set_training_mode(False)
         obs, _ = self.obs_to_tensor(observation)
-        actions, communication, h_next, last = self._step_from(obs, state, episode_start, self.message_noise_std)
+        actions, communication, h_next, last = self._step_from(
+            obs, state, episode_start, self.message_noise_std, perturbation
+        )
         return actions.cpu().numpy(), communication.aggregated.cpu().numpy(), (h_next.cpu().numpy(), last)
 
     def continue_with(self, state: Any, actions: np.ndarray) -> Any:
@@ -470,7 +493,12 @@ class RecurrentCCFPGPolicy(CCFPGPolicy):
         return state[0], actions.astype(np.float32)
 
     def _step_from(
-        self, obs: PyTorchObs, state: Any, episode_start: Any, noise_std: float
+        self,
+        obs: PyTorchObs,
+        state: Any,
+        episode_start: Any,
+        noise_std: float,
+        perturbation: ParameterNoise | None = None,
     ) -> tuple[th.Tensor, Communication, th.Tensor, np.ndarray]:
         """One step of every env from ``state`` (an episode's start where ``None``), restarting the
         envs flagged in ``episode_start``: actions, communication, the next hidden states and the
@@ -481,7 +509,9 @@ class RecurrentCCFPGPolicy(CCFPGPolicy):
             restart = np.asarray(episode_start, dtype=bool).reshape(n)
             hidden[restart], last[restart] = 0.0, 0.0
         with th.no_grad():
-            actions, communication, h_next = self.step(obs, *self._state_tensors((hidden, last), n), noise_std)
+            actions, communication, h_next = self.step(
+                obs, *self._state_tensors((hidden, last), n), noise_std, perturbation
+            )
         return actions, communication, h_next, last
 
     def _state_tensors(self, state, n: int) -> tuple[th.Tensor, th.Tensor]:

@@ -21,6 +21,7 @@ mujoco: &mujoco             # HalfCheetah's settings, and the base of every entr
   attention_dim: 32           # D'
   action_noise_std: 0.1       # N(0, 0.1) on actions...
   action_noise_correlation: 0.0  # ...drawn afresh each step (above 0: Ornstein-Uhlenbeck, this step-to-step correlation)
+  param_noise_distance: 0.0   # no noise on the actors' parameters (above 0: drawn per episode, at this action distance)
   message_noise_std: 0.1      # ...and on messages, while collecting
   net_arch: {actor: [400, 400], critic: [400, 400], encoder: [100]}
   rnn_hidden_dim: 64          # used by RecurrentPolicy only

@@ -107,6 +107,7 @@ SPEC: dict[str, tuple[Check, str]] = {
     "attention_dim": _integer(1),
     "action_noise_std": _number(0.0),
     "action_noise_correlation": _number(0.0, 1.0, high_open=True),
+    "param_noise_distance": _number(0.0),
     "message_noise_std": _number(0.0),
     "net_arch": _net_arch(),
     "rnn_hidden_dim": _integer(1),
