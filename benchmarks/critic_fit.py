@@ -3,6 +3,7 @@
     python benchmarks/critic_fit.py                     # PredatorPrey-6, noise 0.1 and 0.5, 2,000 episodes
     python benchmarks/critic_fit.py --noise 0.3 --episodes 500 --epochs 10 --out results/observations
     python benchmarks/critic_fit.py --noise uniform,linear   # random actions; a random heading per episode
+    python benchmarks/critic_fit.py --noise linear_step,obs_linear   # ...redrawn each step; a random policy of o
     python benchmarks/critic_fit.py --runs RUN [RUN ...]   # learned runs: their critics, their data
 
 ``critic_direction.py`` found the learned critics blind to heading for the prey. This asks whether a
@@ -15,7 +16,9 @@ env clips. Two behaviours with no chaser set it apart: ``--noise uniform``, acti
 uniformly in [-1, 1] as a warm-up draws them; ``--noise linear``, a heading relative to the prey
 drawn per predator and episode (``M u``, M random) and kept for the whole episode, with the
 paper's noise (std 0.1) on top, a stand-in for exploration that perturbs the policy rather than
-each action. ``G_t`` is the discounted return from step t, at the task preset's
+each action; ``linear_step``, the same heading drawn afresh every step; ``obs_linear``, a random
+linear policy ``W o`` of the whole observation per episode, as a perturbation of an actor's
+first layer would give. ``G_t`` is the discounted return from step t, at the task preset's
 gamma.
 
 - **The effect in the data.** The noise is drawn apart from the state, so the slope of ``G_t`` on
@@ -77,22 +80,23 @@ def collect(env: PredatorPreyEnv, sigma: float, episodes: int, seed: int = 0, be
     """``episodes`` episodes of ``behaviour``, episode ``k`` from ``reset(seed=seed + k)``.
 
     :param sigma: the std of the Gaussian noise on every action entry (not with ``uniform``)
-    :param behaviour: what the noise is added to (``noise_along_u`` is the noise as drawn, before
-        the clip, which depends on the state):
-        ``chaser``, the scripted chaser; ``linear``, ``M u`` with ``M`` a 2 x 2 matrix of N(0, 1)
-        entries drawn per predator and episode, a consistent heading relative to the prey that is
-        random (towards, away, across) from episode to episode; ``uniform``, actions uniform in
-        [-1, 1] (the warm-up's random actions), all of each action counted as noise
+    :param behaviour: what the noise is added to, one of :data:`BEHAVIOURS` (``noise_along_u``
+        is the noise as drawn, before the clip, which depends on the state)
     """
     rng = np.random.default_rng(seed)
+    matrices = np.random.default_rng([seed, 1])  # apart: every behaviour's noise is the same draw
+    obs_dim = env.observation_space(env.possible_agents[0]).shape[0]
     rows: dict[str, list[np.ndarray]] = {name: [] for name in Data._fields}
     for k in range(episodes):
         observations, _ = env.reset(seed=seed + k)
-        m = rng.normal(size=(env.n_predators, 2, 2))  # this episode's M per predator (behaviour "linear")
+        m = matrices.normal(size=(env.n_predators, 2, 2))  # this episode's M per predator
+        w = matrices.normal(scale=np.sqrt(1 / 8), size=(env.n_predators, 2, obs_dim))
         while env.agents:
             o = np.stack([observations[agent] for agent in env.possible_agents])
             u = np.stack([chase(env, o_i) for o_i in o])
-            intended = {"chaser": u, "linear": np.einsum("nij,nj->ni", m, u), "uniform": np.zeros_like(u)}[behaviour]
+            if behaviour == "linear_step":
+                m = matrices.normal(size=m.shape)
+            intended = _intended(behaviour, u, o, m, w)
             noise = rng.uniform(-1.0, 1.0, u.shape) if behaviour == "uniform" else rng.normal(0.0, sigma, u.shape)
             a = np.clip(intended + noise, -1.0, 1.0).astype(np.float32)
             seen = np.abs(np.stack([prey_offsets(env, o_i) for o_i in o])).sum(axis=(1, 2)) > 0
@@ -103,6 +107,27 @@ def collect(env: PredatorPreyEnv, sigma: float, episodes: int, seed: int = 0, be
             rows["rewards"].append(np.float32(next(iter(rewards.values()))))  # the team reward
     steps = len(rows["rewards"]) // episodes
     return Data(**{name: np.array(v).reshape(episodes, steps, *np.shape(v[0])) for name, v in rows.items()})
+
+
+#: behaviour -> what it is; the action is ``clip(intended + noise)``
+BEHAVIOURS = {
+    "chaser": "chaser",  # intended u: full force towards the nearest seen prey
+    "linear": "random linear heading M u per episode",  # M, 2 x 2 of N(0, 1), per predator and episode
+    "linear_step": "random linear heading M u per step",  # the same M drawn afresh every step
+    "obs_linear": "random linear policy W o per episode",  # W of N(0, 1/8): entries of std about 1, as M u's
+    "uniform": "uniform actions in [-1, 1]",  # the warm-up's random actions, all of them noise
+}
+
+
+def _intended(behaviour: str, u: np.ndarray, o: np.ndarray, m: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """The noise-free action ``(N, 2)`` of ``behaviour`` at observations ``o`` and prey directions ``u``."""
+    if behaviour == "chaser":
+        return u
+    if behaviour in ("linear", "linear_step"):
+        return np.einsum("nij,nj->ni", m, u)
+    if behaviour == "obs_linear":
+        return np.einsum("nij,nj->ni", w, o)
+    return np.zeros_like(u)
 
 
 def discounted(rewards: np.ndarray, gamma: float) -> np.ndarray:
@@ -252,9 +277,7 @@ def survey(n_predators: int, behaviour: tuple[str, float], episodes: int, epochs
 
 
 def describe(kind: str, sigma: float) -> str:
-    if kind == "uniform":
-        return "uniform actions in [-1, 1]"
-    return {"chaser": "chaser", "linear": "random linear heading M u"}[kind] + f", noise std {sigma:g}"
+    return BEHAVIOURS[kind] + ("" if kind == "uniform" else f", noise std {sigma:g}")
 
 
 def markdown(rows: list[dict[str, float | str]], command: str) -> str:
@@ -294,8 +317,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--noise",
         default="0.1,0.5",
-        help="comma-separated stds of the chaser's action noise, or 'uniform' (uniformly random actions) "
-        "or 'linear' (a random linear heading M u per episode, with noise std 0.1)",
+        help="comma-separated stds of the chaser's action noise, or behaviours without a chaser (noise std 0.1): "
+        + ", ".join(f"'{k}' ({v})" for k, v in BEHAVIOURS.items() if k != "chaser"),
     )
     parser.add_argument("--episodes", type=int, default=2000)
     parser.add_argument("--epochs", type=int, default=30, help="passes of each critic's fit over the data")
@@ -306,9 +329,9 @@ def main(argv: list[str] | None = None) -> None:
     try:
         behaviours = [_behaviour(token.strip()) for token in args.noise.split(",")]
     except ValueError:
-        parser.error(f"--noise must be comma-separated numbers, 'uniform' or 'linear', got {args.noise!r}")
+        parser.error(f"--noise must be comma-separated numbers or behaviours {OTHERS}, got {args.noise!r}")
     if any(not math.isfinite(s) or s <= 0 for _, s in behaviours):  # no noise, no effect to measure
-        parser.error(f"--noise must hold finite stds > 0, 'uniform' or 'linear', got {args.noise!r}")
+        parser.error(f"--noise must hold finite stds > 0 or behaviours {OTHERS}, got {args.noise!r}")
     if args.episodes < 2 or args.epochs < 1 or args.layouts < 1:
         parser.error(
             f"--episodes must be >= 2, --epochs and --layouts >= 1, got {args.episodes}, {args.epochs}, {args.layouts}"
@@ -328,9 +351,12 @@ def main(argv: list[str] | None = None) -> None:
     _write(markdown(rows, command), args.out)
 
 
+OTHERS = [k for k in BEHAVIOURS if k != "chaser"]
+
+
 def _behaviour(token: str) -> tuple[str, float]:
     """A ``--noise`` entry as :func:`collect`'s behaviour and noise std."""
-    if token in ("uniform", "linear"):
+    if token in OTHERS:
         return token, 0.1  # uniform draws no Gaussian noise
     return "chaser", float(token)
 

@@ -76,7 +76,27 @@ def test_a_linear_heading_is_kept_for_the_episode_and_redrawn_for_the_next():
                 np.testing.assert_allclose(u[k, rows, i] @ m, a[k, rows, i], atol=1e-5)
     assert not np.allclose(data.actions[0], data.actions[1])
     table = critic_fit.markdown([critic_fit.survey(3, ("linear", 0.1), episodes=2, epochs=1)], "cmd")
-    assert "| random linear heading M u, noise std 0.1 |" in table
+    assert "| random linear heading M u per episode, noise std 0.1 |" in table
+
+
+def test_a_heading_drawn_per_step_changes_every_step_and_obs_linear_is_linear_in_o():
+    env = PredatorPreyEnv(n_predators=3)
+    step = critic_fit.collect(env, 1e-9, episodes=1, seed=5, behaviour="linear_step")
+    rows = step.seen[0, :, 0] & (np.abs(step.actions[0, :, 0]).max(-1) < 1)
+    if rows.sum() >= 3:  # no single M fits them all
+        m, *_ = np.linalg.lstsq(step.u[0, rows, 0], step.actions[0, rows, 0], rcond=None)
+        assert not np.allclose(step.u[0, rows, 0] @ m, step.actions[0, rows, 0], atol=1e-3)
+    policy = critic_fit.collect(env, 1e-9, episodes=1, seed=5, behaviour="obs_linear")
+    inside = np.abs(policy.actions[0, :, 1]).max(-1) < 1
+    w, *_ = np.linalg.lstsq(policy.obs[0, inside, 1], policy.actions[0, inside, 1], rcond=None)
+    np.testing.assert_allclose(policy.obs[0, inside, 1] @ w, policy.actions[0, inside, 1], atol=1e-4)
+
+
+def test_every_behaviour_adds_the_same_noise():
+    env = PredatorPreyEnv(n_predators=3)
+    chaser, linear = (critic_fit.collect(env, 0.3, 2, seed=1, behaviour=b) for b in ("chaser", "linear"))
+    # the first step's noise along u is the same draw projected on the same directions
+    np.testing.assert_allclose(chaser.noise_along_u[:, 0], linear.noise_along_u[:, 0], atol=1e-6)
 
 
 def test_the_table_names_each_behaviour():
