@@ -24,62 +24,62 @@ def actor(shared: bool = True) -> Actor:
 @pytest.mark.parametrize("shared", [True, False])
 def test_each_env_acts_with_its_own_perturbed_parameters(shared):
     net = actor(shared)
-    noise = ParameterNoise(net, distance=0.2, scale=0.3, seed=0)
+    noise = ParameterNoise({"actor": net}, distance=0.2, scale=0.3, seed=0)
     noise.redraw(n_envs=2, episode_start=None)
     inputs = th.randn(2, 3, 5)
-    actions = noise.act(inputs)
+    actions = noise.act(inputs, unperturbed=net(inputs))
     for e in range(2):
         perturbed = copy.deepcopy(net)
         with th.no_grad():
             for name, p in perturbed.named_parameters():
-                p += 0.3 * noise.z[name][e]
+                p += 0.3 * noise.z["actor"][name][e]
         th.testing.assert_close(actions[e], perturbed(inputs[e : e + 1])[0])
     assert not th.allclose(actions[0], net(inputs[:1])[0])
 
 
 def test_a_draw_is_kept_through_an_episode_and_renewed_where_one_begins():
-    noise = ParameterNoise(actor(), distance=0.2, seed=0)
+    noise = ParameterNoise({"actor": actor()}, distance=0.2, seed=0)
     noise.redraw(n_envs=2, episode_start=None)
-    first = {name: z.clone() for name, z in noise.z.items()}
+    first = {name: z.clone() for name, z in noise.z["actor"].items()}
     noise.redraw(n_envs=2, episode_start=np.array([False, False]))
-    for name, z in noise.z.items():
+    for name, z in noise.z["actor"].items():
         th.testing.assert_close(z, first[name])
     noise.redraw(n_envs=2, episode_start=np.array([False, True]))  # env 1's next episode
-    for name, z in noise.z.items():
+    for name, z in noise.z["actor"].items():
         th.testing.assert_close(z[0], first[name][0])
         assert not th.allclose(z[1], first[name][1])
 
 
 def test_the_scale_grows_while_the_actions_stay_nearer_than_the_target_and_shrinks_past_it():
-    noise = ParameterNoise(actor(), distance=0.2, scale=1.0, seed=0)
+    noise = ParameterNoise({"actor": actor()}, distance=0.2, scale=1.0, seed=0)
     noise.adapt(0.1)
     assert noise.scale == pytest.approx(param_noise.ADAPTATION)
     noise.adapt(0.3)
     noise.adapt(0.3)
     assert noise.scale == pytest.approx(1 / param_noise.ADAPTATION)
     with pytest.raises(ValueError, match="distance must be > 0"):
-        ParameterNoise(actor(), distance=0.0)
+        ParameterNoise({"actor": actor()}, distance=0.0)
 
 
 def test_the_measured_distance_settles_at_the_target():
     net = actor()
-    noise = ParameterNoise(net, distance=0.1, scale=1.0, seed=0)
+    noise = ParameterNoise({"actor": net}, distance=0.1, scale=1.0, seed=0)
     inputs = th.randn(1, 3, 5)
     for step in range(2000):  # a new draw every 25 steps, as episodes would
         noise.redraw(1, np.array([step % 25 == 0]))
-        noise.act(inputs)
+        noise.act(inputs, unperturbed=net(inputs))
     assert noise.scale < 0.5  # came down from 1
     recent = []
     for step in range(500):
         noise.redraw(1, np.array([step % 25 == 0]))
-        noise.act(inputs)
+        noise.act(inputs, unperturbed=net(inputs))
         recent.append(noise.last_distance)
     assert np.mean(recent) == pytest.approx(0.1, rel=0.3)
 
 
 def collected(model, steps: int) -> dict[str, th.Tensor]:
     model.learn(steps, reset_num_timesteps=False)
-    return {name: z.clone() for name, z in model._param_noise.z.items()}
+    return {name: z.clone() for name, z in model._param_noise.z["actor"].items()}
 
 
 @pytest.mark.parametrize("cls", [CCFPG, FACMAC])
@@ -120,11 +120,42 @@ def test_no_draw_during_the_warm_up():
     assert model._param_noise.z is not None and model.param_noise_scale is not None
 
 
+def test_a_recurrent_actor_acts_through_its_perturbed_gru_and_sends_the_unperturbed_messages():
+    model = CCFPG("PredatorPrey-3", seed=0, learning_starts=1_000, param_noise_distance=0.5)
+    policy, noise = model.policy, model._param_noise
+    assert set(noise.modules) == {"trajectory", "actor"}
+    noise.redraw(1, None)
+    perturbed = copy.deepcopy(policy)  # its GRU and head: theta + scale z, set before each step
+    obs, state, h_perturbed = model.env.reset(), None, None
+    for step in range(3):
+        with th.no_grad():
+            for module in ("trajectory", "actor"):
+                theta = dict(getattr(policy, module).named_parameters())
+                for name, p in getattr(perturbed, module).named_parameters():
+                    p.copy_(theta[name] + noise.scale * noise.z[module][name][0])
+        th.manual_seed(step)
+        actions, m_agg, next_state = policy.explore(obs, state, None, noise)
+        th.manual_seed(step)
+        _, clean_m_agg, clean_state = policy.explore(obs, state, None)
+        np.testing.assert_allclose(m_agg, clean_m_agg)  # the messages: the unperturbed GRU's
+        np.testing.assert_allclose(next_state[0], clean_state[0])  # and so the state carried on
+        o, _ = policy.split(policy.obs_to_tensor(obs)[0])
+        last = th.zeros(1, 3, 2) if state is None else th.as_tensor(state[1])
+        with th.no_grad():
+            h, h_perturbed = perturbed.trajectory(policy._with_id(o[:, None], last[:, None]), h_perturbed)
+            inputs = policy._with_id(h[:, 0], th.as_tensor(m_agg).reshape(1, 3, -1))
+            np.testing.assert_allclose(actions, perturbed.actor(inputs).numpy(), atol=1e-5)
+        state = policy.continue_with(next_state, actions)
+        obs, *_ = model.env.step(actions)
+    noise.redraw(1, np.array([True]))  # a new episode: the perturbed GRU restarts from zeros too
+    np.testing.assert_array_equal(noise.hidden.numpy(), 0.0)
+
+
 def test_several_envs_each_get_a_draw():
     env = make_vec_env("PredatorPrey-3", n_envs=2, seed=0)
     model = CCFPG(env, seed=0, learning_starts=1_000, param_noise_distance=0.2)
     model.learn(50)
-    for z in model._param_noise.z.values():
+    for z in [*model._param_noise.z["trajectory"].values(), *model._param_noise.z["actor"].values()]:
         assert z.shape[0] == 2 and not th.allclose(z[0], z[1])
 
 

@@ -424,7 +424,7 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         self._param_noise = None
         if getattr(self, "param_noise_distance", 0.0):  # a save from before the setting has none
             self._param_noise = ParameterNoise(
-                policy.actor, self.param_noise_distance, scale=self.param_noise_scale, seed=self.seed
+                policy.perturbed_modules(), self.param_noise_distance, scale=self.param_noise_scale, seed=self.seed
             )
         self._online = [q for name in policy.target for q in getattr(policy, name).parameters()]
         self._targets = list(policy.target.parameters())

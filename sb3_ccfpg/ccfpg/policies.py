@@ -307,9 +307,14 @@ class CCFPGPolicy(BasePolicy):
     ) -> th.Tensor:
         """``a_i = pi_i(o_i, m_i^agg)`` ``(..., N, a_max)``, zero on padded entries (Figure 1b);
         with ``perturbation``, each env's perturbed actor (``features`` ``(n_envs, N, ...)``)."""
-        if perturbation is not None:
-            return perturbation.act(self._with_id(features, m_agg))
-        return (self.target["actor"] if target else self.actor)(self._with_id(features, m_agg))
+        inputs = self._with_id(features, m_agg)
+        actions = (self.target["actor"] if target else self.actor)(inputs)
+        return actions if perturbation is None else perturbation.act(inputs, unperturbed=actions)
+
+    def perturbed_modules(self) -> dict[str, nn.Module]:
+        """What parameter noise perturbs: every module between the observation and the action
+        that the messages do not also read."""
+        return {"actor": self.actor}
 
     def act_and_pre_tanh(self, features: th.Tensor, m_agg: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """As :meth:`act` (online actors), with the pre-tanh outputs ``x``, ``a = tanh(x)``."""
@@ -455,11 +460,22 @@ class RecurrentCCFPGPolicy(CCFPGPolicy):
         noise_std: float = 0.0,
         perturbation: ParameterNoise | None = None,
     ) -> tuple[th.Tensor, Communication, th.Tensor]:
-        """One env step for a batch of envs: actions, communication and the next hidden state."""
+        """One env step for a batch of envs: actions, communication and the next hidden state.
+        With ``perturbation`` the actions come from the perturbed GRU and head, the messages and
+        the hidden state returned from the unperturbed GRU."""
         o, _ = self.split(obs)
         h, h_next = self.unroll(o[:, None], prev_action[:, None], hidden)
         communication = self.communicate_from(h[:, 0], noise_std)
-        return self.act(h[:, 0], communication.aggregated, perturbation=perturbation), communication, h_next
+        if perturbation is None:
+            return self.act(h[:, 0], communication.aggregated), communication, h_next
+        unperturbed = self.act(h[:, 0], communication.aggregated)
+        h_perturbed = perturbation.trajectory("trajectory", self._with_id(o[:, None], prev_action[:, None]))
+        actions = perturbation.act(self._with_id(h_perturbed, communication.aggregated), unperturbed=unperturbed)
+        return actions, communication, h_next
+
+    def perturbed_modules(self) -> dict[str, nn.Module]:
+        """The GRU and the head after it: the encoders read the unperturbed GRU."""
+        return {"trajectory": self.trajectory, "actor": self.actor}
 
     def communicate(self, obs, noise_std: float = 0.0, target: bool = False, state=None) -> Communication:
         """As :meth:`CCFPGPolicy.communicate`, from ``state`` (default: an episode's first step)."""
