@@ -86,7 +86,8 @@ OPTIONAL = {
     # every recipe of presets.yml (a test keeps them in step); a study that tuned it before a recipe
     # was added cannot be resumed with the new one among the choices (Optuna's categorical is fixed)
     "recipe": Param(
-        "categorical", choices=("paper", "trainable", "trainable_recompute", "state_critics", "state_critics_dot")
+        "categorical",
+        choices=("paper", "trainable", "trainable_recompute", "state_critics", "state_critics_dot", "param_noise"),
     ),
     "pre_tanh_l2": Param("float", 1e-4, 1e-1, log=True),
     "action_l2": Param("float", 1e-4, 1e-1, log=True),

@@ -141,3 +141,9 @@ recipes:
     # receiver whose query has the same sign, so that no receiver can pick a sender of its own
     # (results/README.md, the relay game). Nothing for CCFPG w/o attention and FACMAC (no attention).
     attention_score: dot
+  param_noise:
+    # The paper's settings, exploring with noise on the actors' parameters drawn once per episode,
+    # at an RMS distance of 1 from the unperturbed actions, on top of the action noise: data of a
+    # deviation kept for the episode teach predator-prey's critics the prey's direction where
+    # step-wise noise does not (results/README.md, the thirteenth session).
+    param_noise_distance: 1.0
