@@ -12,7 +12,7 @@ targets without bootstrapping.
 
 The behaviour is the scripted chaser of ``scripted_predators.py`` (full force towards the nearest
 seen prey) with Gaussian noise of std ``sigma`` on every action entry, clipped to [-1, 1] as the
-env clips. Two behaviours with no chaser set it apart: ``--noise uniform``, actions drawn
+env clips. Behaviours with no chaser set it apart: ``--noise uniform``, actions drawn
 uniformly in [-1, 1] as a warm-up draws them; ``--noise linear``, a heading relative to the prey
 drawn per predator and episode (``M u``, M random) and kept for the whole episode, with the
 paper's noise (std 0.1) on top, a stand-in for exploration that perturbs the policy rather than
@@ -267,8 +267,12 @@ def survey(n_predators: int, behaviour: tuple[str, float], episodes: int, epochs
     data = collect(PredatorPreyEnv(n_predators=n_predators), sigma, episodes, behaviour=kind)
     returns = discounted(data.rewards, hp["gamma"])
     slope, se = data_effect(data, returns)
-    row: dict[str, float | str] = {"behaviour": describe(kind, sigma), "return": float(data.rewards.sum(1).mean())}
-    row["slope"], row["se"] = slope, se
+    row: dict[str, float | str] = {
+        "behaviour": describe(kind, sigma),
+        "return": float(data.rewards.sum(1).mean()),
+        "slope": slope,
+        "se": se,
+    }
     obs, u = data.obs[data.seen], data.u[data.seen]
     for name, factorised in (("independent", False), ("factorised", True)):
         net = fit_critic(data, returns, factorised, hp["net_arch"]["critic"], epochs)

@@ -313,7 +313,7 @@ class CCFPGPolicy(BasePolicy):
 
     def perturbed_modules(self) -> dict[str, nn.Module]:
         """What parameter noise perturbs: every module between the observation and the action
-        that the messages do not also read."""
+        (the messages are computed apart, unperturbed)."""
         return {"actor": self.actor}
 
     def act_and_pre_tanh(self, features: th.Tensor, m_agg: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
@@ -495,8 +495,8 @@ class RecurrentCCFPGPolicy(CCFPGPolicy):
     ) -> tuple[np.ndarray, np.ndarray, Any]:
         """As :meth:`CCFPGPolicy.explore`, stepping every env's GRU: ``state`` holds one hidden
         state and last action per env and agent, restarted where an episode begins (all of them
-        without a state). ``perturbation`` perturbs the actor head, not the GRU, which the
-        encoders read too."""
+        without a state). With ``perturbation`` the actions come from the perturbed GRU and head
+        (:meth:`step`), the messages and the returned state from the unperturbed GRU."""
         self.set_training_mode(False)
         obs, _ = self.obs_to_tensor(observation)
         actions, communication, h_next, last = self._step_from(

@@ -10,8 +10,8 @@ do not (``benchmarks/critic_fit.py``, behaviours ``obs_linear`` and ``linear_ste
 Each env's episode has its own draw ``z ~ N(0, I)`` over the actor's parameters (every module
 that computes the action: the MLP actor; or the GRU and the head after it); the exploring actor
 is ``theta + sigma z``. ``sigma`` is adapted at every step so that the RMS distance between the
-perturbed and the unperturbed actions stays near the target ``distance`` (the paper's adaptive
-scheme, with its factor 1.01). The messages stay unperturbed (the encoders read the unperturbed
+perturbed and the unperturbed actions stays near the target ``distance`` (Plappert et al.'s
+adaptive scheme, with their factor 1.01). The messages stay unperturbed (the encoders read the unperturbed
 GRU), and the critics never see the perturbation.
 """
 
