@@ -12,7 +12,7 @@ demo: setup  ## train CCFPG briefly on PredatorPrey-6; learning curve and episod
 test: setup  ## lint, then the whole test suite (beside a throwaway PostgreSQL server, for the tuner)
 	$(PY) -m ruff check ccfpg_envs sb3_ccfpg tuning tests benchmarks scripts notebooks
 	$(PY) -m ruff format --check ccfpg_envs sb3_ccfpg tuning tests benchmarks scripts notebooks
-	scripts/with_postgres.sh $(PY) -m pytest
+	scripts/with_postgres.sh $(PY) -m pytest -n auto
 
 bench: setup  ## the performance tables of the README
 	$(PY) benchmarks/env_throughput.py
