@@ -87,7 +87,15 @@ OPTIONAL = {
     # was added cannot be resumed with the new one among the choices (Optuna's categorical is fixed)
     "recipe": Param(
         "categorical",
-        choices=("paper", "trainable", "trainable_recompute", "state_critics", "state_critics_dot", "param_noise"),
+        choices=(
+            "paper",
+            "trainable",
+            "trainable_recompute",
+            "state_critics",
+            "state_critics_dot",
+            "param_noise",
+            "param_noise_pre_tanh",
+        ),
     ),
     "pre_tanh_l2": Param("float", 1e-4, 1e-1, log=True),
     "action_l2": Param("float", 1e-4, 1e-1, log=True),

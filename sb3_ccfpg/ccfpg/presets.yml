@@ -141,9 +141,17 @@ recipes:
     # receiver whose query has the same sign, so that no receiver can pick a sender of its own
     # (results/README.md, the relay game). Nothing for CCFPG w/o attention and FACMAC (no attention).
     attention_score: dot
-  param_noise:
+  param_noise: &param_noise
     # The paper's settings, exploring with noise on the actors' parameters drawn once per episode,
     # at an RMS distance of 1 from the unperturbed actions, on top of the action noise: data of a
     # deviation kept for the episode teach predator-prey's critics the prey's direction where
     # step-wise noise does not (results/README.md, the thirteenth session).
     param_noise_distance: 1.0
+  param_noise_pre_tanh:
+    <<: *param_noise
+    # ...and MADDPG's penalty on the pre-tanh output instead of FACMAC's on the tanh output: with
+    # parameter noise the encoders start to move, and on one PredatorPrey-6 seed the messages then
+    # grew until every action entry sat at the bounds (|pre-tanh| 130), where the tanh-side
+    # penalty's gradient vanishes and this one's grows (results/README.md, the fourteenth session).
+    action_l2: 0.0
+    pre_tanh_l2: 0.01
