@@ -152,6 +152,36 @@ def test_state_critics_dot_is_state_critics_with_the_dot_product_attention_for_c
         assert th.equal(*moved)
 
 
+def test_param_noise_pre_tanh_is_param_noise_with_the_pre_tanh_penalty_in_place_of_the_tanh_one():
+    assert presets.recipe("param_noise") == {"param_noise_distance": 1.0}
+    assert presets.recipe("param_noise_pre_tanh") == {
+        **presets.recipe("param_noise"), "action_l2": 0.0, "pre_tanh_l2": 0.01}  # fmt: skip
+    model = small(recipe="param_noise_pre_tanh")
+    assert (model.param_noise_distance, model.action_l2, model.pre_tanh_l2) == (1.0, 0.0, 0.01)
+
+
+def test_the_pre_tanh_penalty_reaches_the_encoders_of_messages_that_saturate_the_actors():
+    """Messages grown large drive every action to tanh's flat end (a seed of ``param_noise`` on
+    PredatorPrey-6): the tanh-side penalty then tells the encoders nothing, the pre-tanh one does."""
+    pulled, saturated = {}, {}
+    for recipe in ("param_noise", "param_noise_pre_tanh"):
+        model = small(recipe=recipe)
+        model.learn(40)
+        p = model.policy
+        with th.no_grad():  # messages 1e4 times larger than the encoders' own
+            [m for m in p.encoder.mlp.net if hasattr(m, "weight")][-1].weight.mul_(1e4)
+        batch = model.replay_buffer.sample(16)
+        o, _ = p.split(batch.observations)
+        a, pre = p.act_and_pre_tanh(o, p.communicate(batch.observations).aggregated)
+        penalty = (model.action_l2 * model._action_sq(a) + model.pre_tanh_l2 * model._action_sq(pre)).mean()
+        grads = th.autograd.grad(penalty, list(p.encoder.parameters()))
+        pulled[recipe] = max(g.abs().max().item() for g in grads)
+        saturated[recipe] = (a.abs() > 0.999).float().mean().item()
+    assert min(saturated.values()) > 0.8  # the entries left off the bounds carry the tanh side's gradient
+    assert pulled["param_noise_pre_tanh"] > 1.0
+    assert pulled["param_noise_pre_tanh"] > 1e3 * pulled["param_noise"]
+
+
 def test_an_unknown_recipe_names_the_known_ones():
     with pytest.raises(ValueError, match=r"recipe must be one of \['paper', 'trainable'"):
         small(recipe="fast")
