@@ -45,6 +45,11 @@ def displacement(model) -> th.Tensor:
     return th.cat([p.detach().flatten().clone() for p in model.policy.parameters()])
 
 
+def _action_penalty(model, a: th.Tensor, pre_tanh: th.Tensor) -> th.Tensor:
+    """The actor loss's two penalties, on the tanh output ``a`` and on the pre-tanh output."""
+    return (model.action_l2 * model._action_sq(a) + model.pre_tanh_l2 * model._action_sq(pre_tanh)).mean()
+
+
 # ---------------------------------------------------------------------- the paper recipe changes nothing
 
 
@@ -161,7 +166,7 @@ def test_param_noise_pre_tanh_is_param_noise_with_the_pre_tanh_penalty_in_place_
 
 
 def test_the_pre_tanh_penalty_reaches_the_encoders_of_messages_that_saturate_the_actors():
-    """Messages grown large drive every action to tanh's flat end (a seed of ``param_noise`` on
+    """Messages grown large drive nearly every action to tanh's flat end (a seed of ``param_noise`` on
     PredatorPrey-6): the tanh-side penalty then tells the encoders nothing, the pre-tanh one does."""
     pulled, saturated = {}, {}
     for recipe in ("param_noise", "param_noise_pre_tanh"):
@@ -173,8 +178,7 @@ def test_the_pre_tanh_penalty_reaches_the_encoders_of_messages_that_saturate_the
         batch = model.replay_buffer.sample(16)
         o, _ = p.split(batch.observations)
         a, pre = p.act_and_pre_tanh(o, p.communicate(batch.observations).aggregated)
-        penalty = (model.action_l2 * model._action_sq(a) + model.pre_tanh_l2 * model._action_sq(pre)).mean()
-        grads = th.autograd.grad(penalty, list(p.encoder.parameters()))
+        grads = th.autograd.grad(_action_penalty(model, a, pre), list(p.encoder.parameters()))
         pulled[recipe] = max(g.abs().max().item() for g in grads)
         saturated[recipe] = (a.abs() > 0.999).float().mean().item()
     assert min(saturated.values()) > 0.8  # the entries left off the bounds carry the tanh side's gradient
@@ -221,7 +225,7 @@ def test_the_pre_tanh_penalty_pulls_saturated_actors_back_where_the_tanh_penalty
         batch = model.replay_buffer.sample(16)
         o, _ = model.policy.split(batch.observations)
         a, pre = model.policy.act_and_pre_tanh(o, model.policy.communicate(batch.observations).aggregated)
-        penalty = (model.action_l2 * model._action_sq(a) + model.pre_tanh_l2 * model._action_sq(pre)).mean()
+        penalty = _action_penalty(model, a, pre)
         last = [m for m in model.policy.actor.mlp.net if hasattr(m, "bias")][-1]
         (grad,) = th.autograd.grad(penalty, last.bias)
         pulled[name] = grad.abs().max().item()

@@ -21,6 +21,8 @@ from typing import Any
 
 import optuna
 
+from sb3_ccfpg.ccfpg.presets import recipe_names
+
 
 @dataclass(frozen=True)
 class Param:
@@ -83,20 +85,9 @@ OPTIONAL = {
     "attention_dim": Param("categorical", choices=(8, 16, 32, 64)),
     "batch_size": Param("categorical", choices=(64, 100, 256)),
     # the recipes' ingredients (sb3_ccfpg/ccfpg/presets.yml): how the networks are trained
-    # every recipe of presets.yml (a test keeps them in step); a study that tuned it before a recipe
+    # every recipe of presets.yml, read from it; a study that tuned it before a recipe
     # was added cannot be resumed with the new one among the choices (Optuna's categorical is fixed)
-    "recipe": Param(
-        "categorical",
-        choices=(
-            "paper",
-            "trainable",
-            "trainable_recompute",
-            "state_critics",
-            "state_critics_dot",
-            "param_noise",
-            "param_noise_pre_tanh",
-        ),
-    ),
+    "recipe": Param("categorical", choices=tuple(recipe_names())),
     "pre_tanh_l2": Param("float", 1e-4, 1e-1, log=True),
     "action_l2": Param("float", 1e-4, 1e-1, log=True),
     "adam_eps": Param("float", 1e-8, 1e-2, log=True),
