@@ -165,6 +165,14 @@ def test_param_noise_pre_tanh_is_param_noise_with_the_pre_tanh_penalty_in_place_
     assert (model.param_noise_distance, model.action_l2, model.pre_tanh_l2) == (1.0, 0.0, 0.01)
 
 
+def test_param_noise_pre_tanh_dot_changes_only_the_attention_score_of_param_noise_pre_tanh():
+    assert presets.recipe("param_noise_pre_tanh_dot") == {
+        **presets.recipe("param_noise_pre_tanh"), "attention_score": "dot"}  # fmt: skip
+    model = small(recipe="param_noise_pre_tanh_dot")
+    assert type(model.policy.aggregator) is DotProductAttentionAggregator
+    assert (model.param_noise_distance, model.action_l2, model.pre_tanh_l2) == (1.0, 0.0, 0.01)
+
+
 def test_the_pre_tanh_penalty_reaches_the_encoders_of_messages_that_saturate_the_actors():
     """Messages grown large drive nearly every action to tanh's flat end (a seed of ``param_noise`` on
     PredatorPrey-6): the tanh-side penalty then tells the encoders nothing, the pre-tanh one does."""

@@ -444,6 +444,11 @@ def test_the_ablation_and_recipe_grids_train_their_settings_in_folders_of_their_
         "ccfpg": "trainable_recompute", "ccfpg-concat": "trainable_recompute", "facmac": "trainable",
         "g2anet": "trainable"}  # fmt: skip
     assert grid.recipe_home("trainable", "facmac") == "trainable" and grid.recipe_home("paper", "ccfpg") == "paper"
+    # the dot-product score is CCFPG's alone: the other methods' runs are param_noise_pre_tanh's
+    dot = grid.recipe_grid("machine", "param_noise_pre_tanh_dot", envs=("PredatorPrey-6",))
+    assert {c.algo for c in dot} == {"ccfpg"} and len(dot) == 3
+    assert {a: grid.recipe_home("param_noise_pre_tanh_dot", a) for a in ("ccfpg-concat", "facmac")} == {
+        "ccfpg-concat": "param_noise_pre_tanh", "facmac": "param_noise_pre_tanh"}  # fmt: skip
 
 
 def test_a_recipes_comparison_takes_the_runs_an_earlier_recipe_trained_alike(tmp_path):

@@ -147,7 +147,7 @@ recipes:
     # deviation kept for the episode teach predator-prey's critics the prey's direction where
     # step-wise noise does not (results/README.md, the thirteenth session).
     param_noise_distance: 1.0
-  param_noise_pre_tanh:
+  param_noise_pre_tanh: &param_noise_pre_tanh
     <<: *param_noise
     # ...and MADDPG's penalty on the pre-tanh output instead of FACMAC's on the tanh output: with
     # parameter noise the encoders start to move, and on one PredatorPrey-6 seed the messages then
@@ -155,3 +155,10 @@ recipes:
     # penalty's gradient vanishes and this one's grows (results/README.md, the fourteenth session).
     action_l2: 0.0
     pre_tanh_l2: 0.01
+  param_noise_pre_tanh_dot:
+    <<: *param_noise_pre_tanh
+    # ...and the attention that can select (state_critics_dot's): on PredatorPrey-6 its probes'
+    # attention entropy ended at 0.99 on average (below 0.8 ln 5) and their encoders moved 88%, where
+    # the element-wise score stays at ln 5 (results/README.md, the fourteenth session). Nothing for
+    # CCFPG w/o attention and FACMAC (no attention): their runs are param_noise_pre_tanh's.
+    attention_score: dot
