@@ -1,6 +1,6 @@
 env: MultiAgentHalfCheetah-6x1
-algo: ccfpg-concat
-seed: 1
+algo: facmac
+seed: 2
 timesteps: 100000
 eval_every: null
 eval_episodes: 10
@@ -25,6 +25,7 @@ hyperparameters:
   attention_dim: 32
   action_noise_std: 0.1
   action_noise_correlation: 0.0
+  param_noise_distance: 0.0
   message_noise_std: 0.1
   net_arch:
     actor:
