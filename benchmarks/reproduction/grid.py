@@ -74,9 +74,9 @@ ABLATION = {  # in the order workers take them: the paper and the whole recipe f
     # over predator-prey's best recipe at 300,000 steps
     "dot": {"attention_score": "dot"},
     "trainable_recompute_dot": {"recipe": "trainable_recompute", "attention_score": "dot"},
-    # nor: noise on the actors' parameters, drawn per episode (Plappert et al., 2018), which gave
-    # predator-prey its best returns at 300,000 steps, alone and with the pre-tanh penalty in place
-    # of the tanh-side one (results/recipe_param_noise_pre_tanh)
+    # nor: noise on the actors' parameters, drawn per episode (Plappert et al., 2018), the part that
+    # predator-prey's best recipes at 300,000 steps share, alone and with the pre-tanh penalty in
+    # place of the tanh-side one (results/recipe_param_noise_pre_tanh*)
     "param_noise": {"recipe": "param_noise"},
     "param_noise_pre_tanh": {"recipe": "param_noise_pre_tanh"},
 }

@@ -157,8 +157,9 @@ recipes:
     pre_tanh_l2: 0.01
   param_noise_pre_tanh_dot:
     <<: *param_noise_pre_tanh
-    # ...and the attention that can select (state_critics_dot's): on PredatorPrey-6 its probes'
-    # attention entropy ended at 0.99 on average (below 0.8 ln 5) and their encoders moved 88%, where
-    # the element-wise score stays at ln 5 (results/README.md, the fourteenth session). Nothing for
-    # CCFPG w/o attention and FACMAC (no attention): their runs are param_noise_pre_tanh's.
+    # ...and the attention that can select (state_critics_dot's), where the element-wise score
+    # left param_noise_pre_tanh's attention at ln 5 on PredatorPrey-6. There its messages carry
+    # about a fifth of the return, though the attention's entropy and the encoders' move vary with
+    # the CPU (results/README.md, the fourteenth and fifteenth sessions). Nothing for CCFPG w/o
+    # attention and FACMAC (no attention): their runs are param_noise_pre_tanh's.
     attention_score: dot
