@@ -316,6 +316,26 @@ def test_the_search_space():
         search_space.build("ccfpg", True, overrides={"tau": {"type": "float", "low": 1, "high": 0}})
 
 
+def test_every_setting_a_recipe_uses_lies_in_the_range_the_tuner_searches():
+    """A sweep over an ingredient can reach the value its recipe fixes (0, an ingredient off, aside:
+    a log-uniform range cannot hold it, and ``--set NAME=0`` fixes it)."""
+    from sb3_ccfpg.ccfpg.presets import recipe, recipe_names
+
+    searchable = {**search_space.DEFAULT, **search_space.OPTIONAL}
+    outside = [
+        (name, setting, value)
+        for name in recipe_names()
+        for setting, value in recipe(name).items()
+        if setting in searchable and value != 0 and not _within(searchable[setting], value)
+    ]
+    assert outside == []
+    assert _within(searchable["param_noise_distance"], 1.0) and not _within(searchable["pre_tanh_l2"], 1.0)
+
+
+def _within(param: search_space.Param, value) -> bool:
+    return value in param.choices if param.type == "categorical" else param.low <= value <= param.high
+
+
 @pytest.mark.parametrize(
     ("args", "message"),
     [

@@ -81,7 +81,7 @@ OPTIONAL = {
     "tau": Param("float", 1e-3, 5e-2, log=True),
     "action_noise_std": Param("float", 0.05, 0.5),
     "action_noise_correlation": Param("float", 0.0, 0.95),
-    "param_noise_distance": Param("float", 0.0, 0.5),
+    "param_noise_distance": Param("float", 0.0, 2.0),  # 2: the width of the action range [-1, 1]
     "attention_dim": Param("categorical", choices=(8, 16, 32, 64)),
     "batch_size": Param("categorical", choices=(64, 100, 256)),
     # the recipes' ingredients (sb3_ccfpg/ccfpg/presets.yml): how the networks are trained
