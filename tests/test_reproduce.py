@@ -431,6 +431,9 @@ def test_the_ablation_and_recipe_grids_train_their_settings_in_folders_of_their_
     training, _ = runner._training(next(c for c in cells if c.part == "ablation_layer_norm"), tmp_path / "run")
     assert training.args[0]["settings"] == {"recipe": "paper", "critic_layer_norm": True}  # over the paper's
     assert {c.settings for c in cells if c.part == "ablation_trainable"} == {(("recipe", "trainable"),)}
+    assert {c.settings for c in cells if c.part == "ablation_param_noise_pre_tanh_dot_comm_eps"} == {
+        (("recipe", "param_noise_pre_tanh_dot"), ("comm_adam_eps", 1e-08))
+    }  # a recipe, then what the arm adds
     # two agents give each receiver one sender (alpha = 1): an arm of the score alone is not run there
     assert {c.env for c in cells if c.part == "ablation_dot"} == {"PredatorPrey-6"}
     assert len({c.part for c in cells if c.env == "MultiAgentHalfCheetah-2x3"}) == len(grid.ABLATION) - 2

@@ -79,6 +79,11 @@ ABLATION = {  # in the order workers take them: the paper and the whole recipe f
     # place of the tanh-side one (results/recipe_param_noise_pre_tanh*)
     "param_noise": {"recipe": "param_noise"},
     "param_noise_pre_tanh": {"recipe": "param_noise_pre_tanh"},
+    # nor: predator-prey's best recipe at 300,000 steps with Adam's eps 1e-8 for the encoders and
+    # the aggregator, which alone moved them and sharpened the attention but saturated the actors
+    # (comm_eps above), here held by the pre-tanh penalty: its messages and attention came closest
+    # to their targets without reaching them (results/README.md, the fifteenth session)
+    "param_noise_pre_tanh_dot_comm_eps": {"recipe": "param_noise_pre_tanh_dot", "comm_adam_eps": 1e-08},
 }
 
 #: tasks of two agents: each receiver has one sender, so alpha = 1 whatever the score, and an arm
