@@ -58,8 +58,11 @@ def render_episode(model: CCFPG, env_id: str, seed: int, out: Path) -> float:
     view = ccfpg_envs.make(env_id, render_mode="rgb_array")
     obs, _ = view.reset(seed=seed)
     frames, total, done = [view.render()], 0.0, False
+    # the recurrent actor's state goes on from step to step, as in evaluate_policy's episodes
+    state, episode_start = None, np.ones(1, dtype=bool)
     while not done:
-        action, _ = model.predict(obs, deterministic=True)
+        action, state = model.predict(obs, state=state, episode_start=episode_start, deterministic=True)
+        episode_start = np.zeros(1, dtype=bool)
         obs, reward, terminated, truncated, _ = view.step(action)
         total += reward
         done = terminated or truncated

@@ -14,6 +14,18 @@ def test_the_papers_intervals():
     assert eval_interval("PredatorPrey-6") == 2000 and eval_interval("MultiAgentHalfCheetah-2x3") == 4000
 
 
+def test_the_interval_defaults_to_the_papers_for_the_task_the_eval_env_was_made_from(tmp_path):
+    assert PaperEvaluation(ccfpg_envs.make("PredatorPrey-3"), tmp_path).every_steps == 2000
+    vec = DummyVecEnv([lambda: ccfpg_envs.make("PredatorPrey-3")])
+    assert PaperEvaluation(vec, tmp_path).every_steps == 2000
+    assert (
+        PaperEvaluation(ccfpg_envs.make("PredatorPrey-3"), tmp_path, env_id="MultiAgentHalfCheetah-2x3").every_steps
+        == 4000
+    )
+    unregistered = ccfpg_envs.JointView(ccfpg_envs.RelayGame())
+    assert PaperEvaluation(unregistered, tmp_path).every_steps == 4000  # no registered task: 4,000
+
+
 def test_evaluations_follow_env_steps_whatever_the_number_of_envs(tmp_path):
     vec = DummyVecEnv([lambda: ccfpg_envs.make("PredatorPrey-3")] * 2)
     model = CCFPG(vec, policy="CCFPGPolicy", learning_starts=1000, seed=0)

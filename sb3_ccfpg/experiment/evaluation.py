@@ -17,6 +17,8 @@ from stable_baselines3.common.callbacks import EvalCallback
 from stable_baselines3.common.env_util import is_wrapped
 from stable_baselines3.common.monitor import Monitor
 
+from sb3_ccfpg.common.joint_view import registered_id
+
 #: env steps between evaluations, by task family (the paper's protocol)
 EVAL_INTERVALS = {"PredatorPrey": 2000, "MultiAgentHalfCheetah": 4000}
 CSV_FIELDS = ["timesteps", "mean", "std", "min", "max", "episodes"]
@@ -80,7 +82,7 @@ class PaperEvaluation(EvalCallback):
     :param run_dir: folder of the run
     :param every_steps: env steps between evaluations (default: the paper's for ``env_id``)
     :param n_episodes: greedy episodes per evaluation
-    :param env_id: the task, for the default interval
+    :param env_id: the task, for the default interval (``None``: the id ``eval_env`` was made from)
     :param zeroed_env: a second evaluation env: with it, each evaluation also runs the greedy
         episodes with every ``m_agg`` set to 0 there, and ``diagnostics.csv`` records that return
         beside the training diagnostics (a separate env, so the paper's evaluation episodes stay
@@ -100,7 +102,7 @@ class PaperEvaluation(EvalCallback):
         super().__init__(
             _monitored(eval_env), n_eval_episodes=n_episodes, eval_freq=0, log_path=str(run_dir), verbose=verbose
         )
-        self.every_steps = every_steps or eval_interval(env_id)
+        self.every_steps = every_steps or eval_interval(env_id or registered_id(eval_env))
         if self.every_steps < 1:
             raise ValueError(f"every_steps must be >= 1, got {self.every_steps}")
         self.run_dir = Path(run_dir)
