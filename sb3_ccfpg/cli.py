@@ -261,11 +261,13 @@ def parser() -> argparse.ArgumentParser:
     e = commands.add_parser("evaluate", help="greedy returns of a trained model")
     e.add_argument("target", metavar="RUN_DIR_or_MODEL")
     e.add_argument("--episodes", type=int, default=100)
-    e.add_argument("--env", help="the env id (needed for a bare model file)")
+    e.add_argument("--env", help="the env id (only for a model file saved without its task, by an early version)")
     e.add_argument("--seed", type=int, default=0, help="seed of the evaluation episodes")
     e.add_argument("--render", metavar="OUT.gif", help="also write a GIF of one greedy episode")
     e.add_argument(
-        "--messages-zeroed", action="store_true", help="every receiver gets m_agg = 0: what the messages are worth"
+        "--messages-zeroed",
+        action="store_true",
+        help="every receiver gets m_agg = 0 (FCMNet: no agent gets its channels' state): what the messages are worth",
     )
     c = commands.add_parser("compare", help="curves and tables across runs (the paper's Figure 2, Tables 2-4)")
     c.add_argument("paths", nargs="+", metavar="RUNS")

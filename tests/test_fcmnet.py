@@ -106,6 +106,42 @@ def test_any_agents_observation_reaches_every_other_agents_action_in_one_step(en
     assert moved[0] > 1e-6 and (moved[1:] == 0).all()
 
 
+def test_with_the_messages_zeroed_no_agents_observation_reaches_another_agents_action():
+    env = ccfpg_envs.make("PredatorPrey-3")
+    model = FCMNet(env, seed=0)
+    n, d = model.policy.n_agents, model.policy.obs_dim
+    obs = observations(env, 1)
+    changed = {k: v.copy() for k, v in obs.items()}
+    changed["obs"].reshape(n, d)[0] += 0.5
+    with model.policy.zeroed_messages():
+        action, _ = model.predict(obs, deterministic=True)
+        other, _ = model.predict(changed, deterministic=True)
+    moved = np.abs(other - action).reshape(n, -1).max(axis=1)
+    assert moved[0] > 1e-6 and (moved[1:] == 0).all()
+    # each agent still reads its own encoding through the channels, from the zero state
+    channels = model.policy.actor.channels
+    e = th.randn(2, n, channels.weight_ih.shape[-1])
+    with th.no_grad():
+        full = channels(e)
+        channels.messages_zeroed = True
+        alone = channels(e)
+        channels.messages_zeroed = False
+    for c, order in enumerate(channels.orders.tolist()):
+        th.testing.assert_close(alone[:, order[0], c], full[:, order[0], c])  # the first receives nothing anyway
+        assert not th.allclose(alone[:, order[-1], c], full[:, order[-1], c])
+    # and outside the block the messages are back
+    restored, _ = model.predict(changed, deterministic=True)
+    assert (np.abs(restored - action).reshape(n, -1).max(axis=1)[1:] > 1e-6).all()
+
+
+def test_evaluate_messages_zeroed_takes_an_fcmnet_model():
+    from sb3_ccfpg.experiment.evaluation import greedy_returns
+
+    model = fcmnet()
+    returns = greedy_returns(model, ccfpg_envs.make("PredatorPrey-3"), n_episodes=2, messages_zeroed=True)
+    assert returns.shape == (2,) and not model.policy.actor.channels.messages_zeroed
+
+
 # ---------------------------------------------------------------------- the memory across time
 
 

@@ -84,10 +84,14 @@ class MessageChannels(nn.Module):
         self.weight_hh = nn.Parameter(th.empty(n_channels, 4 * channel_dim, channel_dim))
         self.bias = nn.Parameter(th.empty(n_channels, 4 * channel_dim))
         tf_lstm_init_(self.weight_ih, self.weight_hh, [self.bias], channel_dim)
+        #: every position starts from the zero state: no agent receives what the ones before it sent
+        self.messages_zeroed = False
 
     def forward(self, e: th.Tensor) -> th.Tensor:
         """:param e: the agents' encodings ``(B, N, in)``
-        :return: each agent's read of every channel, ``(B, N, C, H)``
+        :return: each agent's read of every channel, ``(B, N, C, H)``; with ``messages_zeroed``
+            each agent's read is the cell's on its own encoding from the zero state (the message
+            it receives, the state the agent before it passes on, set to zero)
         """
         batch, n, width = e.shape
         # the input half of every gate, of every agent in every channel, in one product: only
@@ -101,6 +105,8 @@ class MessageChannels(nn.Module):
         outputs = []
         for k in range(self.n_agents):
             # each channel starts from a zero state at every time step (static_rnn without a state)
+            if self.messages_zeroed:
+                h = c = None
             gates = gates_in[k] if h is None else th.baddbmm(gates_in[k], h, weight_hh)
             i, f, g, o = gates.chunk(4, dim=-1)
             c = th.sigmoid(i) * th.tanh(g) if c is None else th.sigmoid(f) * c + th.sigmoid(i) * th.tanh(g)

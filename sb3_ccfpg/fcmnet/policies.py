@@ -13,7 +13,9 @@ agent narrower than the widest) are zero and left out of log-probabilities and e
 
 from __future__ import annotations
 
+import contextlib
 import math
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -91,6 +93,20 @@ class FCMNetPolicy(BasePolicy):
         # One Adam over both networks is the authors' two Adams (same rate and eps, disjoint
         # parameters); FCMNet.train clips the two networks' gradients apart, as they do.
         self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+
+    #: the channels are messages: :meth:`zeroed_messages` measures what they are worth
+    communicates = True
+
+    @contextlib.contextmanager
+    def zeroed_messages(self) -> Iterator[None]:
+        """Within the block no agent receives a message: each channel's cell runs on the agent's
+        own encoding from the zero state (the analogue of CCFPG's ``m_agg = 0``, for
+        ``ccfpg evaluate --messages-zeroed``); the actor's memory and head are untouched."""
+        self.actor.channels.messages_zeroed = True
+        try:
+            yield
+        finally:
+            self.actor.channels.messages_zeroed = False
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
