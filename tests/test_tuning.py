@@ -322,14 +322,18 @@ def test_every_setting_a_recipe_uses_lies_in_the_range_the_tuner_searches():
     from sb3_ccfpg.ccfpg.presets import recipe, recipe_names
 
     searchable = {**search_space.DEFAULT, **search_space.OPTIONAL}
-    outside = [
-        (name, setting, value)
-        for name in recipe_names()
-        for setting, value in recipe(name).items()
-        if setting in searchable and value != 0 and not _within(searchable[setting], value)
-    ]
+    used = [(name, setting, value) for name in recipe_names() for setting, value in recipe(name).items()]
+    assert [setting for _, setting, _ in used if setting not in searchable] == []  # each one --tune takes
+    outside = [(name, s, v) for name, s, v in used if v != 0 and not _within(searchable[s], v)]
     assert outside == []
     assert _within(searchable["param_noise_distance"], 1.0) and not _within(searchable["pre_tanh_l2"], 1.0)
+
+
+def test_the_tuning_readme_documents_every_parameter_the_tuner_can_search():
+    text = (REPO_ROOT / "tuning" / "README.md").read_text()
+    table = text.split("## The search space")[1].split("\n\n")[1]
+    names = {**search_space.DEFAULT, **search_space.ON_POLICY_DEFAULT, **search_space.OPTIONAL}
+    assert [name for name in names if f"`{name}`" not in table] == []
 
 
 def _within(param: search_space.Param, value) -> bool:

@@ -12,10 +12,10 @@ waiting out the others' last trials when none is left to start. Without ``--stor
 lives in ``<out-dir>/optuna.db`` (SQLite).
 
 At the end: ``<out-dir>/<study>/best.yaml`` (for ``ccfpg train --config`` and
-``CCFPG(..., **params)``), ``trials.csv``, and ``history.png``, ``importances.png``,
-``message_dim.png``. Bad input ends with a one-line message and exit code 2, nothing written.
+``CCFPG(..., **params)``), ``trials.csv``, and ``history.png``, ``importances.png`` and,
+where D was searched, ``message_dim.png``. Bad input ends with a one-line message and exit code 2, nothing written.
 
-``--algo`` is any algorithm of ``sb3_ccfpg.registry`` (``ccfpg``, ``ccfpg-concat``, ``facmac``, ``g2anet``);
+``--algo`` is any algorithm of ``sb3_ccfpg.registry`` (``ccfpg``, ``ccfpg-concat``, ``facmac``, ``g2anet``, ``fcmnet``);
 the studies' storage is the library's (``sb3_ccfpg.experiment.studies``), shared with ``benchmarks/reproduce.py``.
 """
 

@@ -103,6 +103,8 @@ OPTIONAL = {
     "n_critics": Param("categorical", choices=(1, 2)),
     "policy_delay": Param("categorical", choices=(1, 2, 3)),
     "target_noise": Param("float", 0.0, 0.3),
+    "target_noise_clip": Param("float", 0.1, 1.0),
+    "max_grad_norm": Param("float", 0.05, 50.0, log=True),  # brackets FACMAC's 0.5 and FCMNet's 20
     # G2ANet's critic (refused for the algorithms that have none)
     "critic_attention_dim": Param("categorical", choices=(16, 32, 64)),
     "gumbel_temperature": Param("float", 0.1, 2.0, log=True),
