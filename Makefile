@@ -1,4 +1,4 @@
-# The two commands a newcomer needs; both set up .venv themselves (scripts/setup.sh, idempotent).
+# The commands a newcomer needs; each sets up .venv itself (scripts/setup.sh, idempotent).
 PY := .venv/bin/python
 
 .PHONY: demo test lint bench setup notebook

@@ -56,10 +56,11 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
     :param actor_lr: learning rate of the actors (float or schedule)
     :param critic_lr: learning rate of the critics and the mixer
     :param comm_lr: learning rate of the encoders and the aggregator
-    :param buffer_size: replay buffer size, in transitions
+    :param buffer_size: replay buffer size, in transitions (episodes with ``RecurrentPolicy``,
+        predator-prey's preset)
     :param learning_starts: transitions collected before the first update
     :param warmup_steps: steps of uniformly random actions at the start
-    :param batch_size: transitions per update
+    :param batch_size: transitions per update (whole episodes with ``RecurrentPolicy``)
     :param tau: soft target update coefficient
     :param gamma: discount factor
     :param train_freq: update every ``train_freq`` steps (or ``(n, "episode")``)
