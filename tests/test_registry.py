@@ -109,6 +109,10 @@ def test_every_algorithm_keeps_the_sb3_contract(name, policy, tmp_path):
         assert loaded.hyperparameters == model.hyperparameters and loaded.num_timesteps == 300
         env = ccfpg_envs.make("PredatorPrey-3")
         np.testing.assert_array_equal(greedy_actions(loaded, env), greedy_actions(model, env))
+    model.policy.save(tmp_path / "policy.pt")  # SB3's BasePolicy.save/load: the networks alone
+    policy = type(model.policy).load(tmp_path / "policy.pt")
+    assert policy.optimizer_kwargs == model.policy.optimizer_kwargs
+    np.testing.assert_array_equal(greedy_actions(policy, env), greedy_actions(model, env))
 
     mean, std = evaluate_policy(model, Monitor(ccfpg_envs.make("PredatorPrey-3")), n_eval_episodes=2)
     assert np.isfinite(mean) and np.isfinite(std)

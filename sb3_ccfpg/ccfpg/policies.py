@@ -255,8 +255,12 @@ class CCFPGPolicy(BasePolicy):
             attention_init_gain=self.attention_init_gain,
             attention_score=self.attention_score,
             zero_init_messages=self.zero_init_messages,
+            optimizer_class=self.optimizer_class,
+            optimizer_kwargs=self.optimizer_kwargs,
+            lr_schedule=self._dummy_schedule,  # as SB3's TD3Policy: a policy loaded alone is not trained
         )
         data.pop("squash_output", None)
+        data.pop("normalize_images", None)  # observations are vectors: this policy takes no such argument
         return data
 
     # ------------------------------------------------------------------ the forward pass, piece by piece
