@@ -238,6 +238,24 @@ def test_two_envs_train_once_per_episode():
     assert model.replay_buffer.size() == 8 and model._n_updates == 6  # two per pair of episodes
 
 
+def test_a_model_loaded_with_another_number_of_envs_still_trains_once_per_episode(tmp_path):
+    one_env = recurrent(learning_starts=50)
+    one_env.learn(50)
+    one_env.save(tmp_path / "one")
+    vec = DummyVecEnv([lambda: ccfpg_envs.make("PredatorPrey-3")] * 2)
+    two_envs = CCFPG.load(tmp_path / "one", env=vec)  # SB3's way to change the number of envs
+    assert (two_envs.train_freq.frequency, two_envs.train_freq.unit.value, two_envs.gradient_steps) == (25, "step", 2)
+    before = two_envs._n_updates
+    two_envs.learn(100, reset_num_timesteps=False)
+    assert two_envs._n_updates - before == 4  # 2 episodes in each of the 2 envs
+    two_envs.save(tmp_path / "two")
+    again = CCFPG.load(tmp_path / "two", env=ccfpg_envs.make("PredatorPrey-3"))
+    assert (again.train_freq.frequency, again.train_freq.unit.value, again.gradient_steps) == (1, "episode", 1)
+    before = again._n_updates
+    again.learn(50, reset_num_timesteps=False)  # its action noise is one env's again
+    assert again._n_updates - before == 2
+
+
 def test_a_callback_stopping_mid_episode_leaves_no_broken_episode():
     from stable_baselines3.common.callbacks import BaseCallback
 

@@ -17,7 +17,12 @@ import gymnasium
 import numpy as np
 import torch as th
 from stable_baselines3.common.buffers import ReplayBuffer
-from stable_baselines3.common.noise import ActionNoise, NormalActionNoise, OrnsteinUhlenbeckActionNoise
+from stable_baselines3.common.noise import (
+    ActionNoise,
+    NormalActionNoise,
+    OrnsteinUhlenbeckActionNoise,
+    VectorizedActionNoise,
+)
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
@@ -219,6 +224,12 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         mlp_overrides = hp.pop("mlp_policy", {})
         if not self.recurrent:  # a preset's episode-based settings do not fit MLP actors
             hp.update({k: v for k, v in presets.normalized(mlp_overrides).items() if explicit.get(k) is None})
+        #: the update schedule in episodes, as given (saved): ``load`` fits it to another number of envs
+        self.episode_protocol = (
+            {"train_freq": hp["train_freq"], "gradient_steps": hp["gradient_steps"]}
+            if self.recurrent and isinstance(hp["train_freq"], tuple) and hp["train_freq"][1] == "episode"
+            else None
+        )
         if self.recurrent:
             self._fit_episodes_to_envs(env, hp, verbose)
         self.algorithm = type(self).__name__  # saved with the model: load() checks it
@@ -291,6 +302,16 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         hp["train_freq"], hp["gradient_steps"] = (freq[0] * steps, "step"), hp["gradient_steps"] * n_envs
         if verbose >= 1:
             print(f"{n_envs} envs: training every {freq[0] * steps} steps, {hp['gradient_steps']} updates each")
+
+    def _refit_episodes_to_envs(self) -> None:
+        """The per-episode schedule fitted to the envs the model now has: ``load(path, env)`` with
+        another number of envs than the save's gets one update per episode still."""
+        protocol = getattr(self, "episode_protocol", None)  # saves from before it have none
+        if protocol is None or self.env is None:
+            return
+        hp = {"train_freq": tuple(protocol["train_freq"]), "gradient_steps": protocol["gradient_steps"]}
+        self._fit_episodes_to_envs(self.env, hp, verbose=0)
+        self.train_freq, self.gradient_steps = hp["train_freq"], hp["gradient_steps"]
 
     @staticmethod
     def _default_noise(env: Any, std: float, correlation: float = 0.0) -> ActionNoise | None:
@@ -394,6 +415,9 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         progress_bar: bool = False,
     ) -> Any:
         envs_reset = reset_num_timesteps or self._last_obs is None  # what SB3 does next
+        noise = self.action_noise
+        if isinstance(noise, VectorizedActionNoise) and noise.n_envs != self.env.num_envs:  # loaded with other envs
+            self.action_noise = noise.base_noise  # SB3 vectorises it again for the envs there are now
         result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
         if envs_reset:  # fresh episodes: fresh trajectories, and no half-collected episode goes on
             self._recurrent_state, self._episode_start = None, None
@@ -419,6 +443,7 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
     # ------------------------------------------------------------------ updates (Algorithm 1, lines 12-27)
 
     def _setup_model(self) -> None:
+        self._refit_episodes_to_envs()
         super()._setup_model()
         policy = self.policy
         self._action_mask = policy.actor.action_mask.cpu().numpy()  # hoisted out of every collection step
