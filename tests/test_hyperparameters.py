@@ -91,3 +91,56 @@ def test_the_tuner_refuses_a_bad_value_in_one_line_and_writes_nothing(tmp_path):
     assert result.returncode == 2
     assert result.stderr.strip() == "search.py: gamma must be a number in [0, 1], got 'abc'"
     assert not (tmp_path / "out").exists()
+
+
+def test_numpy_numbers_are_taken_as_the_python_numbers_they_hold():
+    from sb3_ccfpg import FCMNet
+
+    model = CCFPG("PredatorPrey-3", seed=np.int64(3), batch_size=np.int64(8), critic_lr=np.float64(1e-3))
+    assert model.seed == 3 and type(model.hyperparameters["batch_size"]) is int and model.batch_size == 8
+    fcmnet = FCMNet("PredatorPrey-3", seed=np.int64(1), n_steps=np.int64(16), learning_rate=np.float32(0.5))
+    assert fcmnet.hyperparameters["n_steps"] == 16 and fcmnet.lr_schedule(1.0) == np.float32(0.5)
+    with pytest.raises(ValueError, match=r"seed must be an integer >= 0, got -1$"):
+        CCFPG("PredatorPrey-3", seed=np.int64(-1))
+
+
+def test_what_sb3_accepts_is_accepted():
+    # SB3's -1: as many updates as env steps collected (25 per 25-step episode here)
+    model = CCFPG("PredatorPrey-3", gradient_steps=-1, learning_starts=25, batch_size=4, seed=0)
+    model.learn(1e2)  # a float that is an integer, as configs write 1e6
+    assert model.num_timesteps == 100 and model._n_updates == 3 * 25
+    with pytest.raises(ValueError, match=r"total_timesteps must be an integer >= 0 \(env steps to train\), got 100.5"):
+        model.learn(100.5)
+    with pytest.raises(ValueError, match=r"gradient_steps must be an integer >= 0, or -1"):
+        CCFPG("PredatorPrey-3", gradient_steps=-2)
+    assert type(CCFPG("PredatorPrey-3", policy="MultiInputPolicy").policy).__name__ == "CCFPGPolicy"  # SB3's Dict name
+
+
+def test_schedules_are_never_read_past_the_end_of_training():
+    model = CCFPG("PredatorPrey-3", actor_lr=lambda progress: 1e-3 * progress, learning_starts=10, batch_size=4)
+    model.learn(60)  # collection in whole episodes runs to 75 steps
+    assert model.num_timesteps == 75 and model._current_progress_remaining == 0.0
+    assert [group["lr"] for group in model.policy.actor_optimizer.param_groups] == [0.0]  # not -0.00025
+
+
+def test_mistakes_sb3_users_make_are_explained():
+    with pytest.raises(ValueError, match=r"'MlpPolicy' is a policy's name given as the env: CCFPG takes the env first"):
+        CCFPG("MlpPolicy", "PredatorPrey-3")
+    with pytest.raises(TypeError, match=r"^FACMAC needs a multi-agent joint view"):
+        FACMAC("CartPole-v1")
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    normalised = VecNormalize(DummyVecEnv([lambda: ccfpg_envs.make("PredatorPrey-3")]), norm_obs_keys=["obs", "state"])
+    with pytest.raises(
+        ValueError, match="the recurrent policy stores whole episodes, which its replay buffer does not"
+    ):
+        CCFPG(normalised)
+    CCFPG(normalised, policy="CCFPGPolicy")  # transitions: SB3's normalisation applies
+    model = CCFPG("PredatorPrey-3")
+    obs, _ = ccfpg_envs.make("PredatorPrey-3").reset(seed=0)
+    _, one_env = model.predict(obs)
+    batch = {k: np.stack([v, v]) for k, v in obs.items()}
+    with pytest.raises(ValueError, match=r"state must be what predict returned for these 2 env\(s\)"):
+        model.predict(batch, state=one_env)
+    with pytest.raises(ValueError, match=r"episode_start must hold one flag per env \(2\), got shape \(3,\)"):
+        model.predict(batch, episode_start=np.zeros(3, bool))

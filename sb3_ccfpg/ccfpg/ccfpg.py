@@ -140,6 +140,7 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
         "CCFPGPolicy": CCFPGPolicy,
         "MlpPolicy": CCFPGPolicy,
+        "MultiInputPolicy": CCFPGPolicy,  # SB3's name for Dict observations, as the joint view's
         "RecurrentPolicy": RecurrentCCFPGPolicy,
     }
     policy: CCFPGPolicy
@@ -198,13 +199,14 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
     ):
         check_choice("aggregator", aggregator, self._aggregators())
         check_choice("mixer", mixer, ("qmix", "vdn"))
+        seed = hyperparameters.plain(seed)
         hyperparameters.check_all(
             {"n_threads": n_threads, "stats_window_size": stats_window_size, "verbose": verbose, "seed": seed}
         )
         if n_threads is not None:
             th.set_num_threads(n_threads)
-        env, env_id = as_joint_env(env)
-        explicit = dict(
+        env, env_id = as_joint_env(env, type(self).__name__)
+        explicit = hyperparameters.plain_all(dict(
             message_dim=message_dim, attention_dim=attention_dim, actor_lr=actor_lr, critic_lr=critic_lr,
             comm_lr=comm_lr, buffer_size=buffer_size, learning_starts=learning_starts, warmup_steps=warmup_steps,
             batch_size=batch_size, tau=tau, gamma=gamma, train_freq=train_freq, gradient_steps=gradient_steps,
@@ -216,7 +218,7 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
             zero_init_messages=zero_init_messages, recompute_messages=recompute_messages,
             n_critics=n_critics, mixer_state_norm=mixer_state_norm, policy_delay=policy_delay,
             target_noise=target_noise, target_noise_clip=target_noise_clip,
-        )  # fmt: skip
+        ))  # fmt: skip
         hp = presets.resolve(env_id, explicit)
         hyperparameters.check_all({k: v for k, v in hp.items() if k != "mlp_policy"})
         policy = self.policy_aliases.get(hp["policy"], hp["policy"])
@@ -295,11 +297,15 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         ``(k, "episode")`` becomes ``(k * T, "step")`` with N times the gradient steps.
         """
         n_envs = env.num_envs if isinstance(env, VecEnv) else 1
-        freq = hp["train_freq"]
+        freq, per_episode = hp["train_freq"], hp["gradient_steps"]
         if n_envs == 1 or not (isinstance(freq, tuple) and freq[1] == "episode"):
             return
         steps = max_episode_steps(env)
-        hp["train_freq"], hp["gradient_steps"] = (freq[0] * steps, "step"), hp["gradient_steps"] * n_envs
+        # -1 (as many updates as steps collected) needs no scaling: the steps are all the envs'
+        hp["train_freq"], hp["gradient_steps"] = (
+            (freq[0] * steps, "step"),
+            per_episode * n_envs if per_episode > 0 else -1,
+        )
         if verbose >= 1:
             print(f"{n_envs} envs: training every {freq[0] * steps} steps, {hp['gradient_steps']} updates each")
 
@@ -443,6 +449,11 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
     # ------------------------------------------------------------------ updates (Algorithm 1, lines 12-27)
 
     def _setup_model(self) -> None:
+        if self.recurrent and self._vec_normalize_env is not None:
+            raise ValueError(
+                "the recurrent policy stores whole episodes, which its replay buffer does not normalise: drop "
+                "VecNormalize, or use policy='CCFPGPolicy' (transitions, which SB3's normalisation takes)"
+            )
         self._refit_episodes_to_envs()
         super()._setup_model()
         policy = self.policy

@@ -524,8 +524,10 @@ class RecurrentCCFPGPolicy(CCFPGPolicy):
         envs flagged in ``episode_start``: actions, communication, the next hidden states and the
         last actions the step started from."""
         n = obs["obs"].shape[0]
-        hidden, last = self.initial_state(n) if state is None else (np.array(state[0]), np.array(state[1]))
+        hidden, last = self.initial_state(n) if state is None else self._checked_state(state, n)
         if episode_start is not None:
+            if np.size(episode_start) != n:
+                raise ValueError(f"episode_start must hold one flag per env ({n}), got shape {np.shape(episode_start)}")
             restart = np.asarray(episode_start, dtype=bool).reshape(n)
             hidden[restart], last[restart] = 0.0, 0.0
         with th.no_grad():
@@ -533,6 +535,17 @@ class RecurrentCCFPGPolicy(CCFPGPolicy):
                 obs, *self._state_tensors((hidden, last), n), noise_std, perturbation
             )
         return actions, communication, h_next, last
+
+    def _checked_state(self, state: Any, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """``state`` as ``predict`` returned it for ``n`` envs, or an error saying what it must be."""
+        want = [(n, self.n_agents, self.rnn_hidden_dim), (n, self.n_agents, self.action_width)]
+        got = [np.shape(x) for x in state] if isinstance(state, (tuple, list)) else [np.shape(state)]
+        if got != want:
+            raise ValueError(
+                f"state must be what predict returned for these {n} env(s): the actors' hidden states and last "
+                f"actions, of shapes {want}; got shapes {got} (None starts every env's episode)"
+            )
+        return np.array(state[0], dtype=np.float32), np.array(state[1], dtype=np.float32)
 
     def _state_tensors(self, state, n: int) -> tuple[th.Tensor, th.Tensor]:
         hidden, last = self.initial_state(n) if state is None else state

@@ -33,7 +33,7 @@ class JointViewAlgorithm:
     ) -> Any:
         """SB3's ``learn``; ``log_interval`` ``None``: the base class's (4 off-policy, 1 on-policy);
         ``tb_log_name`` ``None``: the class's name."""
-        hyperparameters.check_total_timesteps(total_timesteps)
+        total_timesteps = hyperparameters.check_total_timesteps(total_timesteps)
         interval = {} if log_interval is None else {"log_interval": log_interval}
         return super().learn(  # type: ignore[misc]
             total_timesteps=total_timesteps,
@@ -43,6 +43,11 @@ class JointViewAlgorithm:
             progress_bar=progress_bar,
             **interval,
         )
+
+    def _update_current_progress_remaining(self, num_timesteps: int, total_timesteps: int) -> None:
+        super()._update_current_progress_remaining(num_timesteps, total_timesteps)  # type: ignore[misc]
+        # collection in whole episodes or rollouts can run past the total: no schedule is read below 0
+        self._current_progress_remaining = max(0.0, self._current_progress_remaining)
 
     def predict(
         self,

@@ -17,14 +17,27 @@ import numpy as np
 Check = Callable[[Any], bool]
 
 
+#: what counts as an integer and as a number: Python's and numpy's (a seed or a grid value drawn
+#: with numpy), never a bool
+INTEGERS = (int, np.integer)
+NUMBERS = (int, float, np.integer, np.floating)
+
+
 def _integer(low: int, high: float = math.inf) -> tuple[Check, str]:
     bounds = f">= {low}" if high == math.inf else f"in [{low}, {high}]"
-    return (lambda v: isinstance(v, int) and not isinstance(v, bool) and low <= v <= high), f"an integer {bounds}"
+    return (lambda v: isinstance(v, INTEGERS) and not isinstance(v, bool) and low <= v <= high), f"an integer {bounds}"
+
+
+def _gradient_steps() -> tuple[Check, str]:
+    steps, _ = _integer(0)
+    return (lambda v: steps(v) or (isinstance(v, INTEGERS) and v == -1)), (
+        "an integer >= 0, or -1 (as many as the env steps collected since the last update, as SB3)"
+    )
 
 
 def _number(low: float, high: float = math.inf, low_open: bool = False, high_open: bool = False) -> tuple[Check, str]:
     def check(v: Any) -> bool:
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        if isinstance(v, bool) or not isinstance(v, NUMBERS) or not math.isfinite(v):
             return False
         return (v > low if low_open else v >= low) and (v < high if high_open else v <= high)
 
@@ -102,7 +115,7 @@ SPEC: dict[str, tuple[Check, str]] = {
     "learning_starts": _integer(0),
     "warmup_steps": _integer(0),
     "train_freq": _train_freq(),
-    "gradient_steps": _integer(1),
+    "gradient_steps": _gradient_steps(),
     "message_dim": _integer(1),
     "attention_dim": _integer(1),
     "action_noise_std": _number(0.0),
@@ -179,8 +192,22 @@ def check_all(values: dict[str, Any], skip_none: bool = True) -> None:
         check(name, value)
 
 
-def check_total_timesteps(total_timesteps: Any) -> None:
-    """What ``learn`` takes: env steps to train, an integer >= 0 (SB3 would return silently on a negative)."""
+def check_total_timesteps(total_timesteps: Any) -> int:
+    """What ``learn`` takes: env steps to train, an integer >= 0 (SB3 would return silently on a
+    negative), or a float that is one (``1e6``, as configs write it); :return: it as an ``int``."""
     steps = total_timesteps
-    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 0:
+    whole = isinstance(steps, INTEGERS) or (isinstance(steps, NUMBERS) and math.isfinite(steps) and steps == int(steps))
+    if isinstance(steps, bool) or not whole or steps < 0:
         raise ValueError(f"total_timesteps must be an integer >= 0 (env steps to train), got {total_timesteps!r}")
+    return int(steps)
+
+
+def plain(value: Any) -> Any:
+    """A numpy scalar as the Python number it holds (anything else as it is), so that what is
+    saved and written to ``config.yaml`` reads back as it was given."""
+    return value.item() if isinstance(value, np.generic) else value
+
+
+def plain_all(values: dict[str, Any]) -> dict[str, Any]:
+    """:func:`plain` of every entry."""
+    return {name: plain(value) for name, value in values.items()}

@@ -44,6 +44,11 @@ def as_joint_env(env: Any, algorithm: str = "CCFPG") -> tuple[Any, str | None]:
     if env is None:
         return None, None
     if isinstance(env, str):
+        if env.endswith("Policy"):  # SB3's order, TD3("MlpPolicy", env)
+            raise ValueError(
+                f"{env!r} is a policy's name given as the env: {algorithm} takes the env first, "
+                f"{algorithm}(env, policy={env!r}), where SB3's algorithms take the policy first"
+            )
         import ccfpg_envs  # noqa: F401  (registers the package's ids with Gymnasium)
 
         env_id = env.split(":")[-1]

@@ -82,7 +82,12 @@ class FCMNet(JointViewAlgorithm, OnPolicyAlgorithm):
     :param _init_setup_model: build the networks now (SB3's ``load`` builds them later)
     """
 
-    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"FCMNetPolicy": FCMNetPolicy}
+    # SB3's names as well: there is one network, for the joint view's Dict observations
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        "FCMNetPolicy": FCMNetPolicy,
+        "MlpPolicy": FCMNetPolicy,
+        "MultiInputPolicy": FCMNetPolicy,
+    }
     policy: FCMNetPolicy
     rollout_buffer: FCMNetRolloutBuffer
 
@@ -125,6 +130,11 @@ class FCMNet(JointViewAlgorithm, OnPolicyAlgorithm):
             n_channels=n_channels, encoder_dim=encoder_dim, critic_encoder_dim=critic_encoder_dim,
             channel_dim=channel_dim, memory_dim=memory_dim, log_std_init=log_std_init, adam_eps=adam_eps,
         )  # fmt: skip
+        settings, seed = hyperparameters.plain_all(settings), hyperparameters.plain(seed)
+        # SB3's schedules take Python floats only (np.float32 is none)
+        learning_rate, clip_range, clip_range_vf = (
+            settings[k] for k in ("learning_rate", "clip_range", "clip_range_vf")
+        )
         check_settings(settings)
         hyperparameters.check_all(
             {"n_threads": n_threads, "stats_window_size": stats_window_size, "verbose": verbose, "seed": seed}

@@ -35,6 +35,7 @@ class G2ANet(FACMAC):
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
         "CCFPGPolicy": G2ANetPolicy,  # the name the presets give MLP actors
         "MlpPolicy": G2ANetPolicy,
+        "MultiInputPolicy": G2ANetPolicy,
         "G2ANetPolicy": G2ANetPolicy,
         "RecurrentPolicy": RecurrentG2ANetPolicy,
     }
@@ -47,7 +48,9 @@ class G2ANet(FACMAC):
         gumbel_temperature: float | None = None,
         **kwargs: Any,
     ):
-        given = {"critic_attention_dim": critic_attention_dim, "gumbel_temperature": gumbel_temperature}
+        given = hyperparameters.plain_all(
+            {"critic_attention_dim": critic_attention_dim, "gumbel_temperature": gumbel_temperature}
+        )
         hyperparameters.check_all(given)
         own = {name: G2ANET_DEFAULTS[name] if value is None else value for name, value in given.items()}
         self.critic_attention_dim, self.gumbel_temperature = own["critic_attention_dim"], own["gumbel_temperature"]
