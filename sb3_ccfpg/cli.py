@@ -169,7 +169,7 @@ def evaluate(args: argparse.Namespace) -> None:
         raise UsageError(f"{model_path} is a {name} model: it sends no messages to set to zero") from None
     # one episode has no standard error: "—", as `ccfpg compare` writes it
     se = f"{returns.std(ddof=1) / np.sqrt(len(returns)):.2f}" if len(returns) > 1 else "—"
-    zeroed = ", every m_agg set to 0" if args.messages_zeroed else ""
+    zeroed = ", messages zeroed" if args.messages_zeroed else ""
     summary = f"{returns.mean():.2f} ± {se} (mean ± standard error, {len(returns)} greedy episodes{zeroed})"
     print(f"{model_path} on {env_id}: {summary}")
     if args.render:

@@ -277,7 +277,7 @@ def test_evaluate_takes_any_folder_with_a_model_and_knows_the_task_it_was_traine
     main(["evaluate", str(demo), "--episodes", "2"])
     assert f"{demo / 'model.zip'} on PredatorPrey-3:" in capsys.readouterr().out
     main(["evaluate", str(demo / "model.zip"), "--episodes", "2", "--messages-zeroed"])
-    assert "2 greedy episodes, every m_agg set to 0)" in capsys.readouterr().out
+    assert "2 greedy episodes, messages zeroed)" in capsys.readouterr().out
 
 
 def test_evaluate_refuses_to_zero_the_messages_of_a_model_without_any(tmp_path, capsys):

@@ -134,12 +134,21 @@ def test_with_the_messages_zeroed_no_agents_observation_reaches_another_agents_a
     assert (np.abs(restored - action).reshape(n, -1).max(axis=1)[1:] > 1e-6).all()
 
 
-def test_evaluate_messages_zeroed_takes_an_fcmnet_model():
-    from sb3_ccfpg.experiment.evaluation import greedy_returns
+def test_evaluate_messages_zeroed_takes_an_fcmnet_model(tmp_path):
+    from sb3_ccfpg.experiment.evaluation import PaperEvaluation, greedy_returns
 
     model = fcmnet()
     returns = greedy_returns(model, ccfpg_envs.make("PredatorPrey-3"), n_episodes=2, messages_zeroed=True)
     assert returns.shape == (2,) and not model.policy.actor.channels.messages_zeroed
+    # and a run's diagnostics record the return without them at every evaluation
+    evaluation = PaperEvaluation(
+        ccfpg_envs.make("PredatorPrey-3"), tmp_path, every_steps=64, n_episodes=2,
+        zeroed_env=ccfpg_envs.make("PredatorPrey-3"),
+    )  # fmt: skip
+    model.learn(128, callback=evaluation)
+    rows = (tmp_path / "diagnostics.csv").read_text().splitlines()
+    header = rows[0].split(",")
+    assert len(rows) == 3 and all(row.split(",")[header.index("return_messages_zeroed")] for row in rows[1:])
 
 
 # ---------------------------------------------------------------------- the memory across time

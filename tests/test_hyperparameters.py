@@ -100,6 +100,7 @@ def test_numpy_numbers_are_taken_as_the_python_numbers_they_hold():
     assert model.seed == 3 and type(model.hyperparameters["batch_size"]) is int and model.batch_size == 8
     fcmnet = FCMNet("PredatorPrey-3", seed=np.int64(1), n_steps=np.int64(16), learning_rate=np.float32(0.5))
     assert fcmnet.hyperparameters["n_steps"] == 16 and fcmnet.lr_schedule(1.0) == np.float32(0.5)
+    assert type(fcmnet.n_steps) is int and fcmnet.hyperparameters["batch_size"] == 1  # 16 steps, 16 minibatches
     with pytest.raises(ValueError, match=r"seed must be an integer >= 0, got -1$"):
         CCFPG("PredatorPrey-3", seed=np.int64(-1))
 

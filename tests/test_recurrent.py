@@ -242,18 +242,29 @@ def test_a_model_loaded_with_another_number_of_envs_still_trains_once_per_episod
     one_env = recurrent(learning_starts=50)
     one_env.learn(50)
     one_env.save(tmp_path / "one")
+    one_env.save_replay_buffer(tmp_path / "buffer")
     vec = DummyVecEnv([lambda: ccfpg_envs.make("PredatorPrey-3")] * 2)
     two_envs = CCFPG.load(tmp_path / "one", env=vec)  # SB3's way to change the number of envs
     assert (two_envs.train_freq.frequency, two_envs.train_freq.unit.value, two_envs.gradient_steps) == (25, "step", 2)
+    assert (two_envs.hyperparameters["train_freq"], two_envs.hyperparameters["gradient_steps"]) == ([25, "step"], 2)
+    two_envs.load_replay_buffer(tmp_path / "buffer")  # its 2 finished episodes, collected by one env
+    assert two_envs.replay_buffer.size() == 2 and two_envs.replay_buffer.n_envs == 2
     before = two_envs._n_updates
     two_envs.learn(100, reset_num_timesteps=False)
-    assert two_envs._n_updates - before == 4  # 2 episodes in each of the 2 envs
+    assert two_envs._n_updates - before == 4 and two_envs.replay_buffer.size() == 6  # 2 episodes in each env
     two_envs.save(tmp_path / "two")
     again = CCFPG.load(tmp_path / "two", env=ccfpg_envs.make("PredatorPrey-3"))
     assert (again.train_freq.frequency, again.train_freq.unit.value, again.gradient_steps) == (1, "episode", 1)
     before = again._n_updates
     again.learn(50, reset_num_timesteps=False)  # its action noise is one env's again
     assert again._n_updates - before == 2
+
+
+@pytest.mark.parametrize(("gradient_steps", "fitted"), [(1, 2), (0, 0), (-1, -1)])
+def test_several_envs_scale_the_updates_per_episode_but_none_and_one_per_step(gradient_steps, fitted):
+    vec = DummyVecEnv([lambda: ccfpg_envs.make("PredatorPrey-3")] * 2)
+    model = recurrent(env=vec, gradient_steps=gradient_steps)
+    assert (model.train_freq.frequency, model.gradient_steps) == (25, fitted)  # -1: SB3's, per step collected
 
 
 def test_a_callback_stopping_mid_episode_leaves_no_broken_episode():

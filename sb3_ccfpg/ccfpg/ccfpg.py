@@ -69,7 +69,7 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
     :param tau: soft target update coefficient
     :param gamma: discount factor
     :param train_freq: update every ``train_freq`` steps (or ``(n, "episode")``)
-    :param gradient_steps: updates per ``train_freq``
+    :param gradient_steps: updates per ``train_freq`` (0: none; -1: one per env step collected, as SB3)
     :param action_noise: exploration noise on actions; ``"default"`` is N(0, ``action_noise_std``),
         correlated over steps as ``action_noise_correlation`` says; ``None`` none
     :param action_noise_std: std of the default action noise
@@ -294,7 +294,8 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         """One update per episode with several envs: SB3 counts episodes with one env only.
 
         With N envs stepping together through episodes of T steps, N episodes end every T steps:
-        ``(k, "episode")`` becomes ``(k * T, "step")`` with N times the gradient steps.
+        ``(k, "episode")`` becomes ``(k * T, "step")`` with N times the gradient steps (-1, one
+        update per step collected, stays -1).
         """
         n_envs = env.num_envs if isinstance(env, VecEnv) else 1
         freq, per_episode = hp["train_freq"], hp["gradient_steps"]
@@ -304,20 +305,23 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         # -1 (as many updates as steps collected) needs no scaling: the steps are all the envs'
         hp["train_freq"], hp["gradient_steps"] = (
             (freq[0] * steps, "step"),
-            per_episode * n_envs if per_episode > 0 else -1,
+            per_episode * n_envs if per_episode >= 0 else -1,
         )
         if verbose >= 1:
             print(f"{n_envs} envs: training every {freq[0] * steps} steps, {hp['gradient_steps']} updates each")
 
     def _refit_episodes_to_envs(self) -> None:
         """The per-episode schedule fitted to the envs the model now has: ``load(path, env)`` with
-        another number of envs than the save's gets one update per episode still."""
-        protocol = getattr(self, "episode_protocol", None)  # saves from before it have none
+        another number of envs than the save's gets one update per episode still (a save from
+        before the schedule was kept trains as saved)."""
+        protocol = getattr(self, "episode_protocol", None)
         if protocol is None or self.env is None:
             return
         hp = {"train_freq": tuple(protocol["train_freq"]), "gradient_steps": protocol["gradient_steps"]}
         self._fit_episodes_to_envs(self.env, hp, verbose=0)
         self.train_freq, self.gradient_steps = hp["train_freq"], hp["gradient_steps"]
+        if getattr(self, "hyperparameters", None):  # the record says what it trains with now
+            self.hyperparameters = {**self.hyperparameters, **json.loads(json.dumps(hp))}
 
     @staticmethod
     def _default_noise(env: Any, std: float, correlation: float = 0.0) -> ActionNoise | None:
@@ -791,6 +795,12 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         if self.policy.comm_optimizer is not None:
             state_dicts.append("policy.comm_optimizer")
         return state_dicts, []
+
+    def load_replay_buffer(self, path: Any, truncate_last_traj: bool = True) -> None:
+        super().load_replay_buffer(path, truncate_last_traj)
+        buffer = self.replay_buffer
+        if isinstance(buffer, EpisodeReplayBuffer) and buffer.n_envs != self.n_envs:  # loaded with other envs
+            buffer.collect_with(self.n_envs)
 
     @classmethod
     def load(

@@ -257,7 +257,7 @@ class CCFPGPolicy(BasePolicy):
             zero_init_messages=self.zero_init_messages,
             optimizer_class=self.optimizer_class,
             optimizer_kwargs=self.optimizer_kwargs,
-            lr_schedule=self._dummy_schedule,  # as SB3's TD3Policy: a policy loaded alone is not trained
+            lr_schedule=self._dummy_schedule,  # as SB3's TD3Policy: the critic's rate is the algorithm's to set
         )
         data.pop("squash_output", None)
         data.pop("normalize_images", None)  # observations are vectors: this policy takes no such argument

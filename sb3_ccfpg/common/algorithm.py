@@ -45,8 +45,9 @@ class JointViewAlgorithm:
         )
 
     def _update_current_progress_remaining(self, num_timesteps: int, total_timesteps: int) -> None:
+        """SB3's progress left, at least 0: collection in whole episodes or rollouts can run past the
+        total, and a schedule read below 0 (``lambda p: 1e-3 * p``) would give a negative rate."""
         super()._update_current_progress_remaining(num_timesteps, total_timesteps)  # type: ignore[misc]
-        # collection in whole episodes or rollouts can run past the total: no schedule is read below 0
         self._current_progress_remaining = max(0.0, self._current_progress_remaining)
 
     def predict(

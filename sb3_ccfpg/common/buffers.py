@@ -203,6 +203,13 @@ class EpisodeReplayBuffer(_StagedMessages, DictReplayBuffer):
         if self.pos == self.buffer_size:
             self.full, self.pos = True, 0
 
+    def collect_with(self, n_envs: int) -> None:
+        """Collect from ``n_envs`` envs from now on (a model loaded with another number of envs
+        than it saved): the finished episodes stay, the open ones are dropped."""
+        self.n_envs = n_envs
+        self._open = self._episode_arrays(n_envs)
+        self._t = np.zeros(n_envs, dtype=np.int64)
+
     def discard_open_episodes(self) -> None:
         """Drop the episodes being collected (their envs were reset before they ended)."""
         for value in self._open.values():

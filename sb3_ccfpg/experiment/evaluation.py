@@ -48,8 +48,9 @@ def greedy_returns(model: Any, eval_env: Any, n_episodes: int = 10, messages_zer
     of the paper's protocol, as :class:`PaperEvaluation` makes it, for callers that drive training
     themselves (the tuner).
 
-    :param messages_zeroed: every receiver gets ``m_agg = 0`` (what the messages are worth is the
-        difference); needs a model that communicates
+    :param messages_zeroed: no agent receives a message (``m_agg = 0``; FCMNet: no channel state
+        from the agents before it), so what the messages are worth is the difference; needs a model
+        that communicates
     """
     from stable_baselines3.common.evaluation import evaluate_policy
 
@@ -66,7 +67,7 @@ def greedy_returns(model: Any, eval_env: Any, n_episodes: int = 10, messages_zer
 
 
 def communicates(model: Any) -> bool:
-    """Whether ``model`` sends messages (CCFPG, CCFPG w/o attention; not FACMAC)."""
+    """Whether ``model`` sends messages (CCFPG, CCFPG w/o attention, FCMNet; not FACMAC, G2ANet)."""
     return bool(getattr(model.policy, "communicates", False))
 
 

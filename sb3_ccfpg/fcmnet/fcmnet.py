@@ -131,10 +131,11 @@ class FCMNet(JointViewAlgorithm, OnPolicyAlgorithm):
             channel_dim=channel_dim, memory_dim=memory_dim, log_std_init=log_std_init, adam_eps=adam_eps,
         )  # fmt: skip
         settings, seed = hyperparameters.plain_all(settings), hyperparameters.plain(seed)
-        # SB3's schedules take Python floats only (np.float32 is none)
-        learning_rate, clip_range, clip_range_vf = (
-            settings[k] for k in ("learning_rate", "clip_range", "clip_range_vf")
-        )
+        # every argument as a Python number from here on (SB3's schedules take no np.float32), in
+        # the order `settings` lists them
+        (learning_rate, n_steps, batch_size, n_epochs, gamma, gae_lambda, clip_range, clip_range_vf,
+         normalize_advantage, ent_coef, vf_coef, max_grad_norm, n_channels, encoder_dim, critic_encoder_dim,
+         channel_dim, memory_dim, log_std_init, adam_eps) = settings.values()  # fmt: skip
         check_settings(settings)
         hyperparameters.check_all(
             {"n_threads": n_threads, "stats_window_size": stats_window_size, "verbose": verbose, "seed": seed}

@@ -121,7 +121,7 @@ class FCMNetPolicy(BasePolicy):
             agent_id=self.agent_id,
             optimizer_class=self.optimizer_class,
             optimizer_kwargs=self.optimizer_kwargs,
-            lr_schedule=self._dummy_schedule,  # as SB3's policies: a policy loaded alone is not trained
+            lr_schedule=self._dummy_schedule,  # as SB3's policies: the rate is the algorithm's to set
         )
         data.pop("normalize_images", None)  # observations are vectors: this policy takes no such argument
         return data
