@@ -9,6 +9,7 @@ The original has no public code; what is fixed here, and what is chosen, is in
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 
 import torch as th
 from torch import nn
@@ -127,7 +128,8 @@ class PairGRU(nn.Module):
     pair, instead of once per pair: N times less of the layer's largest product, which otherwise
     makes G2ANet's critic several times slower than FACMAC's. The recurrence over the N - 1 senders
     then runs as PyTorch operations on the precomputed gates (the fused GRU kernel takes inputs,
-    not gates: fed the gates through an identity weight it was slower than these few steps).
+    not gates: fed the gates through an identity weight it was slower than these few steps), each
+    step adding up its own pairs, so that no tensor of every pair is flipped or transposed.
 
     :param width: the width of ``e_i``
     :param hidden: each direction's width
@@ -142,24 +144,31 @@ class PairGRU(nn.Module):
         """:param e: ``(B, N, width)``; :param senders: ``(N, N - 1)``, receiver i's senders
         :return: both directions' outputs at every pair ``(B, N, N - 1, 2 hidden)``"""
         batch, n, _ = e.shape
-        outputs = []
+        directions = []
         for suffix, backwards in (("", False), ("_reverse", True)):
             w_ih, b_ih = getattr(self.gru, f"weight_ih_l0{suffix}"), getattr(self.gru, f"bias_ih_l0{suffix}")
             w_hh, b_hh = getattr(self.gru, f"weight_hh_l0{suffix}"), getattr(self.gru, f"bias_hh_l0{suffix}")
             receiver = F.linear(e, w_ih[:, : self.width], b_ih)  # (B, N, 3H): W_ih^recv e_i + b_ih
             sender = F.linear(e, w_ih[:, self.width :])  # W_ih^send e_j
-            gx = (receiver.unsqueeze(2) + sender[:, senders]).view(batch * n, n - 1, -1).transpose(0, 1)
-            h = self._recurrence(gx.flip(0) if backwards else gx, w_hh, b_hh)  # (N - 1, B N, H)
-            outputs.append(h.flip(0) if backwards else h)
-        return th.cat(outputs, dim=-1).transpose(0, 1).reshape(batch, n, n - 1, 2 * self.hidden)
+            # step k's input gates for every receiver, gathered as the step needs them: no
+            # (B, N, N - 1, 3H) tensor is built, flipped or transposed, and the gradient of each
+            # gather lands in a (B, N, 3H) tensor, where a slice of the whole would fill a zero
+            # tensor of the whole per step
+            order = range(n - 1)[::-1] if backwards else range(n - 1)
+            gates = ((receiver + sender[:, senders[:, k]]).view(batch * n, -1) for k in order)
+            h = self._recurrence(gates, w_hh, b_hh)
+            directions.append(th.stack(h[::-1] if backwards else h, dim=1))  # (B N, N - 1, H), in sender order
+        return th.cat(directions, dim=-1).view(batch, n, n - 1, 2 * self.hidden)
 
-    def _recurrence(self, gx: th.Tensor, w_hh: th.Tensor, b_hh: th.Tensor) -> th.Tensor:
-        """``h_t`` for every step from the input gates ``gx`` ``(T, rows, 3H)`` (PyTorch's r, z, n order)."""
-        h, steps = gx.new_zeros(gx.shape[1], self.hidden), []
-        for gx_t in gx:
+    def _recurrence(self, gates: Iterator[th.Tensor], w_hh: th.Tensor, b_hh: th.Tensor) -> list[th.Tensor]:
+        """``h_t`` for every step from its input gates ``(rows, 3H)`` (PyTorch's r, z, n order)."""
+        h, steps = None, []
+        for gx_t in gates:
+            if h is None:
+                h = gx_t.new_zeros(gx_t.shape[0], self.hidden)
             r_x, z_x, n_x = gx_t.chunk(3, dim=-1)
             r_h, z_h, n_h = F.linear(h, w_hh, b_hh).chunk(3, dim=-1)
             r, z = th.sigmoid(r_x + r_h), th.sigmoid(z_x + z_h)
             h = (1 - z) * th.tanh(n_x + r * n_h) + z * h
             steps.append(h)
-        return th.stack(steps)
+        return steps
