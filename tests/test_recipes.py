@@ -173,6 +173,14 @@ def test_param_noise_pre_tanh_dot_changes_only_the_attention_score_of_param_nois
     assert (model.param_noise_distance, model.action_l2, model.pre_tanh_l2) == (1.0, 0.0, 0.01)
 
 
+def test_param_noise_pre_tanh_dot_comm_eps_adds_only_the_communications_adam_eps():
+    assert presets.recipe("param_noise_pre_tanh_dot_comm_eps") == {
+        **presets.recipe("param_noise_pre_tanh_dot"), "comm_adam_eps": 1e-8}  # fmt: skip
+    model = small(recipe="param_noise_pre_tanh_dot_comm_eps")
+    eps = {group["eps"] for group in model.policy.comm_optimizer.param_groups}
+    assert eps == {1e-8} and model.policy.actor_optimizer.param_groups[0]["eps"] == 0.01  # FACMAC's, unchanged
+
+
 def test_the_pre_tanh_penalty_reaches_the_encoders_of_messages_that_saturate_the_actors():
     """Messages grown large drive nearly every action to tanh's flat end (a seed of ``param_noise`` on
     PredatorPrey-6): the tanh-side penalty then tells the encoders nothing, the pre-tanh one does."""

@@ -155,7 +155,7 @@ recipes:
     # penalty's gradient vanishes and this one's grows (results/README.md, the fourteenth session).
     action_l2: 0.0
     pre_tanh_l2: 0.01
-  param_noise_pre_tanh_dot:
+  param_noise_pre_tanh_dot: &param_noise_pre_tanh_dot
     <<: *param_noise_pre_tanh
     # ...and the attention that can select (state_critics_dot's), where the element-wise score
     # left param_noise_pre_tanh's attention at ln 5 on PredatorPrey-6. There its messages carry
@@ -163,3 +163,11 @@ recipes:
     # the CPU (results/README.md, the fourteenth and fifteenth sessions). Nothing for CCFPG w/o
     # attention and FACMAC (no attention): their runs are param_noise_pre_tanh's.
     attention_score: dot
+  param_noise_pre_tanh_dot_comm_eps:
+    <<: *param_noise_pre_tanh_dot
+    # ...and Adam eps 1e-8 for the encoders and aggregator (trainable's): in the ablation on
+    # PredatorPrey-6 (100,000 steps, 2 seeds) the attention's entropy then fell to 0.13-0.37 and
+    # the encoders moved 7-8x their initial norm, at the return of param_noise_pre_tanh_dot
+    # (results/README.md, the seventeenth session). Nothing for FACMAC (no messages): its runs
+    # are param_noise_pre_tanh's.
+    comm_adam_eps: 1.0e-8
