@@ -167,7 +167,8 @@ recipes:
     <<: *param_noise_pre_tanh_dot
     # ...and Adam eps 1e-8 for the encoders and aggregator (trainable's): in the ablation on
     # PredatorPrey-6 (100,000 steps, 2 seeds) the attention's entropy then fell to 0.13-0.37 and
-    # the encoders moved 7-8x their initial norm, at the return of param_noise_pre_tanh_dot
-    # (results/README.md, the seventeenth session). Nothing for FACMAC (no messages): its runs
-    # are param_noise_pre_tanh's.
+    # the encoders moved 7-8x their initial norm, at the return of param_noise_pre_tanh_dot. At
+    # 300,000 steps one seed of three met every predator-prey target; on the other two each
+    # receiver settled on one sender whose messages carry next to nothing (results/README.md, the
+    # seventeenth session). Nothing for FACMAC (no messages): its runs are param_noise_pre_tanh's.
     comm_adam_eps: 1.0e-8
