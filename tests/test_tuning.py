@@ -326,6 +326,7 @@ def test_every_setting_a_recipe_uses_lies_in_the_range_the_tuner_searches():
     assert [setting for _, setting, _ in used if setting not in searchable] == []  # each one --tune takes
     outside = [(name, s, v) for name, s, v in used if v != 0 and not _within(searchable[s], v)]
     assert outside == []
+    assert _within(searchable["param_noise_distance"], 1.0) and not _within(searchable["pre_tanh_l2"], 1.0)
 
 
 def test_the_tuning_readme_documents_every_parameter_the_tuner_can_search():

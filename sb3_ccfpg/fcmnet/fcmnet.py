@@ -130,12 +130,8 @@ class FCMNet(JointViewAlgorithm, OnPolicyAlgorithm):
             n_channels=n_channels, encoder_dim=encoder_dim, critic_encoder_dim=critic_encoder_dim,
             channel_dim=channel_dim, memory_dim=memory_dim, log_std_init=log_std_init, adam_eps=adam_eps,
         )  # fmt: skip
+        # read from here on as Python numbers (SB3's schedules take no np.float32), never the arguments
         settings, seed = hyperparameters.plain_all(settings), hyperparameters.plain(seed)
-        # every argument as a Python number from here on (SB3's schedules take no np.float32), in
-        # the order `settings` lists them
-        (learning_rate, n_steps, batch_size, n_epochs, gamma, gae_lambda, clip_range, clip_range_vf,
-         normalize_advantage, ent_coef, vf_coef, max_grad_norm, n_channels, encoder_dim, critic_encoder_dim,
-         channel_dim, memory_dim, log_std_init, adam_eps) = settings.values()  # fmt: skip
         check_settings(settings)
         hyperparameters.check_all(
             {"n_threads": n_threads, "stats_window_size": stats_window_size, "verbose": verbose, "seed": seed}
@@ -143,34 +139,28 @@ class FCMNet(JointViewAlgorithm, OnPolicyAlgorithm):
         if n_threads is not None:
             th.set_num_threads(n_threads)
         env, env_id = as_joint_env(env, "FCMNet")
+        given_channels = settings["n_channels"]  # None: one channel per agent, as the policy takes it
         if env is not None:
             n_agents = env.action_space.shape[0]  # a joint view: as_joint_env checked it
-            channel_orders(n_agents, n_channels)  # n_channels in [1, N], or an error that says so
-            settings["n_channels"] = n_agents if n_channels is None else n_channels
+            channel_orders(n_agents, given_channels)  # n_channels in [1, N], or an error that says so
+            settings["n_channels"] = n_agents if given_channels is None else given_channels
         self.algorithm = type(self).__name__  # saved with the model: load() checks it
         self.env_id = env_id  # saved too: a registered task needs no env to evaluate
         self.recurrent = True
         policy_kwargs = {
-            "n_channels": n_channels,
-            "encoder_dim": encoder_dim,
-            "critic_encoder_dim": critic_encoder_dim,
-            "channel_dim": channel_dim,
-            "memory_dim": memory_dim,
-            "log_std_init": log_std_init,
+            "n_channels": given_channels,
+            **{name: settings[name] for name in ("encoder_dim", "critic_encoder_dim", "channel_dim", "memory_dim")},
+            "log_std_init": settings["log_std_init"],
             "action_dims": action_dims(env),
-            "optimizer_kwargs": {"eps": adam_eps},
+            "optimizer_kwargs": {"eps": settings["adam_eps"]},
             **(policy_kwargs or {}),
         }
         super().__init__(
             policy,
             env,
-            learning_rate=learning_rate,
-            n_steps=n_steps,
-            gamma=gamma,
-            gae_lambda=gae_lambda,
-            ent_coef=ent_coef,
-            vf_coef=vf_coef,
-            max_grad_norm=max_grad_norm,
+            **{name: settings[name] for name in ("learning_rate", "n_steps", "gamma", "gae_lambda", "ent_coef")},
+            vf_coef=settings["vf_coef"],
+            max_grad_norm=settings["max_grad_norm"],
             use_sde=False,
             sde_sample_freq=-1,
             stats_window_size=stats_window_size,
@@ -182,14 +172,13 @@ class FCMNet(JointViewAlgorithm, OnPolicyAlgorithm):
             _init_setup_model=False,
             supported_action_spaces=(gymnasium.spaces.Box,),
         )
-        if batch_size is None and env is not None:
-            batch_size = max(1, n_steps * self.n_envs // N_MINIBATCHES)
-        settings["batch_size"] = batch_size
-        self.batch_size = batch_size
-        self.n_epochs = n_epochs
-        self.clip_range = clip_range
-        self.clip_range_vf = clip_range_vf
-        self.normalize_advantage = normalize_advantage
+        if settings["batch_size"] is None and env is not None:
+            settings["batch_size"] = max(1, settings["n_steps"] * self.n_envs // N_MINIBATCHES)
+        self.batch_size = settings["batch_size"]
+        self.n_epochs = settings["n_epochs"]
+        self.clip_range = settings["clip_range"]
+        self.clip_range_vf = settings["clip_range_vf"]
+        self.normalize_advantage = settings["normalize_advantage"]
         self.hyperparameters = json.loads(json.dumps({"policy": policy, **settings}, default=repr))
         self._last_states: RNNStates | None = None
         if _init_setup_model:
