@@ -27,6 +27,7 @@ BAD = {
     "message_dim": (0, "message_dim must be an integer >= 1, got 0"),
     "message_noise_std": (float("nan"), "message_noise_std must be a number >= 0, got nan"),
     "adam_eps": (0, "adam_eps must be a number > 0, got 0"),
+    "attention_score_l2": (-0.1, "attention_score_l2 must be a number >= 0, got -0.1"),
     "critic_layer_norm": ("yes", "critic_layer_norm must be true or false, got 'yes'"),
     "n_critics": (3, "n_critics must be one of [1, 2], got 3"),
     "policy_delay": (0, "policy_delay must be an integer >= 1, got 0"),

@@ -9,7 +9,12 @@ from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckA
 
 from sb3_ccfpg import CCFPG, FACMAC, G2ANet, PaperEvaluation, greedy_returns
 from sb3_ccfpg.ccfpg import presets
-from sb3_ccfpg.common.aggregator import AttentionAggregator, DotProductAttentionAggregator
+from sb3_ccfpg.common.aggregator import (
+    AttentionAggregator,
+    DotProductAttentionAggregator,
+    sender_entropy,
+    spread_over_senders,
+)
 
 SMALL = {"net_arch": {"actor": [16], "critic": [16], "encoder": [8]}, "mixer_embed_dim": 8}
 
@@ -17,6 +22,7 @@ SMALL = {"net_arch": {"actor": [16], "critic": [16], "encoder": [8]}, "mixer_emb
 PAPER_TRAINING = {
     "action_l2": 0.001,
     "pre_tanh_l2": 0.0,
+    "attention_score_l2": 0.0,
     "adam_eps": 0.01,
     "max_grad_norm": 0.5,
     "critic_layer_norm": False,
@@ -640,3 +646,90 @@ def test_correlated_action_noise_restarts_at_zero_with_every_episode():
 def test_a_correlation_outside_0_to_1_is_refused(value):
     with pytest.raises(ValueError, match=r"action_noise_correlation must be a number in \[0, 1\)"):
         CCFPG("PredatorPrey-3", action_noise_correlation=value)
+
+
+# ---------------------------------------------------------------------- the attention scores' penalty
+
+
+def _spread_by_hand(aggregator, m: np.ndarray) -> np.ndarray:
+    """``mean_{i, j != i, d} (s_ij[d] - mean_{j' != i} s_ij'[d])^2`` per sample, written out in numpy."""
+    w_q, w_k = (layer.weight.detach().numpy().astype(np.float64) for layer in (aggregator.w_q, aggregator.w_k))
+    q, k = m @ w_q.T, m @ w_k.T  # (B, N, D')
+    n = m.shape[1]
+    spreads = []
+    for b in range(m.shape[0]):
+        rows = []
+        for i in range(n):
+            if isinstance(aggregator, DotProductAttentionAggregator):
+                s = np.array([[q[b, i] @ k[b, j] / np.sqrt(q.shape[-1])] for j in range(n) if j != i])
+            else:
+                s = np.array([q[b, i] * k[b, j] for j in range(n) if j != i])  # (N - 1, D')
+            rows.append(((s - s.mean(axis=0)) ** 2).mean())
+        spreads.append(np.mean(rows))
+    return np.array(spreads)
+
+
+@pytest.mark.parametrize("score", ["elementwise", "dot"])
+def test_the_score_penalty_adds_its_weight_times_the_scores_spread_to_the_actor_loss(score):
+    model = small(env="PredatorPrey-3", attention_score=score, batch_size=4, attention_score_l2=0.5)
+    model.learn(100)
+    with th.no_grad():  # scores of order 1, so that float32's rounding of the loss stays far below
+        for layer in (model.policy.aggregator.w_q, model.policy.aggregator.w_k):
+            layer.weight.mul_(30.0)
+    x = model._steps(model.replay_buffer.sample(4))
+    with_penalty, comm, _, _ = model._actor_loss(x)
+    model.attention_score_l2 = 0.0
+    without, _, _, _ = model._actor_loss(x)
+    m = comm.messages.detach().numpy().astype(np.float64)  # (E, T, N, D)
+    by_hand = _spread_by_hand(model.policy.aggregator, m.reshape(-1, *m.shape[-2:])).reshape(m.shape[:2])
+    mask = np.ones(m.shape[:2]) if x.mask is None else x.mask.numpy()
+    expected = 0.5 * (by_hand * mask).sum() / mask.sum()
+    assert expected > 0.01  # three agents: two senders per receiver, whose scores differ
+    assert (with_penalty - without).item() == pytest.approx(expected, rel=1e-4)
+
+
+@pytest.mark.parametrize("attention", [AttentionAggregator, DotProductAttentionAggregator])
+def test_the_score_penalty_reaches_a_softmax_saturated_on_one_sender_where_the_entropy_cannot(attention):
+    th.manual_seed(0)
+    aggregator = attention(4, 3, 8)
+    with th.no_grad():
+        aggregator.w_q.weight.mul_(3000.0)  # scores so far apart that each alpha sits on one sender
+    scores = aggregator.scores(th.randn(64, 4, 3)).detach().requires_grad_(True)
+    self_pairs = th.eye(4, dtype=th.bool).unsqueeze(-1)
+    alpha = th.softmax(scores.masked_fill(self_pairs, -th.inf), dim=2)  # over senders j != i
+    assert sender_entropy(alpha).mean().item() < 0.02  # saturated (ln 3 = 1.1 when uniform)
+    (entropy_grad,) = th.autograd.grad(-alpha.clamp_min(1e-30).log().mul(alpha).sum(), scores)
+    (penalty_grad,) = th.autograd.grad(spread_over_senders(scores).sum(), scores)
+    # the softmax passes alpha_ij (1 - alpha_ij) ~ 0 back to its scores; the penalty's 2 (s - mean s) grows
+    assert entropy_grad.abs().mean().item() < 0.01 < 1.0 < penalty_grad.abs().mean().item()
+
+
+def test_the_score_penalty_trains_the_encoders_and_w_q_w_k_towards_a_smaller_spread():
+    model = small(env="PredatorPrey-3", attention_score="dot", batch_size=4, attention_score_l2=1.0)
+    model.learn(100)
+    x = model._steps(model.replay_buffer.sample(4))
+    p = model.policy
+
+    def spread() -> th.Tensor:
+        return p.score_spread(model._today(x, grad=True)[1].messages).mean()
+
+    p.comm_optimizer.zero_grad()  # the last update's gradients
+    before = spread()
+    before.backward()
+    for module in (p.encoder, p.aggregator.w_q, p.aggregator.w_k):
+        assert all(w.grad is not None and w.grad.abs().sum() > 0 for w in module.parameters())
+    assert p.aggregator.w_v.weight.grad is None  # the values are not a score
+    th.optim.SGD([w for w in p.comm_optimizer.param_groups[0]["params"] if w.grad is not None], lr=1e-3).step()
+    assert spread().item() < before.item()
+
+
+@pytest.mark.parametrize("cls, aggregator", [(CCFPG, "concat"), (FACMAC, None)])
+def test_the_score_penalty_changes_nothing_without_attention(cls, aggregator):
+    kwargs = {"aggregator": aggregator} if aggregator else {}
+    model = small(cls, env="PredatorPrey-3", batch_size=4, attention_score_l2=1.0, **kwargs)
+    model.learn(100)
+    x = model._steps(model.replay_buffer.sample(4))
+    assert model.policy.score_spread(model._today(x, grad=False)[1].messages) is None
+    with_penalty = model._actor_loss(x)[0].item()
+    model.attention_score_l2 = 0.0
+    assert model._actor_loss(x)[0].item() == with_penalty

@@ -435,8 +435,12 @@ def test_the_ablation_and_recipe_grids_train_their_settings_in_folders_of_their_
         (("recipe", "param_noise_pre_tanh_dot"), ("comm_adam_eps", 1e-08))
     }  # a recipe, then what the arm adds
     # two agents give each receiver one sender (alpha = 1): an arm of the score alone is not run there
-    assert {c.env for c in cells if c.part == "ablation_dot"} == {"PredatorPrey-6"}
-    assert len({c.part for c in cells if c.env == "MultiAgentHalfCheetah-2x3"}) == len(grid.ABLATION) - 2
+    # and with it the scores' spread over senders is 0: an arm of the score penalty is not run there either
+    score_arms = {"dot", "trainable_recompute_dot", *(arm for arm in grid.ABLATION if "score_l2" in arm)}
+    assert len(score_arms) == 4
+    for arm in score_arms:
+        assert {c.env for c in cells if c.part == f"ablation_{arm}"} == {"PredatorPrey-6"}
+    assert len({c.part for c in cells if c.env == "MultiAgentHalfCheetah-2x3"}) == len(grid.ABLATION) - 4
     recipe = grid.recipe_grid("machine", "trainable")
     assert len(recipe) == 36 and {c.settings for c in recipe} == {(("recipe", "trainable"),)}
     assert recipe[0].run_dir(tmp_path).parent.name == "recipe_trainable"

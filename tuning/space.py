@@ -90,6 +90,7 @@ OPTIONAL = {
     "recipe": Param("categorical", choices=tuple(recipe_names())),
     "pre_tanh_l2": Param("float", 1e-4, 1e-1, log=True),
     "action_l2": Param("float", 1e-4, 1e-1, log=True),
+    "attention_score_l2": Param("float", 1e-4, 1e-1, log=True),
     "adam_eps": Param("float", 1e-8, 1e-2, log=True),
     "comm_adam_eps": Param("float", 1e-8, 1e-2, log=True),
     "critic_adam_eps": Param("float", 1e-8, 1e-2, log=True),

@@ -84,10 +84,27 @@ ABLATION = {  # in the order workers take them: the paper and the whole recipe f
     # (comm_eps above), here held by the pre-tanh penalty: its messages and attention came closest
     # to their targets without reaching them (results/README.md, the fifteenth session)
     "param_noise_pre_tanh_dot_comm_eps": {"recipe": "param_noise_pre_tanh_dot", "comm_adam_eps": 1e-08},
+    # nor: that recipe with a penalty on the attention scores' spread over senders, at two weights:
+    # there the scores' spread grew from 0.25 at 10,000 steps to 23,000 at 30,000, a softmax so
+    # saturated that a receiver could not leave the sender it first settled on (results/README.md,
+    # the eighteenth session); the penalty's gradient equals the actor loss's on the communication
+    # near a spread of 7 (1e-3) and 0.8 (3e-3), where a standout sender gets most of the attention
+    "param_noise_pre_tanh_dot_comm_eps_score_l2_1e-3": {
+        "recipe": "param_noise_pre_tanh_dot_comm_eps",
+        "attention_score_l2": 1e-03,
+    },
+    "param_noise_pre_tanh_dot_comm_eps_score_l2_3e-3": {
+        "recipe": "param_noise_pre_tanh_dot_comm_eps",
+        "attention_score_l2": 3e-03,
+    },
 }
 
-#: tasks of two agents: each receiver has one sender, so alpha = 1 whatever the score, and an arm
-#: that changes only the score would train the arm without it again
+#: what only the attention's score reads: on a task of two agents each receiver has one sender, so
+#: alpha = 1 whatever the score and its spread over senders is 0, and an arm that names one of them
+#: would train an arm without it again
+SCORE_SETTINGS = ("attention_score", "attention_score_l2")
+
+#: tasks of two agents
 TWO_AGENT_ENVS = ("MultiAgentHalfCheetah-2x3",)
 
 
@@ -207,7 +224,7 @@ def ablation_grid(budget: str, envs=ABLATION_ENVS, seeds=None) -> list[Cell]:
         for seed in seeds
         for env in ordered
         for arm, overrides in ABLATION.items()
-        if not (env in TWO_AGENT_ENVS and "attention_score" in overrides)
+        if not (env in TWO_AGENT_ENVS and any(name in overrides for name in SCORE_SETTINGS))
     ]
 
 

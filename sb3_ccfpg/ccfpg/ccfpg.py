@@ -92,6 +92,12 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
     :param action_l2: weight of ``mean(a^2)``, ``a`` the tanh output, in the actor loss (FACMAC's 1e-3)
     :param pre_tanh_l2: weight of ``mean(x^2)``, ``x`` the actors' pre-tanh output, in the actor loss
         (MADDPG's code; 0 in the paper). Its gradient does not vanish where tanh saturates
+    :param attention_score_l2: weight of the attention scores' mean squared spread over each
+        receiver's senders (``W_Q m^i * W_K m^j``, or the dot product, centred over ``j != i``) in
+        the actor loss; 0 in the paper. A departure: as ``pre_tanh_l2`` keeps tanh out of
+        saturation, this keeps the softmax out of it, where ``alpha`` sits on one sender and the
+        others' scores get no gradient. Its gradient trains the encoders and the attention's
+        ``W_Q``, ``W_K``; nothing without attention, nor with two agents (one sender each)
     :param adam_eps: Adam's eps for every component (FACMAC's 0.01)
     :param comm_adam_eps: Adam's eps for the encoders and the aggregator only (0: as ``adam_eps``).
         Their gradients reach them through actors and attention, orders of magnitude below the
@@ -173,6 +179,7 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         recipe: str | None = None,
         action_l2: float | None = None,
         pre_tanh_l2: float | None = None,
+        attention_score_l2: float | None = None,
         adam_eps: float | None = None,
         comm_adam_eps: float | None = None,
         critic_adam_eps: float | None = None,
@@ -212,7 +219,8 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
             batch_size=batch_size, tau=tau, gamma=gamma, train_freq=train_freq, gradient_steps=gradient_steps,
             action_noise_std=action_noise_std, action_noise_correlation=action_noise_correlation,
             param_noise_distance=param_noise_distance, message_noise_std=message_noise_std, policy=policy,
-            recipe=recipe, action_l2=action_l2, pre_tanh_l2=pre_tanh_l2, adam_eps=adam_eps, comm_adam_eps=comm_adam_eps,
+            recipe=recipe, action_l2=action_l2, pre_tanh_l2=pre_tanh_l2, attention_score_l2=attention_score_l2,
+            adam_eps=adam_eps, comm_adam_eps=comm_adam_eps,
             critic_adam_eps=critic_adam_eps, attention_init_gain=attention_init_gain, attention_score=attention_score,
             max_grad_norm=max_grad_norm, critic_layer_norm=critic_layer_norm, critic_state=critic_state,
             zero_init_messages=zero_init_messages, recompute_messages=recompute_messages,
@@ -240,6 +248,7 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         self.aggregator, self.mixer = aggregator, mixer
         self.recipe, self.warmup_steps = hp["recipe"], hp["warmup_steps"]
         self.action_l2, self.pre_tanh_l2, self.max_grad_norm = hp["action_l2"], hp["pre_tanh_l2"], hp["max_grad_norm"]
+        self.attention_score_l2 = hp["attention_score_l2"]
         self.policy_delay, self.recompute_messages = hp["policy_delay"], hp["recompute_messages"]
         self.target_noise, self.target_noise_clip = hp["target_noise"], hp["target_noise_clip"]
         self.param_noise_distance = hp["param_noise_distance"]
@@ -629,6 +638,9 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         per_step = -self._mix_steps(q_pi, x.s) + self.action_l2 * self._action_sq(a_pi)  # Eq. 2-3, 5
         if self.pre_tanh_l2 > 0:
             per_step = per_step + self.pre_tanh_l2 * self._action_sq(pre_tanh)
+        spread = p.score_spread(comm.messages) if self.attention_score_l2 > 0 else None
+        if spread is not None:
+            per_step = per_step + self.attention_score_l2 * spread
         return mean_over_steps(per_step, x.mask), comm, a_pi, pre_tanh
 
     def _mix_steps(self, q: th.Tensor, state: th.Tensor, target: bool = False, twin: bool = False) -> th.Tensor:
@@ -825,6 +837,7 @@ _LATER_SETTINGS = (
     "target_noise_clip",
     "recompute_messages",
     "param_noise_distance",
+    "attention_score_l2",
 )
 
 

@@ -22,7 +22,7 @@ from torch import nn
 from sb3_ccfpg.ccfpg.actor import Actor
 from sb3_ccfpg.ccfpg.critic import FactorizedCritic
 from sb3_ccfpg.ccfpg.encoder import MessageEncoder
-from sb3_ccfpg.common.aggregator import ATTENTION_SCORES, ConcatAggregator
+from sb3_ccfpg.common.aggregator import ATTENTION_SCORES, AttentionAggregator, ConcatAggregator
 from sb3_ccfpg.common.joint_view import joint_view_dims
 from sb3_ccfpg.common.mixers import QMixer, RunningNorm, VDNMixer
 from sb3_ccfpg.common.param_noise import ParameterNoise
@@ -305,6 +305,13 @@ class CCFPGPolicy(BasePolicy):
         if len(lead) > 1:
             return Communication(*(None if x is None else x.reshape(*lead, *x.shape[1:]) for x in (m, m_agg, alpha)))
         return Communication(m, m_agg, alpha)
+
+    def score_spread(self, messages: th.Tensor) -> th.Tensor | None:
+        """How far the online attention's scores of ``messages`` ``(..., N, D)`` spread over each
+        receiver's senders (``AttentionAggregator.score_spread``), ``(...)``; ``None`` without attention."""
+        if not isinstance(self.aggregator, AttentionAggregator):
+            return None
+        return self.aggregator.score_spread(messages.reshape(-1, *messages.shape[-2:])).view(messages.shape[:-2])
 
     def act(
         self, features: th.Tensor, m_agg: th.Tensor, target: bool = False, perturbation: ParameterNoise | None = None

@@ -31,6 +31,7 @@ mujoco: &mujoco             # HalfCheetah's settings, and the base of every entr
   # `paper` recipe keeps them, other recipes (below) change them.
   action_l2: 0.001            # weight of mean(a^2), a the tanh output, in the actor loss
   pre_tanh_l2: 0.0            # weight of mean(x^2), x the actor's pre-tanh output (MADDPG's code)
+  attention_score_l2: 0.0     # weight of the attention scores' mean squared spread over senders
   adam_eps: 0.01              # Adam's eps, every component...
   comm_adam_eps: 0            # ...but the encoders and the aggregator, where set (0: the same)
   critic_adam_eps: 0          # ...and the critics and mixers, where set (0: the same)

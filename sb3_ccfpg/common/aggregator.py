@@ -63,6 +63,19 @@ class AttentionAggregator(nn.Module):
         """``sum_{j != i} alpha_ij * value_j`` and ``alpha`` ``(B, N, N, D')``, from ``(B, N, D')`` each."""
         return _SenderAttention.apply(query, key, value)
 
+    def scores(self, m: th.Tensor) -> th.Tensor:
+        """The softmax's inputs ``W_Q m^i * W_K m^j`` ``(B, N_receivers, N_senders, D')``, self pairs
+        included, differentiable (the fused forward keeps none of them: this recomputes them)."""
+        return self.w_q(m).unsqueeze(2) * self.w_k(m).unsqueeze(1)
+
+    def score_spread(self, m: th.Tensor) -> th.Tensor:
+        """``mean_{i, j != i, d} (s_ij[d] - mean_{j' != i} s_ij'[d])^2`` per sample ``(B,)``: how far
+        the scores ``s`` of messages ``m`` ``(B, N, D)`` spread over each receiver's senders. The
+        softmax ignores a shift common to all senders, so only the spread sets how sharp ``alpha``
+        is; where it is large the softmax saturates and passes no gradient to the senders it left
+        out (the attention's counterpart of tanh's saturation, ``attention_score_l2``)."""
+        return spread_over_senders(self.scores(m))
+
 
 class DotProductAttentionAggregator(AttentionAggregator):
     """CCFPG's aggregator with ``alpha_ij = softmax_{j != i}(W_Q m^i . W_K m^j / sqrt(D'))``: one
@@ -88,6 +101,11 @@ class DotProductAttentionAggregator(AttentionAggregator):
         alpha = th.softmax(scores.masked_fill(self.self_pairs, -math.inf), dim=2)  # over senders j != i
         weighted = th.einsum("bij,bjd->bid", alpha, value)
         return weighted, alpha.detach().unsqueeze(-1).expand(-1, -1, -1, width)
+
+    def scores(self, m: th.Tensor) -> th.Tensor:
+        """``W_Q m^i . W_K m^j / sqrt(D')`` ``(B, N, N, 1)``: one score per pair, self pairs included."""
+        query, key = self.w_q(m), self.w_k(m)
+        return (th.einsum("bid,bjd->bij", query, key) / math.sqrt(query.shape[2])).unsqueeze(-1)
 
 
 #: ``attention_score`` -> the attention it builds (``"elementwise"``: the paper's)
@@ -143,6 +161,15 @@ class _SenderAttention(th.autograd.Function):
         grad_q = th.mul(grad_scores, k.unsqueeze(1), out=weighted_grad).sum(dim=2)  # sum_j dL/ds_ij k_j
         grad_k = grad_scores.mul_(q.unsqueeze(2)).sum(dim=1)  # sum_i dL/ds_ij q_i
         return grad_q, grad_k, grad_v
+
+
+def spread_over_senders(scores: th.Tensor) -> th.Tensor:
+    """``mean_{i, j != i, d} (s_ij[d] - mean_{j' != i} s_ij'[d])^2`` of ``scores`` ``(B, N, N, D')``
+    (the self pairs' entries are left out) -> ``(B,)``."""
+    n = scores.shape[1]
+    others = ~th.eye(n, dtype=th.bool, device=scores.device)  # the pairs j != i
+    s = scores[:, others].view(scores.shape[0], n, n - 1, scores.shape[-1])
+    return (s - s.mean(dim=2, keepdim=True)).pow(2).mean(dim=(1, 2, 3))
 
 
 def sender_entropy(alpha: th.Tensor) -> th.Tensor:

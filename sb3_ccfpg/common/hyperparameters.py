@@ -128,6 +128,7 @@ SPEC: dict[str, tuple[Check, str]] = {
     "hypernet_layers": _one_of(1, 2),
     "action_l2": _number(0.0),
     "pre_tanh_l2": _number(0.0),
+    "attention_score_l2": _number(0.0),
     "adam_eps": _number(0.0, low_open=True),
     "comm_adam_eps": _number(0.0),
     "critic_adam_eps": _number(0.0),
