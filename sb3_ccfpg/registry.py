@@ -200,7 +200,7 @@ register(Algorithm("ccfpg", "CCFPG", CCFPG, {"aggregator": "attention"}))
 register(
     Algorithm(
         "ccfpg-concat", "CCFPG w/o attention", CCFPG, {"aggregator": "concat"},
-        absent={"attention_dim", "attention_init_gain", "attention_score"},
+        absent={"attention_dim", "attention_init_gain", "attention_score", "attention_score_l2"},
     )
 )  # fmt: skip
 register(Algorithm("facmac", "FACMAC", FACMAC, absent=COMMUNICATION_ARGS))

@@ -723,13 +723,13 @@ def test_the_score_penalty_trains_the_encoders_and_w_q_w_k_towards_a_smaller_spr
     assert spread().item() < before.item()
 
 
-@pytest.mark.parametrize("cls, aggregator", [(CCFPG, "concat"), (FACMAC, None)])
-def test_the_score_penalty_changes_nothing_without_attention(cls, aggregator):
-    kwargs = {"aggregator": aggregator} if aggregator else {}
-    model = small(cls, env="PredatorPrey-3", batch_size=4, attention_score_l2=1.0, **kwargs)
+def test_the_score_penalty_changes_nothing_without_attention_and_facmac_has_none():
+    model = small(env="PredatorPrey-3", aggregator="concat", batch_size=4, attention_score_l2=1.0)
     model.learn(100)
     x = model._steps(model.replay_buffer.sample(4))
     assert model.policy.score_spread(model._today(x, grad=False)[1].messages) is None
     with_penalty = model._actor_loss(x)[0].item()
     model.attention_score_l2 = 0.0
     assert model._actor_loss(x)[0].item() == with_penalty
+    with pytest.raises(TypeError, match="FACMAC has no communication, so \\['attention_score_l2'\\]"):
+        small(FACMAC, env="PredatorPrey-3", attention_score_l2=1.0)

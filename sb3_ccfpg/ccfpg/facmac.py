@@ -16,6 +16,7 @@ COMMUNICATION_ARGS = frozenset(
         "comm_adam_eps",
         "attention_init_gain",
         "attention_score",
+        "attention_score_l2",
         "message_noise_std",
         "zero_init_messages",
         "recompute_messages",
