@@ -1,10 +1,12 @@
 """``benchmarks/weights_moved.py``: its baseline is the very weights a run started from;
 ``benchmarks/comm_eps.py``: what it calls dead communication is dead;
 ``benchmarks/messages_zeroed.py``: the actors see m_agg = 0 while it is open, and only then;
-``benchmarks/message_staleness.py``: a run's row is its checkpoint's and its diagnostics' at that step."""
+``benchmarks/message_staleness.py``: a run's row is its checkpoint's and its diagnostics' at that step;
+``benchmarks/score_spread.py``: it measures each checkpoint as trained, without an update."""
 
 from __future__ import annotations
 
+import math
 import sys
 from pathlib import Path
 
@@ -16,6 +18,7 @@ sys.path.insert(0, str(REPO_ROOT / "benchmarks"))
 import comm_eps  # noqa: E402
 import message_staleness  # noqa: E402
 import messages_zeroed  # noqa: E402
+import score_spread  # noqa: E402
 import weights_moved  # noqa: E402
 
 from sb3_ccfpg.cli import main as ccfpg  # noqa: E402
@@ -88,3 +91,27 @@ def test_message_staleness_reads_each_communicating_run_at_its_checkpoint(tmp_pa
     assert row["greedy_return"] >= 0 and row["encoder_moved"] > 0  # diagnostics.csv's row at 200 steps
     md = message_staleness.markdown(table, "python benchmarks/message_staleness.py runs", 2)
     assert "| PredatorPrey-3__ccfpg__seed0 | 200 | today's |" in md  # a run that recomputes its messages
+
+
+def test_score_spread_reads_every_checkpoint_without_updating_and_refuses_a_run_without_attention(
+    tmp_path, monkeypatch
+):
+    attended = run(tmp_path / "dot", "attention_score=dot")
+    updates = []
+    original = score_spread._at_checkpoint
+
+    def counting(model, episodes):
+        before = model._n_updates
+        measured = original(model, episodes)
+        updates.append(model._n_updates - before)
+        return measured
+
+    monkeypatch.setattr(score_spread, "_at_checkpoint", counting)
+    rows = score_spread.measure(attended, None, episodes=4)
+    assert [r[1] for r in rows] == [200] and updates == [0]  # one checkpoint, measured without an update
+    _, _, spread, entropy, q_norm, spread_norm, weight = rows[0]
+    assert spread > 0 and 0 < entropy <= math.log(2) + 1e-6  # PredatorPrey-3: two senders per receiver
+    assert q_norm > 0 and spread_norm > 0 and weight == pytest.approx(q_norm / spread_norm)
+    ccfpg(["train", *FAST, "--algo", "ccfpg-concat", "--log-dir", str(tmp_path / "concat")])
+    with pytest.raises(SystemExit, match="ccfpg-concat has no attention"):
+        score_spread.measure(tmp_path / "concat/PredatorPrey-3__ccfpg-concat__seed0", None, episodes=4)

@@ -85,10 +85,10 @@ ABLATION = {  # in the order workers take them: the paper and the whole recipe f
     # to their targets without reaching them (results/README.md, the fifteenth session)
     "param_noise_pre_tanh_dot_comm_eps": {"recipe": "param_noise_pre_tanh_dot", "comm_adam_eps": 1e-08},
     # nor: that recipe with a penalty on the attention scores' spread over senders, at two weights:
-    # there the scores' spread grew from 0.25 at 10,000 steps to 23,000 at 30,000, a softmax so
-    # saturated that a receiver could not leave the sender it first settled on (results/README.md,
-    # the eighteenth session); the penalty's gradient equals the actor loss's on the communication
-    # near a spread of 7 (1e-3) and 0.8 (3e-3), where a standout sender gets most of the attention
+    # at 300,000 steps its seeds' spreads grew to 600-3e7 (from 0.005-480 at 10,000), softmaxes so
+    # saturated that a receiver cannot leave the sender it settled on, and two of three settled on
+    # one that carries next to nothing; at 10,000 steps the critic's pull on the communication
+    # equals the penalty's at weights of 0.006 to 0.4 (results/observations/score_spread.md)
     "param_noise_pre_tanh_dot_comm_eps_score_l2_1e-3": {
         "recipe": "param_noise_pre_tanh_dot_comm_eps",
         "attention_score_l2": 1e-03,
