@@ -9,9 +9,9 @@ passes the others' scores no gradient, so a receiver cannot leave the sender it 
 For each checkpoint of the given runs (``--steps``, or every one), this collects ``--episodes``
 episodes with the checkpoint's own exploring policy (no update), draws one batch of them as
 training does (numpy and torch seeded with 0), and records the spread, the attention's entropy,
-and the gradient norms on the communication (encoders and aggregator) of the actor loss's
-``-Q_tot`` and of the spread: their ratio is the ``attention_score_l2`` at which the penalty
-pulls on the communication as hard as the critic does. Writes ``score_spread.csv`` and ``.md``.
+and the gradient norms on the scores' weights ``W_Q``, ``W_K`` of the actor loss's ``-Q_tot`` and
+of the spread: their ratio is the ``attention_score_l2`` at which the penalty pulls on the scores
+as hard as the critic does. Writes ``score_spread.csv`` and ``.md``.
 It reads the checkpoints of a runs folder, which are not committed: it is the record of what was
 checked, regenerated from a machine that holds the runs.
 """
@@ -66,9 +66,11 @@ def _at_checkpoint(model, episodes: int) -> tuple[float, ...]:
     q_pi = p.q_values(p.critic_view(x.o, x.s), a_pi, comm.aggregated.detach())
     q_term = mean_over_steps(-model._mix_steps(q_pi, x.s), x.mask)  # the actor loss's critic part (Eq. 3, 5)
     spread = mean_over_steps(p.score_spread(comm.messages), x.mask)
-    communication = [*p.encoder.parameters(), *p.aggregator.parameters()]
-    q_norm = _norm(th.autograd.grad(q_term, communication, retain_graph=True, allow_unused=True))
-    spread_norm = _norm(th.autograd.grad(spread, communication, allow_unused=True))
+    # the scores' own weights: the encoders' gradient from -Q_tot serves the values too, and under
+    # Adam each weight's step follows the sum of the two pulls on that weight
+    scores = [p.aggregator.w_q.weight, p.aggregator.w_k.weight]
+    q_norm = _norm(th.autograd.grad(q_term, scores, retain_graph=True))
+    spread_norm = _norm(th.autograd.grad(spread, scores))
     entropy = model._masked_mean(sender_entropy(comm.alpha.detach()), x.mask)
     return float(spread), float(entropy), q_norm, spread_norm, q_norm / max(spread_norm, 1e-30)
 
@@ -84,8 +86,8 @@ def markdown(table: pd.DataFrame, command: str, episodes: int) -> str:
         f"At each checkpoint, on one batch of the {episodes} episodes (or steps) collected with the checkpoint's",
         "own exploring policy (no update): the attention scores' mean squared spread over each receiver's senders, the",
         "attention's entropy over senders (ln 5 = 1.609 uniform on PredatorPrey-6), the gradient norms on the",
-        "encoders and the aggregator of the actor loss's -Q_tot and of the spread, and their ratio: the",
-        "`attention_score_l2` at which the penalty's pull on the communication equals the critic's.",
+        "scores' weights W_Q, W_K of the actor loss's -Q_tot and of the spread, and their ratio: the",
+        "`attention_score_l2` at which the penalty's pull on the scores equals the critic's.",
         "",
         "| run | step | score spread | attention entropy | -Q_tot's gradient | spread's gradient | balancing weight |",
         "|---|---:|---:|---:|---:|---:|---:|",

@@ -437,10 +437,10 @@ def test_the_ablation_and_recipe_grids_train_their_settings_in_folders_of_their_
     # two agents give each receiver one sender (alpha = 1): an arm of the score alone is not run there
     # and with it the scores' spread over senders is 0: an arm of the score penalty is not run there either
     score_arms = {"dot", "trainable_recompute_dot", *(arm for arm in grid.ABLATION if "score_l2" in arm)}
-    assert len(score_arms) == 4
+    assert len(score_arms) == 6
     for arm in score_arms:
         assert {c.env for c in cells if c.part == f"ablation_{arm}"} == {"PredatorPrey-6"}
-    assert len({c.part for c in cells if c.env == "MultiAgentHalfCheetah-2x3"}) == len(grid.ABLATION) - 4
+    assert len({c.part for c in cells if c.env == "MultiAgentHalfCheetah-2x3"}) == len(grid.ABLATION) - 6
     recipe = grid.recipe_grid("machine", "trainable")
     assert len(recipe) == 36 and {c.settings for c in recipe} == {(("recipe", "trainable"),)}
     assert recipe[0].run_dir(tmp_path).parent.name == "recipe_trainable"

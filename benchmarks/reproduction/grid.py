@@ -84,18 +84,18 @@ ABLATION = {  # in the order workers take them: the paper and the whole recipe f
     # (comm_eps above), here held by the pre-tanh penalty: its messages and attention came closest
     # to their targets without reaching them (results/README.md, the fifteenth session)
     "param_noise_pre_tanh_dot_comm_eps": {"recipe": "param_noise_pre_tanh_dot", "comm_adam_eps": 1e-08},
-    # nor: that recipe with a penalty on the attention scores' spread over senders, at two weights:
+    # nor: that recipe with a penalty on the attention scores' spread over senders, at four weights:
     # at 300,000 steps its seeds' spreads grew to 600-3e7 (from 0.005-480 at 10,000), softmaxes so
     # saturated that a receiver cannot leave the sender it settled on, and two of three settled on
-    # one that carries next to nothing; at 10,000 steps the critic's pull on the communication
-    # equals the penalty's at weights of 0.006 to 0.4 (results/observations/score_spread.md)
-    "param_noise_pre_tanh_dot_comm_eps_score_l2_1e-3": {
-        "recipe": "param_noise_pre_tanh_dot_comm_eps",
-        "attention_score_l2": 1e-03,
-    },
-    "param_noise_pre_tanh_dot_comm_eps_score_l2_3e-3": {
-        "recipe": "param_noise_pre_tanh_dot_comm_eps",
-        "attention_score_l2": 3e-03,
+    # one that carries next to nothing. With weight 1e-3 (and 3e-3) the spread stayed below 0.07 and
+    # the attention near uniform (results/observations/score_spread.md): 1e-4 and 1e-5 for a spread
+    # that lets a receiver prefer a sender and still move to another
+    **{
+        f"param_noise_pre_tanh_dot_comm_eps_score_l2_{weight}": {
+            "recipe": "param_noise_pre_tanh_dot_comm_eps",
+            "attention_score_l2": float(weight),
+        }
+        for weight in ("1e-3", "3e-3", "1e-4", "1e-5")
     },
 }
 
