@@ -72,7 +72,7 @@ def _at_checkpoint(model, episodes: int) -> tuple[float, ...]:
     q_norm = _norm(th.autograd.grad(q_term, scores, retain_graph=True))
     spread_norm = _norm(th.autograd.grad(spread, scores))
     entropy = model._masked_mean(sender_entropy(comm.alpha.detach()), x.mask)
-    return float(spread), float(entropy), q_norm, spread_norm, q_norm / max(spread_norm, 1e-30)
+    return float(spread.detach()), float(entropy), q_norm, spread_norm, q_norm / max(spread_norm, 1e-30)
 
 
 def _norm(grads: tuple[th.Tensor | None, ...]) -> float:
