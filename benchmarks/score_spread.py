@@ -9,11 +9,11 @@ passes the others' scores no gradient, so a receiver cannot leave the sender it 
 For each checkpoint of the given runs (``--steps``, or every one), this collects ``--episodes``
 episodes with the checkpoint's own exploring policy (no update), draws one batch of them as
 training does (numpy and torch seeded with 0), and records the spread, the attention's entropy,
-and the gradient norms on the scores' weights ``W_Q``, ``W_K`` of the actor loss's ``-Q_tot`` and
-of the spread: their ratio is the ``attention_score_l2`` at which the penalty pulls on the scores
-as hard as the critic does. Writes ``score_spread.csv`` and ``.md``.
-It reads the checkpoints of a runs folder, which are not committed: it is the record of what was
-checked, regenerated from a machine that holds the runs.
+and the gradient norms on the scores' weights ``W_Q``, ``W_K`` of the actor loss (Eq. 3, 5, with its
+action penalties, without the score penalty) and of the spread: their ratio is the
+``attention_score_l2`` at which the penalty pulls on the scores as hard as the actor loss does.
+Writes ``score_spread.csv`` and ``.md``. It reads the checkpoints of a runs folder, which are not
+committed: it is the record of what was checked, regenerated from a machine that holds the runs.
 """
 
 from __future__ import annotations
@@ -26,7 +26,9 @@ import numpy as np
 import pandas as pd
 import torch as th
 
-COLUMNS = ["run", "step", "score_spread", "attention_entropy", "q_grad_norm", "spread_grad_norm", "balancing_weight"]
+COLUMNS = [
+    "run", "step", "score_spread", "attention_entropy", "actor_grad_norm", "spread_grad_norm", "balancing_weight",
+]  # fmt: skip
 
 
 def measure(run: Path, steps: list[int] | None, episodes: int) -> list[tuple]:
@@ -61,18 +63,16 @@ def _at_checkpoint(model, episodes: int) -> tuple[float, ...]:
         model.learn(100, reset_num_timesteps=False)
     x = model._steps(model.replay_buffer.sample(min(model.batch_size, model.replay_buffer.size())))
     p = model.policy
-    features, comm = model._today(x, grad=True)
-    a_pi, _ = p.act_and_pre_tanh(features, comm.aggregated)
-    q_pi = p.q_values(p.critic_view(x.o, x.s), a_pi, comm.aggregated.detach())
-    q_term = mean_over_steps(-model._mix_steps(q_pi, x.s), x.mask)  # the actor loss's critic part (Eq. 3, 5)
+    model.attention_score_l2 = 0.0  # the actor loss without the penalty: what the penalty pulls against
+    actor_loss, comm, _, _ = model._actor_loss(x)
     spread = mean_over_steps(p.score_spread(comm.messages), x.mask)
-    # the scores' own weights: the encoders' gradient from -Q_tot serves the values too, and under
-    # Adam each weight's step follows the sum of the two pulls on that weight
+    # the scores' own weights: the encoders' gradient from the actor loss serves the values too,
+    # and under Adam each weight's step follows the sum of the two pulls on that weight
     scores = [p.aggregator.w_q.weight, p.aggregator.w_k.weight]
-    q_norm = _norm(th.autograd.grad(q_term, scores, retain_graph=True))
+    actor_norm = _norm(th.autograd.grad(actor_loss, scores, retain_graph=True))
     spread_norm = _norm(th.autograd.grad(spread, scores))
     entropy = model._masked_mean(sender_entropy(comm.alpha.detach()), x.mask)
-    return float(spread.detach()), float(entropy), q_norm, spread_norm, q_norm / max(spread_norm, 1e-30)
+    return float(spread.detach()), float(entropy), actor_norm, spread_norm, actor_norm / max(spread_norm, 1e-30)
 
 
 def _norm(grads: tuple[th.Tensor | None, ...]) -> float:
@@ -86,15 +86,16 @@ def markdown(table: pd.DataFrame, command: str, episodes: int) -> str:
         f"At each checkpoint, on one batch of the {episodes} episodes (or steps) collected with the checkpoint's",
         "own exploring policy (no update): the attention scores' mean squared spread over each receiver's senders, the",
         "attention's entropy over senders (ln 5 = 1.609 uniform on PredatorPrey-6), the gradient norms on the",
-        "scores' weights W_Q, W_K of the actor loss's -Q_tot and of the spread, and their ratio: the",
-        "`attention_score_l2` at which the penalty's pull on the scores equals the critic's.",
+        "scores' weights W_Q, W_K of the actor loss (without the score penalty) and of the spread, and their",
+        "ratio: the `attention_score_l2` at which the penalty's pull on the scores equals the actor loss's.",
         "",
-        "| run | step | score spread | attention entropy | -Q_tot's gradient | spread's gradient | balancing weight |",
+        "| run | step | score spread | attention entropy | actor loss's gradient | spread's gradient "
+        "| balancing weight |",
         "|---|---:|---:|---:|---:|---:|---:|",
     ]
     for r in table.itertuples():
         lines.append(
-            f"| {r.run} | {r.step:,} | {r.score_spread:.3g} | {r.attention_entropy:.3f} | {r.q_grad_norm:.3g} | "
+            f"| {r.run} | {r.step:,} | {r.score_spread:.3g} | {r.attention_entropy:.3f} | {r.actor_grad_norm:.3g} | "
             f"{r.spread_grad_norm:.3g} | {r.balancing_weight:.2g} |"
         )
     return "\n".join(lines) + "\n"

@@ -109,9 +109,9 @@ def test_score_spread_reads_every_checkpoint_without_updating_and_refuses_a_run_
     monkeypatch.setattr(score_spread, "_at_checkpoint", counting)
     rows = score_spread.measure(attended, None, episodes=4)
     assert [r[1] for r in rows] == [200] and updates == [0]  # one checkpoint, measured without an update
-    _, _, spread, entropy, q_norm, spread_norm, weight = rows[0]
+    _, _, spread, entropy, actor_norm, spread_norm, weight = rows[0]
     assert spread > 0 and 0 < entropy <= math.log(2) + 1e-6  # PredatorPrey-3: two senders per receiver
-    assert q_norm > 0 and spread_norm > 0 and weight == pytest.approx(q_norm / spread_norm)
+    assert actor_norm > 0 and spread_norm > 0 and weight == pytest.approx(actor_norm / spread_norm)
     ccfpg(["train", *FAST, "--algo", "ccfpg-concat", "--log-dir", str(tmp_path / "concat")])
     with pytest.raises(SystemExit, match="ccfpg-concat has no attention"):
         score_spread.measure(tmp_path / "concat/PredatorPrey-3__ccfpg-concat__seed0", None, episodes=4)

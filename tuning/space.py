@@ -90,7 +90,8 @@ OPTIONAL = {
     "recipe": Param("categorical", choices=tuple(recipe_names())),
     "pre_tanh_l2": Param("float", 1e-4, 1e-1, log=True),
     "action_l2": Param("float", 1e-4, 1e-1, log=True),
-    "attention_score_l2": Param("float", 1e-4, 1e-1, log=True),
+    # brackets the ablation's weights: from 1e-3 the attention stays uniform on PredatorPrey-6
+    "attention_score_l2": Param("float", 1e-6, 1e-2, log=True),
     "adam_eps": Param("float", 1e-8, 1e-2, log=True),
     "comm_adam_eps": Param("float", 1e-8, 1e-2, log=True),
     "critic_adam_eps": Param("float", 1e-8, 1e-2, log=True),

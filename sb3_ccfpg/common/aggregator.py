@@ -97,15 +97,19 @@ class DotProductAttentionAggregator(AttentionAggregator):
 
     def attend(self, query: th.Tensor, key: th.Tensor, value: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         width = query.shape[2]
-        scores = th.einsum("bid,bjd->bij", query, key) / math.sqrt(width)
+        scores = self._scaled_dot(query, key)
         alpha = th.softmax(scores.masked_fill(self.self_pairs, -math.inf), dim=2)  # over senders j != i
         weighted = th.einsum("bij,bjd->bid", alpha, value)
         return weighted, alpha.detach().unsqueeze(-1).expand(-1, -1, -1, width)
 
     def scores(self, m: th.Tensor) -> th.Tensor:
         """``W_Q m^i . W_K m^j / sqrt(D')`` ``(B, N, N, 1)``: one score per pair, self pairs included."""
-        query, key = self.w_q(m), self.w_k(m)
-        return (th.einsum("bid,bjd->bij", query, key) / math.sqrt(query.shape[2])).unsqueeze(-1)
+        return self._scaled_dot(self.w_q(m), self.w_k(m)).unsqueeze(-1)
+
+    @staticmethod
+    def _scaled_dot(query: th.Tensor, key: th.Tensor) -> th.Tensor:
+        """``q_i . k_j / sqrt(D')`` ``(B, N, N)`` from ``(B, N, D')`` each."""
+        return th.einsum("bid,bjd->bij", query, key) / math.sqrt(query.shape[2])
 
 
 #: ``attention_score`` -> the attention it builds (``"elementwise"``: the paper's)
