@@ -77,13 +77,17 @@ class Algorithm:
     @cached_property
     def arguments(self) -> frozenset[str]:
         """The hyperparameters a user may set: the constructor's arguments but the fixed and absent ones."""
-        return frozenset(set(_parameters(self.cls)) - _NOT_SETTINGS - set(self.fixed) - self.absent)
+        refused = set(getattr(self.cls, "refused_arguments", {}))
+        return frozenset(set(_parameters(self.cls)) - _NOT_SETTINGS - refused - set(self.fixed) - self.absent)
 
     def kwargs(self, settings: Mapping[str, Any]) -> dict[str, Any]:
         """``settings`` with the fixed arguments: the constructor's keyword arguments.
 
         :raises ValueError: for a name the algorithm does not have or does not take (a fixed one included)
         """
+        refused = getattr(self.cls, "refused_arguments", {})
+        for name in sorted(set(settings) & set(refused)):
+            raise ValueError(f"{self.name} ({self.label}) {refused[name]}")
         absent = sorted(set(settings) & self.absent)
         if absent:
             raise ValueError(f"{self.name} ({self.label}) has no {absent}")

@@ -150,6 +150,7 @@ def test_seeds_run_in_parallel_processes(tmp_path):
     (["--env", "PredatorPrey-7"], "unknown env 'PredatorPrey-7'; registered ids are"),
     (["--set", "gamma"], "--set expects key=value"),
     (["--set", "gamm=0.9"], r"unknown hyperparameters \['gamm'\]"),
+    (["--set", "learning_rate=0.001"], "ccfpg (CCFPG) has two learning rates (Table 1): pass actor_lr and critic_lr"),
     (["--resume", "/nonexistent"], "is not a run folder"),
     (["--seeds", ""], "--seeds expects a range"),
     (["--seeds", "0-1", "--set", "gamm=0.9"], "unknown hyperparameters"),

@@ -141,6 +141,12 @@ def test_every_algorithm_refuses_bad_input_naming_it(name):
     for absent in spec.absent:
         with pytest.raises(ValueError, match=rf"{name} \(.+\) has no \['{absent}'\]"):
             spec.make("PredatorPrey-3", **{absent: 1})
+    if spec.off_policy:  # CCFPG's family has Table 1's two rates, not SB3's one
+        assert "learning_rate" not in spec.arguments
+        with pytest.raises(ValueError, match=rf"{name} \(.+\) has two learning rates .+ pass actor_lr and critic_lr"):
+            spec.make("PredatorPrey-3", learning_rate=1e-3)
+    else:
+        assert "learning_rate" in spec.arguments
     with pytest.raises(ValueError, match="total_timesteps must be an integer >= 0"):
         small(name, policies(name)[0]).learn(-1)
 

@@ -141,8 +141,17 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         beside other busy processes
     :param policy_kwargs: extra policy arguments (``net_arch``, ``share_parameters``, ``agent_id``,
         ``mixer_embed_dim``, ``hypernet_layers``, ``optimizer_kwargs`` ...), over the preset's
+    :param learning_rate: not taken (SB3's one rate): CCFPG has Table 1's rates ``actor_lr`` and
+        ``critic_lr`` (``comm_lr`` for the encoders and aggregator); a value raises ``TypeError``
+        that says so, where Python's would only say the name is unexpected
     """
 
+    #: arguments of SB3's algorithms that this one refuses, each with what to pass instead
+    #: (the registry keeps them out of the settings the CLI and the tuner accept)
+    refused_arguments: ClassVar[dict[str, str]] = {
+        "learning_rate": "has two learning rates (Table 1): pass actor_lr and critic_lr instead of "
+        "learning_rate (and CCFPG's comm_lr for the encoders and aggregator)",
+    }
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
         "CCFPGPolicy": CCFPGPolicy,
         "MlpPolicy": CCFPGPolicy,
@@ -202,8 +211,11 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         verbose: int = 0,
         seed: int | None = None,
         device: th.device | str = "auto",
+        learning_rate: None = None,
         _init_setup_model: bool = True,
     ):
+        if learning_rate is not None:
+            raise TypeError(f"{type(self).__name__} {self.refused_arguments['learning_rate']}")
         check_choice("aggregator", aggregator, self._aggregators())
         check_choice("mixer", mixer, ("qmix", "vdn"))
         seed = hyperparameters.plain(seed)
