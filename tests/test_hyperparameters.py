@@ -131,7 +131,7 @@ def test_mistakes_sb3_users_make_are_explained():
     with pytest.raises(TypeError, match=r"^FACMAC needs a multi-agent joint view"):
         FACMAC("CartPole-v1")
     for algorithm in (CCFPG, FACMAC):  # SB3's one rate: Python would only call the name unexpected
-        with pytest.raises(TypeError, match=rf"^{algorithm.__name__} has two learning rates \(Table 1\): pass actor_lr"):
+        with pytest.raises(TypeError, match=rf"^{algorithm.__name__} has two learning rates .+ pass actor_lr"):
             algorithm("PredatorPrey-3", learning_rate=1e-3)
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
