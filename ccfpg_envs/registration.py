@@ -6,6 +6,7 @@ registers everything, as gymnasium-robotics does.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import gymnasium
@@ -40,13 +41,20 @@ def make_parallel(env_id: str, **kwargs: Any) -> pettingzoo.ParallelEnv:
 def make(env_id: str, **kwargs: Any) -> JointView:
     """Make the joint Gymnasium view of a registered id (what ``gymnasium.make`` returns, unwrapped).
 
+    Its ``spec`` is the registered one with these ``kwargs``, as ``gymnasium.make`` sets it, so
+    ``gymnasium.make(view.spec)`` makes the same env again. The episode limit is the env's own
+    argument (``max_cycles``, as PettingZoo's MPE), so the spec's ``max_episode_steps`` stays
+    ``None`` (a ``TimeLimit`` of its own would cut an episode whose ``max_cycles`` was raised).
+
     :param env_id: one of :data:`ENV_IDS`
     :param kwargs: ``team_reward``/``state`` for the view, everything else for the env
     """
     _spec(env_id)
+    spec = dataclasses.replace(gymnasium.spec(env_id), kwargs={"env_id": env_id, **kwargs})
     view_kwargs = {k: kwargs.pop(k) for k in JOINT_VIEW_KWARGS if k in kwargs}
     view = JointView(make_parallel(env_id, **kwargs), **view_kwargs)
     view.registered_id = env_id  # lets algorithms find the id's preset
+    view.spec = spec
     return view
 
 

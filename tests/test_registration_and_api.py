@@ -83,6 +83,14 @@ def test_make_helpers_build_the_registered_envs():
     assert par.max_num_agents == 6 and par.state_space.shape == (17,)
 
 
+def test_make_gives_the_spec_gymnasium_make_would():
+    view = ccfpg_envs.make("PredatorPrey-3", max_cycles=4, team_reward="sum")
+    assert view.spec.id == "PredatorPrey-3" and view.spec.max_episode_steps is None
+    again = gymnasium.make(view.spec)  # the spec makes the same env
+    assert again.unwrapped.par_env.max_cycles == 4 and again.unwrapped.team_reward == "sum"
+    assert again.spec.kwargs == view.spec.kwargs and gymnasium.make("PredatorPrey-3").spec.max_episode_steps is None
+
+
 def test_unknown_ids_list_the_registered_ones():
     with pytest.raises(ValueError, match=r"registered ids are \['PredatorPrey-3'.*'MultiAgentHalfCheetah-6x1'\]"):
         ccfpg_envs.make("PredatorPrey-7")
