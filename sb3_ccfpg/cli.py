@@ -61,6 +61,9 @@ def parse_seeds(text: str) -> list[int]:
         raise UsageError(f"--seeds expects a range like 0-8 or a list like 0,3,5; got {text!r}")
     if not seeds:
         raise UsageError(f"--seeds {text} is an empty range; expected LOW-HIGH with LOW <= HIGH")
+    repeated = sorted({seed for seed in seeds if seeds.count(seed) > 1})
+    if repeated:  # two processes would write one run folder
+        raise UsageError(f"--seeds {text} names seed(s) {repeated} more than once; list each seed once")
     return seeds
 
 
@@ -72,11 +75,33 @@ def settings_of(args: argparse.Namespace) -> dict[str, Any]:
     return settings
 
 
+#: ``train``'s options that a new run takes from the command line and a resumed one from its
+#: config, with their defaults: the parser's default is ``None``, so that ``--resume`` can tell
+#: an option given (refused: it would be ignored) from one left out
+TRAIN_DEFAULTS: dict[str, Any] = {
+    "env": "PredatorPrey-6",
+    "algo": "ccfpg",
+    "seed": 0,
+    "log_dir": "runs",
+    "eval_episodes": 10,
+    "checkpoint_every": DEFAULT_CHECKPOINT_EVERY,
+}
+
+
 def check_train_args(args: argparse.Namespace) -> None:
+    """Refuse what ``train`` would ignore or fail on later, then fill in the defaults."""
     import ccfpg_envs
 
-    if args.resume and (args.seeds is not None or args.set or args.config or args.n_envs is not None):
-        raise UsageError("--resume continues a run as it was configured; drop --seeds, --set, --config and --n-envs")
+    configured = [*TRAIN_DEFAULTS, "eval_every", "seeds", "config", "n_envs"]
+    given = [f"--{name.replace('_', '-')}" for name in configured if getattr(args, name) is not None]
+    given += ["--set"] if args.set else []
+    if args.resume and given:
+        raise UsageError(f"--resume continues a run as it was configured; drop {', '.join(given)}")
+    if args.seeds is not None and args.seed is not None:
+        raise UsageError("--seed and --seeds both given; pass one")
+    for name, default in TRAIN_DEFAULTS.items():
+        if getattr(args, name) is None:
+            setattr(args, name, default)
     for name in ("timesteps", "eval_every", "eval_episodes", "checkpoint_every", "n_envs"):
         value = getattr(args, name)
         if value is not None and value < 1:
@@ -237,21 +262,21 @@ def parser() -> argparse.ArgumentParser:
     commands = main.add_subparsers(dest="command", required=True)
     t = commands.add_parser("train", help="train one run (or several seeds)", description=__doc__,
                             formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
-    t.add_argument("--env", default="PredatorPrey-6")
-    t.add_argument("--algo", default="ccfpg", choices=registry.names(),
+    t.add_argument("--env", help=f"a registered id (default {TRAIN_DEFAULTS['env']})")
+    t.add_argument("--algo", choices=registry.names(),
                    help=", ".join(f"{a.name}: {a.label}" for a in registry.algorithms()))  # fmt: skip
-    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--seed", type=int, help="the run's seed (default 0)")
     t.add_argument("--seeds", help="several seeds in parallel processes: 0-8 or 0,3,5")
     t.add_argument("--jobs", type=int, help="parallel seeds at once (default: the number of cores)")
     t.add_argument("--timesteps", type=int, help=f"total env steps (default {DEFAULT_TIMESTEPS:,})")
-    t.add_argument("--log-dir", default="runs")
+    t.add_argument("--log-dir", help="where run folders go (default runs)")
     t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a hyperparameter override")
     t.add_argument("--config", help="a YAML file of hyperparameters (e.g. the tuner's best.yaml)")
     t.add_argument("--resume", metavar="RUN_DIR", help="continue a stopped run from its latest checkpoint")
     t.add_argument("--eval-every", type=int, help="env steps between evaluations (default: the paper's)")
-    t.add_argument("--eval-episodes", type=int, default=10)
+    t.add_argument("--eval-episodes", type=int, help="greedy episodes per evaluation (default 10)")
     t.add_argument(
-        "--checkpoint-every", type=int, default=DEFAULT_CHECKPOINT_EVERY, help="env steps between checkpoints"
+        "--checkpoint-every", type=int, help=f"env steps between checkpoints (default {DEFAULT_CHECKPOINT_EVERY:,})"
     )
     t.add_argument(
         "--n-envs",

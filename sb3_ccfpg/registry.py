@@ -40,6 +40,9 @@ from sb3_ccfpg.g2anet import G2ANet
 
 #: constructor parameters that are not hyperparameters: the env is given apart, SB3 sets the last
 _NOT_SETTINGS = frozenset({"self", "env", "_init_setup_model"})
+#: constructor arguments that belong to a run, not to its settings: ``make`` takes them, but
+#: ``ccfpg train`` and the tuner set them themselves (``--seed``; logs in the run folder)
+_RUN_ARGUMENTS = frozenset({"seed", "verbose", "tensorboard_log"})
 
 
 @dataclass(frozen=True, eq=False)
@@ -78,7 +81,8 @@ class Algorithm:
     def arguments(self) -> frozenset[str]:
         """The hyperparameters a user may set: the constructor's arguments but the fixed and absent ones."""
         refused = set(getattr(self.cls, "refused_arguments", {}))
-        return frozenset(set(_parameters(self.cls)) - _NOT_SETTINGS - refused - set(self.fixed) - self.absent)
+        excluded = _NOT_SETTINGS | _RUN_ARGUMENTS | refused | set(self.fixed) | self.absent
+        return frozenset(set(_parameters(self.cls)) - excluded)
 
     def kwargs(self, settings: Mapping[str, Any]) -> dict[str, Any]:
         """``settings`` with the fixed arguments: the constructor's keyword arguments.
@@ -88,6 +92,12 @@ class Algorithm:
         refused = getattr(self.cls, "refused_arguments", {})
         for name in sorted(set(settings) & set(refused)):
             raise ValueError(f"{self.name} ({self.label}) {refused[name]}")
+        own = sorted(set(settings) & _RUN_ARGUMENTS)
+        if own:
+            raise ValueError(
+                f"{own} belong to the run, not to {self.name}'s settings: ccfpg train and the tuner set them "
+                "themselves (--seed or --seeds; logs in the run folder)"
+            )
         absent = sorted(set(settings) & self.absent)
         if absent:
             raise ValueError(f"{self.name} ({self.label}) has no {absent}")
@@ -98,7 +108,8 @@ class Algorithm:
 
     def make(self, env: Any, **settings: Any) -> BaseAlgorithm:
         """A new model of this algorithm on ``env`` (an id, a joint-view env or VecEnv, a PettingZoo env)."""
-        return self.cls(env, **self.kwargs(settings))
+        run = {name: settings.pop(name) for name in _RUN_ARGUMENTS & set(settings)}
+        return self.cls(env, **self.kwargs(settings), **run)
 
     def constructor(self, params: str = "**params") -> str:
         """How to build it in Python, as text: ``CCFPG(env, aggregator="concat", **params)``.

@@ -113,6 +113,8 @@ def test_resume_falls_back_past_a_checkpoint_cut_short(tmp_path, monkeypatch, ca
     main(["train", "--resume", str(run), "--timesteps", "600"])
     assert "skipped incomplete checkpoints ['rl_model_400_steps.zip" in capsys.readouterr().err
     assert np.load(run / "evaluations.npz")["timesteps"].tolist() == [200, 400, 600]  # 400 made again from 200
+    diagnostics = (run / "diagnostics.csv").read_text().splitlines()[1:]
+    assert [int(row.split(",")[0]) for row in diagnostics] == [200, 400, 600]  # the abandoned 400's row went too
     fail_mid_save(monkeypatch, "save", 800)
     with pytest.raises(OSError):
         main(["train", "--resume", str(run), "--timesteps", "800"])
@@ -124,7 +126,45 @@ def test_resume_falls_back_past_a_checkpoint_cut_short(tmp_path, monkeypatch, ca
         path.unlink()
     with pytest.raises(SystemExit):
         main(["train", "--resume", str(run), "--timesteps", "1000"])
-    assert "no checkpoint with its replay buffer loads" in capsys.readouterr().err
+    assert "no checkpoint continues the run faithfully" in capsys.readouterr().err
+
+
+def test_a_finished_run_is_not_trained_again(tmp_path):
+    run = train(tmp_path)
+    before = (run / "model.zip").read_bytes()
+    for more in ([], ["--timesteps", "300"], ["--timesteps", "400"]):
+        with pytest.raises(SystemExit) as exit_info:
+            main(["train", "--resume", str(run), *more])
+        assert exit_info.value.code == 2
+    assert (run / "model.zip").read_bytes() == before  # neither retrained nor cut back
+    assert np.load(run / "evaluations.npz")["timesteps"].tolist() == [200, 400]
+    main(["train", "--resume", str(run), "--timesteps", "600"])  # a larger total trains it on
+    assert trained_steps(run / "model.zip") == 600
+
+
+def test_an_on_policy_run_checkpoints_between_rollouts_and_resumes_from_them(tmp_path, capsys):
+    from sb3_ccfpg import FCMNet
+
+    small = ["--set", "n_steps=64", "--set", "batch_size=2", "--set", "encoder_dim=8", "--set", "channel_dim=8"]
+    main(["train", "--env", "PredatorPrey-3", "--algo", "fcmnet", "--log-dir", str(tmp_path), "--timesteps", "320",
+          "--eval-every", "64", "--eval-episodes", "1", "--checkpoint-every", "100", *small])  # fmt: skip
+    run = tmp_path / "PredatorPrey-3__fcmnet__seed0"
+    checkpoints = run / "checkpoints"
+    # no replay buffer; each save as the first rollout after 100 and 200 steps starts (steps 128, 256)
+    assert sorted(path.name for path in checkpoints.iterdir()) == ["rl_model_128_steps.zip", "rl_model_256_steps.zip"]
+    assert FCMNet.load(checkpoints / "rl_model_256_steps.zip").num_timesteps == 256
+    # a checkpoint saved mid-rollout (SB3's own callback's) counts steps never trained on: passed over
+    (checkpoints / "rl_model_300_steps.zip").write_bytes((checkpoints / "rl_model_256_steps.zip").read_bytes())
+    main(["train", "--resume", str(run), "--timesteps", "384"])
+    assert "rl_model_300_steps.zip (saved mid-rollout: step 300 is not a multiple of 64)" in capsys.readouterr().err
+    assert FCMNet.load(run / "model").num_timesteps == 384
+    assert np.load(run / "evaluations.npz")["timesteps"].tolist() == [64, 128, 192, 256, 320, 384]  # 320 anew
+
+
+def test_nested_numbers_in_settings_are_numbers(tmp_path):
+    run = train(tmp_path, "--set", "policy_kwargs={optimizer_kwargs: {eps: 1e-5}}")
+    settings = yaml.safe_load((run / "config.yaml").read_text())["settings"]
+    assert settings["policy_kwargs"] == {"optimizer_kwargs": {"eps": 1e-5}}
 
 
 def trained_steps(path: Path) -> int:
@@ -153,12 +193,18 @@ def test_seeds_run_in_parallel_processes(tmp_path):
     (["--set", "learning_rate=0.001"], "ccfpg (CCFPG) has two learning rates (Table 1): pass actor_lr and critic_lr"),
     (["--resume", "/nonexistent"], "is not a run folder"),
     (["--seeds", ""], "--seeds expects a range"),
+    (["--seeds", "5,5"], "--seeds 5,5 names seed(s) [5] more than once"),
+    (["--seeds", "0-1", "--seed", "3"], "--seed and --seeds both given; pass one"),
+    (["--resume", "x", "--eval-every", "25", "--algo", "facmac"], "drop --algo, --eval-every"),
+    (["--set", "seed=5"], "['seed'] belong to the run, not to ccfpg's settings"),
+    (["--set", "action_noise=foo"], "action_noise must be \"default\" (Gaussian, action_noise_std), null (none) or"),
+    (["--set", "policy_kwargs={net_arch: [64, 64]}"], "net_arch must be a mapping of actor, critic and encoder"),
     (["--seeds", "0-1", "--set", "gamm=0.9"], "unknown hyperparameters"),
     (["--resume", "x", "--seeds", "0-1"], "--resume continues a run as it was configured"),
     (["--eval-every", "-5"], "--eval-every must be >= 1"),
     (["--checkpoint-every", "0"], "--checkpoint-every must be >= 1"),
     (["--n-envs", "0"], "--n-envs must be >= 1"),
-    (["--resume", "x", "--n-envs", "2"], "drop --seeds, --set, --config and --n-envs"),
+    (["--resume", "x", "--n-envs", "2"], "continues a run as it was configured; drop --n-envs"),
     (["--n-envs", "3", "--timesteps", "1000"], "--timesteps 1000 is not a multiple of --n-envs 3"),
     (["--n-envs", "3", "--timesteps", "6000"], "--eval-every 2000 is not a multiple of --n-envs 3"),
     (["--set", "policy=CCFPGPolicy", "--n-envs", "2"], "add --set gradient_steps=2 to keep the preset's ratio"),
@@ -171,7 +217,8 @@ def test_seeds_run_in_parallel_processes(tmp_path):
 ])  # fmt: skip
 def test_bad_input_is_one_line_and_exit_code_2(tmp_path, capsys, args, message):
     with pytest.raises(SystemExit) as exit_info:
-        main(["train", "--log-dir", str(tmp_path / "runs"), *args])
+        log_dir = [] if "--resume" in args else ["--log-dir", str(tmp_path / "runs")]  # --resume refuses it
+        main(["train", *log_dir, *args])
     assert exit_info.value.code == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and message.split(r"\[")[0] in err.replace("\\", "")

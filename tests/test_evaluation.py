@@ -37,3 +37,23 @@ def test_evaluations_follow_env_steps_whatever_the_number_of_envs(tmp_path):
     rows = [line.split(",") for line in (tmp_path / "evaluations.csv").read_text().splitlines()[1:]]
     for row, returns in zip(rows, data["results"]):
         assert float(row[1]) == np.mean(returns) and float(row[3]) == returns.min() and float(row[4]) == returns.max()
+
+
+def test_the_ablation_reads_the_diagnostics_a_resumed_run_made_again(tmp_path):
+    """Runs resumed before ``--resume`` trimmed ``diagnostics.csv`` hold the abandoned steps' rows
+    too (here 300, from before a resume at 200): the row made again is the one that counts."""
+    import yaml
+
+    from sb3_ccfpg.experiment import ablation, analysis
+
+    (tmp_path / "config.yaml").write_text(yaml.safe_dump({"env": "PredatorPrey-6", "algo": "ccfpg", "seed": 0}))
+    steps = [100, 200, 300, 400]
+    rows = ["timesteps,mean,std,min,max,episodes"] + [f"{t},{t / 100},0,0,0,1" for t in steps]
+    (tmp_path / "evaluations.csv").write_text("\n".join(rows) + "\n")
+    diagnostics = ["timesteps,return,return_messages_zeroed,actions_at_bounds"]
+    diagnostics += ["100,1,1,0.1", "200,2,2,0.2", "300,3,3,0.9", "300,3,3,0.3", "400,4,4,0.4"]
+    (tmp_path / "diagnostics.csv").write_text("\n".join(diagnostics) + "\n")
+    run = analysis.load_run(tmp_path)
+    assert ablation.load_diagnostics(run)["actions_at_bounds"].tolist() == [0.1, 0.2, 0.3, 0.4]
+    row = ablation.ablation_table({"arm": [run]}, last=4, after=100).iloc[0]
+    assert row["max_at_bounds_after"] == 0.4 and row["final_return_messages_zeroed"] == 2.5  # not 0.9, not 3.0

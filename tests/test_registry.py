@@ -141,6 +141,10 @@ def test_every_algorithm_refuses_bad_input_naming_it(name):
     for absent in spec.absent:
         with pytest.raises(ValueError, match=rf"{name} \(.+\) has no \['{absent}'\]"):
             spec.make("PredatorPrey-3", **{absent: 1})
+    for own in ("seed", "verbose", "tensorboard_log"):  # make() takes them; a run's settings may not
+        assert own not in spec.arguments
+        with pytest.raises(ValueError, match=rf"\['{own}'\] belong to the run, not to {name}'s settings"):
+            spec.kwargs({own: 1})
     if spec.off_policy:  # CCFPG's family has Table 1's two rates, not SB3's one
         assert "learning_rate" not in spec.arguments
         with pytest.raises(ValueError, match=rf"{name} \(.+\) has two learning rates .+ pass actor_lr and critic_lr"):

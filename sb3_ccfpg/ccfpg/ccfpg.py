@@ -220,8 +220,9 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         check_choice("mixer", mixer, ("qmix", "vdn"))
         seed = hyperparameters.plain(seed)
         hyperparameters.check_all(
-            {"n_threads": n_threads, "stats_window_size": stats_window_size, "verbose": verbose, "seed": seed}
-        )
+            {"n_threads": n_threads, "stats_window_size": stats_window_size, "verbose": verbose, "seed": seed,
+             "action_noise": action_noise, **(policy_kwargs or {})}
+        )  # fmt: skip
         if n_threads is not None:
             th.set_num_threads(n_threads)
         env, env_id = as_joint_env(env, type(self).__name__)

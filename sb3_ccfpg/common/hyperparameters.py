@@ -95,6 +95,14 @@ def _attention_score() -> tuple[Check, str]:
     return _one_of(*ATTENTION_SCORES)
 
 
+def _action_noise() -> tuple[Check, str]:
+    from stable_baselines3.common.noise import ActionNoise
+
+    return (lambda v: v is None or v == "default" or isinstance(v, ActionNoise)), (
+        '"default" (Gaussian, action_noise_std), null (none) or an SB3 ActionNoise'
+    )
+
+
 def _recipe() -> tuple[Check, str]:
     from sb3_ccfpg.ccfpg.presets import recipe_names
 
@@ -118,6 +126,7 @@ SPEC: dict[str, tuple[Check, str]] = {
     "gradient_steps": _gradient_steps(),
     "message_dim": _integer(1),
     "attention_dim": _integer(1),
+    "action_noise": _action_noise(),
     "action_noise_std": _number(0.0),
     "action_noise_correlation": _number(0.0, 1.0, high_open=True),
     "param_noise_distance": _number(0.0),

@@ -24,9 +24,13 @@ COLUMNS = [
 
 
 def load_diagnostics(run: Run) -> pd.DataFrame:
-    """The run's ``diagnostics.csv`` (empty when it has none: runs made before it existed)."""
+    """The run's ``diagnostics.csv``, one row per evaluation (empty when it has none: runs made
+    before it existed). A run resumed before ``--resume`` trimmed this file holds the rows of the
+    abandoned steps after its checkpoint too, each made again later: the last row of a step wins."""
     path = Path(run.path) / "diagnostics.csv"
-    return pd.read_csv(path) if path.exists() else pd.DataFrame(columns=["timesteps"])
+    if not path.exists():
+        return pd.DataFrame(columns=["timesteps"])
+    return pd.read_csv(path).drop_duplicates("timesteps", keep="last").reset_index(drop=True)
 
 
 def ablation_table(arms: dict[str, list[Run]], last: int = 10, after: int = 20_000) -> pd.DataFrame:
@@ -47,7 +51,7 @@ def ablation_table(arms: dict[str, list[Run]], last: int = 10, after: int = 20_0
 
 
 def _run_row(run: Run, last: int, after: int) -> dict[str, float]:
-    diagnostics = load_diagnostics(run).tail(len(run.timesteps))  # a resumed run rewrote its later rows
+    diagnostics = load_diagnostics(run)
     final = float(run.curve[-last:].mean())
     row: dict[str, float] = {"final_return": final}
 

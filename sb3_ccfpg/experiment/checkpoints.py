@@ -24,3 +24,26 @@ class LatestBufferCheckpoint(CheckpointCallback):
                 if older != newest:
                     older.unlink()
         return result
+
+
+class RolloutCheckpoint(CheckpointCallback):
+    """SB3's ``CheckpointCallback`` for an on-policy algorithm (FCMNet): it saves the model when the
+    first rollout after every ``save_freq`` steps starts, that is between an update and the next
+    collection, so a run resumed from it loses no collected step. SB3's callback saves mid-rollout:
+    the steps of the half-collected rollout count in the saved step counter but were never trained
+    on, and a run resumed from there trains on fewer steps than one that was never stopped.
+    """
+
+    def _init_callback(self) -> None:
+        super()._init_callback()
+        self._due = False
+
+    def _on_step(self) -> bool:
+        self._due = self._due or self.n_calls % self.save_freq == 0
+        return True
+
+    def _on_rollout_start(self) -> None:
+        if self._due:
+            self._due = False
+            self.num_timesteps = self.model.num_timesteps  # the path names the step of the save
+            self.model.save(self._checkpoint_path(extension="zip"))

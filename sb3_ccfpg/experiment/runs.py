@@ -60,7 +60,12 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
 
 
 def _number(value: Any) -> Any:
-    """YAML 1.1 reads ``1e-3`` as a string; such a value is the float it looks like."""
+    """YAML 1.1 reads ``1e-3`` as a string; such a value is the float it looks like, at any depth
+    (``policy_kwargs={optimizer_kwargs: {eps: 1e-5}}``)."""
+    if isinstance(value, dict):
+        return {k: _number(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_number(v) for v in value]
     if isinstance(value, str):
         try:
             return float(value)
@@ -75,9 +80,11 @@ def read_yaml(path: Path, what: str) -> dict[str, Any]:
         data = yaml.safe_load(Path(path).read_text())
     except (OSError, yaml.YAMLError) as error:
         raise UsageError(f"cannot read {what} {path}: {str(error).splitlines()[0]}") from None
+    if data is None:
+        raise UsageError(f"{what} {path} is empty; expected a mapping of names to values")
     if not isinstance(data, dict):
         raise UsageError(f"{what} {path} must hold a mapping of names to values, got {type(data).__name__}")
-    return {k: _number(v) for k, v in data.items()}
+    return _number(data)
 
 
 def algorithm_kwargs(algo: str, settings: Mapping[str, Any]) -> dict[str, Any]:
@@ -216,7 +223,7 @@ def callbacks(model, config: Mapping[str, Any], run_dir: Path):
     checkpoints, and a progress bar on a terminal."""
     from stable_baselines3.common.callbacks import CallbackList, ProgressBarCallback
 
-    from sb3_ccfpg.experiment.checkpoints import LatestBufferCheckpoint
+    from sb3_ccfpg.experiment.checkpoints import LatestBufferCheckpoint, RolloutCheckpoint
     from sb3_ccfpg.experiment.evaluation import PaperEvaluation
 
     eval_env = evaluation_env(config["env"], config["seed"])
@@ -226,7 +233,10 @@ def callbacks(model, config: Mapping[str, Any], run_dir: Path):
         zeroed_env=zeroed_env,
     )  # fmt: skip
     every = max(config["checkpoint_every"] // model.n_envs, 1)
-    checkpoint = LatestBufferCheckpoint(every, str(run_dir / CHECKPOINTS), save_replay_buffer=True)
+    if hasattr(model, "replay_buffer"):
+        checkpoint = LatestBufferCheckpoint(every, str(run_dir / CHECKPOINTS), save_replay_buffer=True)
+    else:  # on-policy: a checkpoint between rollouts holds everything a resumed run needs
+        checkpoint = RolloutCheckpoint(every, str(run_dir / CHECKPOINTS))
     extra = [ProgressBarCallback()] if sys.stderr.isatty() else []
     return CallbackList([evaluation, checkpoint, *extra])
 
@@ -261,6 +271,9 @@ def resume(run_dir: Path, timesteps: int | None = None) -> Path:
     if not (run_dir / CONFIG).exists():
         raise UsageError(f"{run_dir} is not a run folder (no {CONFIG}); expected a folder made by ccfpg train")
     config = read_yaml(run_dir / CONFIG, "run config")
+    finished = saved_field(run_dir / "model.zip", "num_timesteps")
+    if finished is not None and (timesteps or config["timesteps"]) <= finished:  # nothing to add: keep its model
+        raise UsageError(f"{run_dir} finished at {finished:,} steps; pass --timesteps above that to train it on")
     if timesteps is not None:
         config["timesteps"] = timesteps
         (run_dir / CONFIG).write_text(yaml.safe_dump(config, sort_keys=False))
@@ -293,8 +306,8 @@ def latest_checkpoint(run_dir: Path) -> Path | None:
 
 
 def _load_checkpoint(run_dir: Path, config: Mapping[str, Any]):
-    """The newest checkpoint whose model and replay buffer both load: a run stopped while SB3 was
-    writing one (model first, buffer second) resumes from the one before."""
+    """The newest checkpoint that continues the run faithfully (:func:`_unresumable`): a run
+    stopped while SB3 was writing one (model first, buffer second) resumes from the one before."""
     import pickle
     import zipfile
 
@@ -309,14 +322,13 @@ def _load_checkpoint(run_dir: Path, config: Mapping[str, Any]):
     env = ccfpg_envs.make(env) if isinstance(env, str) else env
     skipped = []
     for checkpoint in checkpoints_newest_first(run_dir):
-        buffer = buffer_of(checkpoint)
         try:
-            if not _whole_save(checkpoint):
-                raise EOFError("the model zip was cut short")
+            problem = _unresumable(checkpoint, config)
+            if problem:
+                raise FileNotFoundError(problem)
             model = cls.load(checkpoint, env=env)
-            if not buffer.exists():
-                raise FileNotFoundError(f"no {buffer.name}")
-            model.load_replay_buffer(buffer)
+            if hasattr(model, "replay_buffer"):
+                model.load_replay_buffer(buffer_of(checkpoint))
         except (FileNotFoundError, EOFError, pickle.UnpicklingError, zipfile.BadZipFile) as error:
             skipped.append(f"{checkpoint.name} ({str(error).splitlines()[0] or type(error).__name__})")
             continue
@@ -325,22 +337,42 @@ def _load_checkpoint(run_dir: Path, config: Mapping[str, Any]):
         if skipped:
             print(f"{run_dir}: skipped incomplete checkpoints {skipped}", file=sys.stderr)
         return model
-    raise UsageError(f"{run_dir}: no checkpoint with its replay buffer loads ({skipped}); cannot resume faithfully")
+    raise UsageError(f"{run_dir}: no checkpoint continues the run faithfully ({skipped}); cannot resume")
+
+
+def _unresumable(checkpoint: Path, config: Mapping[str, Any]) -> str | None:
+    """Why ``checkpoint`` cannot continue its run as if it had never stopped (``None``: it can).
+    An off-policy run needs the replay buffer saved with it; an on-policy one (FCMNet) a
+    checkpoint between two rollouts, as :class:`~sb3_ccfpg.experiment.checkpoints.RolloutCheckpoint`
+    writes them (one made mid-rollout counts steps that were never trained on)."""
+    from sb3_ccfpg import registry
+
+    if not _whole_save(checkpoint):
+        return "the model zip was cut short"
+    if registry.get(config["algo"]).off_policy:
+        buffer = buffer_of(checkpoint)
+        return None if buffer.exists() else f"no {buffer.name}"
+    rollout = int(config["hyperparameters"]["n_steps"]) * config.get("n_envs", 1)
+    step = checkpoint_step(checkpoint)
+    return None if step % rollout == 0 else f"saved mid-rollout: step {step} is not a multiple of {rollout}"
 
 
 def resumable_checkpoint(run_dir: Path) -> Path | None:
-    """The newest checkpoint that ``--resume`` can continue from: its model zip and its replay
-    buffer both whole (``None``: there is none, e.g. a run stopped by a full disk mid-save)."""
+    """The newest checkpoint that ``--resume`` can continue from: whole, with its replay buffer
+    whole where the algorithm has one, between rollouts where it has none (``None``: there is
+    none, e.g. a run stopped by a full disk mid-save)."""
     import pickle
 
     from stable_baselines3.common.save_util import load_from_pkl
 
+    config = read_yaml(run_dir / CONFIG, "run config")
     for checkpoint in checkpoints_newest_first(run_dir):
-        buffer = buffer_of(checkpoint)
-        if not (_whole_save(checkpoint) and buffer.exists()):
+        if _unresumable(checkpoint, config):
             continue
+        buffer = buffer_of(checkpoint)
         try:
-            load_from_pkl(buffer)
+            if buffer.exists():
+                load_from_pkl(buffer)
         except (EOFError, pickle.UnpicklingError):
             continue
         return checkpoint
@@ -359,7 +391,8 @@ def _whole_save(path: Path) -> bool:
 
 
 def trim_evaluations(run_dir: Path, timesteps: int) -> None:
-    """Drop evaluations made after the checkpoint a run resumes from: they will be made again."""
+    """Drop evaluations (and their diagnostics) made after the checkpoint a run resumes from: they
+    will be made again."""
     import csv
 
     import numpy as np
@@ -369,12 +402,12 @@ def trim_evaluations(run_dir: Path, timesteps: int) -> None:
         data = dict(np.load(npz))
         keep = data["timesteps"] <= timesteps
         np.savez(npz, **{k: v[keep] for k, v in data.items()})
-    path = run_dir / "evaluations.csv"
-    if path.exists():
-        rows = list(csv.reader(path.open()))
-        kept = [rows[0]] + [r for r in rows[1:] if int(float(r[0])) <= timesteps]
-        with path.open("w", newline="") as f:
-            csv.writer(f).writerows(kept)
+    for path in (run_dir / "evaluations.csv", run_dir / "diagnostics.csv"):  # each row's first field: its step
+        if path.exists():
+            rows = list(csv.reader(path.open()))
+            kept = rows[:1] + [r for r in rows[1:] if int(float(r[0])) <= timesteps]
+            with path.open("w", newline="") as f:
+                csv.writer(f).writerows(kept)
 
 
 # ---------------------------------------------------------------------- trained models
@@ -401,12 +434,17 @@ def find_model(target: Path, env_id: str | None = None) -> tuple[Path, str]:
 
 def saved_env_id(model: Path) -> str | None:
     """The registered task a model was trained on, as CCFPG saves it (older saves: none)."""
+    return saved_field(model, "env_id")
+
+
+def saved_field(model: Path, name: str) -> Any:
+    """One JSON field of an SB3 save's ``data`` (``None``: no such save or field)."""
     import json
     import zipfile
 
     try:
         with zipfile.ZipFile(model) as archive:
-            return json.loads(archive.read("data")).get("env_id")
+            return json.loads(archive.read("data")).get(name)
     except (OSError, KeyError, zipfile.BadZipFile, json.JSONDecodeError):
         return None
 
