@@ -28,7 +28,10 @@ cells = [
         "    return LAUNCHED_IN / value if value else Path(default)  # the default: from this notebook's folder\n\n\n"
         'RUNS = from_env("CCFPG_RUNS", "../runs")\n'
         'OUT = from_env("CCFPG_REPORT", "../report")\n'
-        "runs = analysis.find_runs([RUNS])\n"
+        "skipped = []  # runs still before their first evaluation\n"
+        "runs = analysis.find_runs([RUNS], skipped)\n"
+        "for note in skipped:\n"
+        "    print('skipped', note.split(';')[0])\n"
         'print(f"{len(runs)} runs in {RUNS.resolve()}:", sorted({(r.env, r.algo) for r in runs}))'
     ),
     nbf.v4.new_markdown_cell("## Learning curves (mean over seeds, min-max band; the paper's Figure 2)"),
@@ -55,7 +58,8 @@ cells = [
         "## Who listens to whom: attention weights of a trained predator-prey model over one episode"
     ),
     nbf.v4.new_code_cell(
-        "attentive = [r for r in runs if r.env.startswith('PredatorPrey') and r.algo == 'ccfpg']\n"
+        "attentive = [r for r in runs if r.env.startswith('PredatorPrey') and r.algo == 'ccfpg'\n"
+        "             and (r.path / 'model.zip').exists()]  # finished runs only\n"
         "if attentive:\n"
         "    run = attentive[0]\n"
         "    model = CCFPG.load(run.path / 'model.zip')\n"

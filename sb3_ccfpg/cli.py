@@ -248,7 +248,10 @@ def compare(args: argparse.Namespace) -> None:
     if args.last < 1:
         raise UsageError(f"--last must be >= 1, got {args.last}")
     try:
-        found = analysis.find_runs(args.paths)
+        skipped: list[str] = []
+        found = analysis.find_runs(args.paths, skipped)
+        for note in skipped:
+            print(f"ccfpg compare: skipped {note.split(';')[0]}", file=sys.stderr)
         written = analysis.write_report(found, args.out, last=args.last)
     except (ValueError, OSError) as error:
         raise UsageError(str(error).splitlines()[0]) from None

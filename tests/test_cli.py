@@ -268,7 +268,12 @@ def test_compare_writes_the_papers_curves_and_tables(tmp_path, capsys):
     for seed, final in enumerate([10.0, 20.0, 30.0]):
         fake_run(tmp_path / "runs", "PredatorPrey-6", "ccfpg", seed, [0.0, final / 2, final])
         fake_run(tmp_path / "runs", "PredatorPrey-6", "facmac", seed, [0.0, 1.0, 2.0 + seed])
+    starting = tmp_path / "runs" / "PredatorPrey-6__ccfpg__seed3"  # training beside them, not yet evaluated
+    starting.mkdir()
+    (starting / "config.yaml").write_text(yaml.safe_dump({"env": "PredatorPrey-6", "algo": "ccfpg", "seed": 3}))
     main(["compare", str(tmp_path / "runs"), "--out", str(tmp_path / "report"), "--last", "1"])
+    printed = capsys.readouterr()
+    assert printed.err == f"ccfpg compare: skipped {starting} has no evaluations yet\n"
     report = tmp_path / "report"
     assert (report / "curves_PredatorPrey-6.png").exists()
     curves = (report / "curves.csv").read_text().splitlines()
@@ -278,7 +283,7 @@ def test_compare_writes_the_papers_curves_and_tables(tmp_path, capsys):
     assert "| PredatorPrey-6 | facmac | 3.00 ± 0.58 | 3 | 6000 |" in table
     boot = (report / "bootstrap.csv").read_text().splitlines()[1].split(",")
     assert boot[:2] == ["PredatorPrey-6", "ccfpg"] and 10.0 <= float(boot[3]) < 20.0 < float(boot[4]) <= 30.0
-    assert "ccfpg | 20.00 ± 5.77" in capsys.readouterr().out
+    assert "ccfpg | 20.00 ± 5.77" in printed.out
 
 
 def test_evaluate_a_run_prints_mean_and_standard_error_and_renders(tmp_path, capsys):
@@ -337,7 +342,7 @@ def test_evaluate_refuses_to_zero_the_messages_of_a_model_without_any(tmp_path, 
 
 @pytest.mark.parametrize(("command", "message"), [
     (lambda p: ["compare", str(p / "empty")], "no runs in"),
-    (lambda p: ["compare", str(fake_empty(p))], "has no evaluations yet"),
+    (lambda p: ["compare", str(fake_empty(p))], "has evaluations yet"),  # no run of the folder has
     (lambda p: ["evaluate", str(td3_model(p)), "--env", "PredatorPrey-3"], "is a TD3 save; expected a CCFPG or FACMAC"),
     (lambda p: ["evaluate", str(p / "nothing.zip")], "neither a folder with a model nor a model file"),
     (lambda p: ["evaluate", str(p / "empty")], "has no model yet (no model.zip, no checkpoint)"),

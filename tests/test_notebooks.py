@@ -4,6 +4,7 @@ read a relative ``CCFPG_RUNS`` as the shell that launched them meant it."""
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -11,6 +12,7 @@ from pathlib import Path
 
 import nbformat
 import pytest
+import yaml
 from nbclient import NotebookClient
 
 from sb3_ccfpg.cli import main
@@ -54,6 +56,14 @@ def runs(tmp_path_factory) -> Path:
     main(["train", "--env", "MultiAgentHalfCheetah-2x3", "--timesteps", "200", "--eval-every", "200",
           "--eval-episodes", "1", "--log-dir", str(runs), "--set", "learning_starts=100",
           "--set", "warmup_steps=100", "--set", "batch_size=16"])  # fmt: skip
+    # runs still training beside these: one evaluated but without its model.zip yet, sorted before
+    # the finished CCFPG run, and one before its first evaluation
+    unfinished = runs / "PredatorPrey-3__ccfpg__in_progress"
+    shutil.copytree(runs / "PredatorPrey-3__ccfpg__seed0", unfinished, ignore=shutil.ignore_patterns("model.zip"))
+    config = yaml.safe_load((unfinished / "config.yaml").read_text())
+    (unfinished / "config.yaml").write_text(yaml.safe_dump({**config, "seed": 7}))
+    (runs / "PredatorPrey-3__facmac__starting").mkdir()
+    (runs / "PredatorPrey-3__facmac__starting" / "config.yaml").write_text(yaml.safe_dump({**config, "seed": 5}))
     return runs
 
 
@@ -74,7 +84,8 @@ def test_evaluate_notebook_runs_on_fresh_runs_and_shows_every_figure(runs, tmp_p
         notebook, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(NOTEBOOKS)}}
     ).execute()
     outputs = text_outputs(notebook)
-    assert f"4 runs in {runs.resolve()}:" in outputs and "greedy episode return" in outputs
+    assert f"5 runs in {runs.resolve()}:" in outputs and "greedy episode return" in outputs
+    assert "skipped " + str(runs / "PredatorPrey-3__facmac__starting") + " has no evaluations yet" in outputs
     assert (tmp_path / "report" / "curves_PredatorPrey-3.png").exists()
     # curves, message dimensions, attention, frames, the cheetah's frames: a figure drawn to a
     # non-inline backend leaves only text
@@ -97,4 +108,4 @@ def test_a_relative_ccfpg_runs_means_what_it_means_in_the_launching_shell(runs, 
                           capture_output=True, text=True, timeout=600)  # fmt: skip
     assert done.returncode == 0, done.stderr
     assert (shell / "report" / "curves_PredatorPrey-3.png").exists()
-    assert f"4 runs in {runs.resolve()}:" in text_outputs(nbformat.read(output, as_version=4))
+    assert f"5 runs in {runs.resolve()}:" in text_outputs(nbformat.read(output, as_version=4))

@@ -37,6 +37,10 @@ class Run:
         return self.returns.mean(axis=1)
 
 
+class NoEvaluationsYet(ValueError):
+    """A run folder before its first evaluation."""
+
+
 def load_run(path: str | Path) -> Run:
     """A run folder made by ``ccfpg train`` (or one holding only its ``config.yaml`` and
     ``evaluations.csv``, as ``results/`` publishes them: the curve is then each evaluation's mean).
@@ -59,26 +63,38 @@ def load_run(path: str | Path) -> Run:
         table = pd.read_csv(path / "evaluations.csv")
         timesteps, returns = table["timesteps"].to_numpy(), table[["mean"]].to_numpy()
     else:
-        raise ValueError(f"{path} has no evaluations yet; the first comes after the first evaluation interval")
+        raise NoEvaluationsYet(f"{path} has no evaluations yet; the first comes after the first evaluation interval")
     if len(timesteps) == 0:
-        raise ValueError(f"{path} has no evaluations yet")
+        raise NoEvaluationsYet(f"{path} has no evaluations yet")
     return Run(path, env, algo, seed, timesteps, returns, config)
 
 
-def find_runs(paths: list[str | Path]) -> list[Run]:
-    """Every run in ``paths``: run folders themselves, or folders holding run folders.
+def find_runs(paths: list[str | Path], skipped: list[str] | None = None) -> list[Run]:
+    """Every run in ``paths``: run folders themselves, or folders holding run folders. Of the
+    latter, a run still before its first evaluation (one training beside the others) is left
+    out, and said in ``skipped`` where given.
 
-    :raises ValueError: when no run is found, or a run folder holds no evaluations
+    :raises ValueError: when no run is found, or a run folder named in ``paths`` holds no evaluations
     """
-    folders: list[Path] = []
+    named: list[Path] = []
+    nested: list[Path] = []
     for path in map(Path, paths):
         if (path / "config.yaml").exists():
-            folders.append(path)
+            named.append(path)
         elif path.is_dir():
-            folders += sorted(p.parent for p in path.glob("*/config.yaml"))
-    if not folders:
+            nested += sorted(p.parent for p in path.glob("*/config.yaml"))
+    if not named and not nested:
         raise ValueError(f"no runs in {[str(p) for p in paths]}; expected folders made by ccfpg train")
-    return [load_run(folder) for folder in folders]
+    found = [load_run(folder) for folder in named]
+    for folder in nested:
+        try:
+            found.append(load_run(folder))
+        except NoEvaluationsYet as error:
+            if skipped is not None:
+                skipped.append(str(error))
+    if not found:
+        raise ValueError(f"no run in {[str(p) for p in paths]} has evaluations yet")
+    return found
 
 
 def learning_curves(runs: list[Run]) -> pd.DataFrame:
