@@ -314,6 +314,14 @@ def test_the_search_space():
         search_space.build("ccfpg", True, tune=["gamma"])
     with pytest.raises(ValueError, match="low <= high"):
         search_space.build("ccfpg", True, overrides={"tau": {"type": "float", "low": 1, "high": 0}})
+    # what a space can draw must pass the constructor's rules, before any study is made with it
+    for name, spec, message in [
+        ("message_dim", {"type": "float", "low": 1, "high": 4}, "it can draw 1.0, but message_dim must be an integer"),
+        ("gamma", {"type": "float", "low": 0.5, "high": 1.5}, r"it can draw 1.5, but gamma must be a number in \[0, 1\]"),
+        ("n_critics", {"type": "categorical", "choices": [1, 3]}, "it can draw 3, but n_critics must be one of"),
+    ]:  # fmt: skip
+        with pytest.raises(ValueError, match=rf"^--space {name}: {message}"):
+            search_space.build("ccfpg", True, overrides={name: spec})
 
 
 def test_every_setting_a_recipe_uses_lies_in_the_range_the_tuner_searches():
@@ -347,6 +355,7 @@ def _within(param: search_space.Param, value) -> bool:
         (["--env", "PredatorPrey-3", "--algo", "td3"], "unknown algo 'td3'; expected one of"),
         (["--env", "PredatorPrey-3", "--set", "gamma"], "--set expects key=value, got 'gamma'"),
         (["--env", "PredatorPrey-3", "--set", "gama=0.9"], "unknown hyperparameters ['gama']"),
+        (["--env", "PredatorPrey-3", "--set", "seed=5"], "['seed'] belong to the run, not to ccfpg's settings"),
         (["--env", "PredatorPrey-3", "--tune", "gamma"], "--tune: unknown parameters ['gamma']"),
         (["--env", "PredatorPrey-3", "--storage", "postgresql://nobody@127.0.0.1:1/none"], "cannot reach storage"),
         (["--env", "PredatorPrey-3", "--storage", "mongodb://host/db"], "unknown database kind 'mongodb'"),

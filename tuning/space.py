@@ -53,6 +53,18 @@ class Param:
             return trial.suggest_float(name, float(self.low), float(self.high), log=self.log)
         return trial.suggest_categorical(name, list(self.choices))
 
+    def check_rule(self, name: str) -> None:
+        """Raise ``ValueError`` unless every value it can draw passes ``name``'s rule (the one the
+        constructor applies): a range's ends (each rule is an interval), or each choice."""
+        from sb3_ccfpg.common import hyperparameters
+
+        cast = {"int": int, "float": float}.get(self.type)
+        for value in list(self.choices) if cast is None else [cast(self.low), cast(self.high)]:
+            try:
+                hyperparameters.check(name, value)
+            except ValueError as error:
+                raise ValueError(f"--space {name}: it can draw {value!r}, but {error}") from None
+
     def to_dict(self) -> dict[str, Any]:
         if self.type == "categorical":
             return {"type": "categorical", "choices": list(self.choices)}
@@ -154,7 +166,10 @@ def build(
     if unknown:
         raise ValueError(f"--space: no registered algorithm has {unknown}")
     spec = registry.get(algo)  # one space file serves every algorithm: what this one lacks is left out
-    return {name: param for name, param in space.items() if name in spec.arguments and name not in (fixed or {})}
+    chosen = {name: param for name, param in space.items() if name in spec.arguments and name not in (fixed or {})}
+    for name, param in chosen.items():  # before a study exists: its space cannot change afterwards
+        param.check_rule(name)
+    return chosen
 
 
 def _yaml_value(key: str, value: Any) -> Any:
