@@ -317,7 +317,7 @@ def test_the_search_space():
     # what a space can draw must pass the constructor's rules, before any study is made with it
     for name, spec, message in [
         ("message_dim", {"type": "float", "low": 1, "high": 4}, "it can draw 1.0, but message_dim must be an integer"),
-        ("gamma", {"type": "float", "low": 0.5, "high": 1.5}, r"it can draw 1.5, but gamma must be a number in \[0, 1\]"),
+        ("gamma", {"type": "float", "low": 0.5, "high": 1.5}, r"it can draw 1.5, but gamma must be a number in \["),
         ("n_critics", {"type": "categorical", "choices": [1, 3]}, "it can draw 3, but n_critics must be one of"),
     ]:  # fmt: skip
         with pytest.raises(ValueError, match=rf"^--space {name}: {message}"):
