@@ -180,12 +180,15 @@ def evaluate(args: argparse.Namespace) -> None:
     model_path, env_id = runs.find_model(Path(args.target), args.env)
     if env_id not in ccfpg_envs.ENV_IDS:
         raise UsageError(f"unknown env {env_id!r}; registered ids are {list(ccfpg_envs.ENV_IDS)}")
+    # the env as it was made for training (max_cycles=10, ...), where the model says so
+    env_kwargs = runs.saved_field(model_path, "env_kwargs") if env_id == runs.saved_env_id(model_path) else None
+    env_kwargs = env_kwargs or {}
     model = runs.load_model(model_path)
     try:
-        model.set_env(ccfpg_envs.make(env_id))
+        model.set_env(ccfpg_envs.make(env_id, **env_kwargs))
     except (ValueError, AssertionError):
         raise UsageError(f"{model_path} was not trained on {env_id}: its spaces differ") from None
-    env = Monitor(ccfpg_envs.make(env_id))
+    env = Monitor(ccfpg_envs.make(env_id, **env_kwargs))
     env.reset(seed=args.seed)
     try:
         returns = greedy_returns(model, env, args.episodes, messages_zeroed=args.messages_zeroed)
@@ -196,18 +199,19 @@ def evaluate(args: argparse.Namespace) -> None:
     se = f"{returns.std(ddof=1) / np.sqrt(len(returns)):.2f}" if len(returns) > 1 else "—"
     zeroed = ", messages zeroed" if args.messages_zeroed else ""
     summary = f"{returns.mean():.2f} ± {se} (mean ± standard error, {len(returns)} greedy episodes{zeroed})"
-    print(f"{model_path} on {env_id}: {summary}")
+    made_with = "".join(f", {name}={value!r}" for name, value in env_kwargs.items())
+    print(f"{model_path} on {env_id}{f' ({made_with[2:]})' if made_with else ''}: {summary}")
     if args.render:
-        _render_gif(model, env_id, args.seed, Path(args.render))
+        _render_gif(model, env_id, args.seed, Path(args.render), env_kwargs)
 
 
-def _render_gif(model, env_id: str, seed: int, out: Path) -> None:
+def _render_gif(model, env_id: str, seed: int, out: Path, env_kwargs: dict[str, Any]) -> None:
     from PIL import Image
 
     import ccfpg_envs
 
     try:  # MuJoCo envs check for offscreen GL when they are made
-        view = ccfpg_envs.make(env_id, render_mode="rgb_array")
+        view = ccfpg_envs.make(env_id, render_mode="rgb_array", **env_kwargs)
     except RuntimeError as error:
         _no_gif(env_id, error)
         return

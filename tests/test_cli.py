@@ -333,6 +333,21 @@ def test_evaluate_takes_any_folder_with_a_model_and_knows_the_task_it_was_traine
     assert "2 greedy episodes, messages zeroed)" in capsys.readouterr().out
 
 
+def test_evaluate_uses_the_env_a_model_was_made_with(tmp_path, capsys):
+    import ccfpg_envs
+    from sb3_ccfpg import CCFPG
+
+    model = CCFPG(ccfpg_envs.make("PredatorPrey-3", max_cycles=10, toroidal=True), learning_starts=20, batch_size=2)
+    model.learn(40)
+    assert model.env_kwargs == {"max_cycles": 10, "toroidal": True}
+    model.save(tmp_path / "custom")
+    main(["evaluate", str(tmp_path / "custom.zip"), "--episodes", "2", "--render", str(tmp_path / "custom.gif")])
+    assert "custom.zip on PredatorPrey-3 (max_cycles=10, toroidal=True): " in capsys.readouterr().out
+    from PIL import Image
+
+    assert Image.open(tmp_path / "custom.gif").n_frames == 11  # its own 10-step episodes, not 25
+
+
 def test_evaluate_refuses_to_zero_the_messages_of_a_model_without_any(tmp_path, capsys):
     train(tmp_path, "--algo", "facmac")
     with pytest.raises(SystemExit) as exit_info:

@@ -202,6 +202,17 @@ def test_an_episode_longer_than_the_buffer_allows_fails_clearly():
         model.learn(30)
 
 
+def test_a_model_given_an_env_with_longer_episodes_says_so_before_training(tmp_path):
+    model = recurrent(env=ccfpg_envs.make("PredatorPrey-3", max_cycles=10))
+    model.save(tmp_path / "short")
+    loaded = CCFPG.load(tmp_path / "short", env=ccfpg_envs.make("PredatorPrey-3"))  # 25 steps: acting is fine
+    loaded.predict(ccfpg_envs.make("PredatorPrey-3").reset(seed=0)[0])
+    with pytest.raises(ValueError, match=r"stores episodes of up to 10 steps.+this env's episodes run to 25"):
+        loaded.learn(30)
+    assert loaded.num_timesteps == 0  # refused before a step was collected
+    CCFPG.load(tmp_path / "short", env=ccfpg_envs.make("PredatorPrey-3", max_cycles=10)).learn(30)
+
+
 @pytest.mark.slow
 def seeded_env():
     """The same 30 evaluation episodes every run: an unseeded env draws new ones each time."""

@@ -35,7 +35,7 @@ from sb3_ccfpg.common import hyperparameters
 from sb3_ccfpg.common.aggregator import sender_entropy
 from sb3_ccfpg.common.algorithm import JointViewAlgorithm
 from sb3_ccfpg.common.buffers import CommReplayBuffer, EpisodeReplayBuffer
-from sb3_ccfpg.common.joint_view import action_dims, as_joint_env, max_episode_steps
+from sb3_ccfpg.common.joint_view import action_dims, as_joint_env, max_episode_steps, registered_kwargs
 from sb3_ccfpg.common.param_noise import ParameterNoise
 from sb3_ccfpg.common.steps import Steps, mean_over_steps, steps_of
 
@@ -257,6 +257,7 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
             self._fit_episodes_to_envs(env, hp, verbose)
         self.algorithm = type(self).__name__  # saved with the model: load() checks it
         self.env_id = env_id  # saved too: `ccfpg evaluate model.zip` needs no --env for a registered task
+        self.env_kwargs = registered_kwargs(env) if env_id else None  # and what it was made with
         self.hyperparameters = json.loads(json.dumps(hp, default=repr))  # as resolved, JSON-shaped as saved
         self.aggregator, self.mixer = aggregator, mixer
         self.recipe, self.warmup_steps = hp["recipe"], hp["warmup_steps"]
@@ -447,6 +448,7 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         progress_bar: bool = False,
     ) -> Any:
         envs_reset = reset_num_timesteps or self._last_obs is None  # what SB3 does next
+        self._check_episode_length()
         noise = self.action_noise
         if isinstance(noise, VectorizedActionNoise) and noise.n_envs != self.env.num_envs:  # loaded with other envs
             self.action_noise = noise.base_noise  # SB3 vectorises it again for the envs there are now
@@ -456,6 +458,20 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
             if isinstance(self.replay_buffer, EpisodeReplayBuffer):
                 self.replay_buffer.discard_open_episodes()
         return result
+
+    def _check_episode_length(self) -> None:
+        """The episode buffer's slots are as long as the episodes of the env the model was made
+        with; an env given since (``load(env=...)``, ``set_env``) must not run longer."""
+        limit = (self.replay_buffer_kwargs or {}).get("max_episode_steps")
+        if not self.recurrent or limit is None or self.env is None:
+            return
+        steps = max_episode_steps(self.env)
+        if steps > limit:
+            raise ValueError(
+                f"this model stores episodes of up to {limit} steps, as long as those of the env it was made with, "
+                f"and this env's episodes run to {steps}: train it on an env with episodes of {limit} steps at most "
+                f"(ccfpg_envs.make(id, max_cycles={limit})), or make a new model for this one"
+            )
 
     def collect_rollouts(
         self, env, callback, train_freq, replay_buffer, action_noise=None, learning_starts=0, log_interval=None

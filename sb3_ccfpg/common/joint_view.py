@@ -94,6 +94,19 @@ def registered_id(env: Any) -> str | None:
         return None
 
 
+def registered_kwargs(env: Any) -> dict[str, Any] | None:
+    """The keyword arguments a registered id's env was made with (``max_cycles=10``, ...), as its
+    spec holds them, but how it renders (``{}``: the id's defaults; ``None``: no spec, an env made
+    by hand)."""
+    try:
+        spec = env.get_attr("spec")[0] if isinstance(env, VecEnv) else getattr(env, "spec", None)
+    except AttributeError:
+        return None
+    if spec is None:
+        return None
+    return {name: value for name, value in spec.kwargs.items() if name not in ("env_id", "render_mode")}
+
+
 def is_parallel_env(env: Any) -> bool:
     return not isinstance(env, (gymnasium.Env, VecEnv)) and hasattr(env, "possible_agents")
 

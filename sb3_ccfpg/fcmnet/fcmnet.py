@@ -25,7 +25,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_ccfpg.common import hyperparameters
 from sb3_ccfpg.common.algorithm import JointViewAlgorithm
-from sb3_ccfpg.common.joint_view import action_dims, as_joint_env
+from sb3_ccfpg.common.joint_view import action_dims, as_joint_env, registered_kwargs
 from sb3_ccfpg.fcmnet.buffers import FCMNetRolloutBuffer
 from sb3_ccfpg.fcmnet.network import channel_orders
 from sb3_ccfpg.fcmnet.policies import FCMNetPolicy
@@ -146,6 +146,7 @@ class FCMNet(JointViewAlgorithm, OnPolicyAlgorithm):
             settings["n_channels"] = n_agents if given_channels is None else given_channels
         self.algorithm = type(self).__name__  # saved with the model: load() checks it
         self.env_id = env_id  # saved too: a registered task needs no env to evaluate
+        self.env_kwargs = registered_kwargs(env) if env_id else None  # and what it was made with
         self.recurrent = True
         policy_kwargs = {
             "n_channels": given_channels,
