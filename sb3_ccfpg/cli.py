@@ -198,7 +198,8 @@ def evaluate(args: argparse.Namespace) -> None:
     # one episode has no standard error: "—", as `ccfpg compare` writes it
     se = f"{returns.std(ddof=1) / np.sqrt(len(returns)):.2f}" if len(returns) > 1 else "—"
     zeroed = ", messages zeroed" if args.messages_zeroed else ""
-    summary = f"{returns.mean():.2f} ± {se} (mean ± standard error, {len(returns)} greedy episodes{zeroed})"
+    episodes = f"{len(returns)} greedy episode{'s' if len(returns) > 1 else ''}"
+    summary = f"{returns.mean():.2f} ± {se} (mean ± standard error, {episodes}{zeroed})"
     made_with = "".join(f", {name}={value!r}" for name, value in env_kwargs.items())
     print(f"{model_path} on {env_id}{f' ({made_with[2:]})' if made_with else ''}: {summary}")
     if args.render:

@@ -316,7 +316,7 @@ def test_evaluate_without_offscreen_gl_still_prints_the_return_and_says_in_one_l
     CCFPG("MultiAgentHalfCheetah-2x3", buffer_size=100, seed=0).save(run / "model.zip")
     main(["evaluate", str(run), "--episodes", "1", "--render", str(run / "episode.gif")])
     out, err = capsys.readouterr()
-    assert "on MultiAgentHalfCheetah-2x3: " in out and " ± — (mean ± standard error, 1 greedy episodes)" in out
+    assert "on MultiAgentHalfCheetah-2x3: " in out and " ± — (mean ± standard error, 1 greedy episode)" in out
     assert err.startswith("no GIF: MultiAgentHalfCheetah-2x3 cannot render here (MuJoCo cannot render offscreen")
     assert "apt-get install" in err and len(err.splitlines()) == 1
     assert not (run / "episode.gif").exists() and "MUJOCO_GL" not in os.environ
@@ -343,6 +343,8 @@ def test_evaluate_uses_the_env_a_model_was_made_with(tmp_path, capsys):
     model.save(tmp_path / "custom")
     main(["evaluate", str(tmp_path / "custom.zip"), "--episodes", "2", "--render", str(tmp_path / "custom.gif")])
     assert "custom.zip on PredatorPrey-3 (max_cycles=10, toroidal=True): " in capsys.readouterr().out
+    main(["evaluate", str(tmp_path / "custom"), "--episodes", "1"])  # SB3's load("custom") form
+    assert "custom.zip on PredatorPrey-3 (max_cycles=10, toroidal=True): " in capsys.readouterr().out
     from PIL import Image
 
     assert Image.open(tmp_path / "custom.gif").n_frames == 11  # its own 10-step episodes, not 25
@@ -360,6 +362,7 @@ def test_evaluate_refuses_to_zero_the_messages_of_a_model_without_any(tmp_path, 
     (lambda p: ["compare", str(fake_empty(p))], "has evaluations yet"),  # no run of the folder has
     (lambda p: ["evaluate", str(td3_model(p)), "--env", "PredatorPrey-3"], "is a TD3 save; expected a CCFPG or FACMAC"),
     (lambda p: ["evaluate", str(p / "nothing.zip")], "neither a folder with a model nor a model file"),
+    (lambda p: ["evaluate", str(not_a_save(p))], "junk.zip is not a Stable-Baselines3 save (a zip holding its data)"),
     (lambda p: ["evaluate", str(p / "empty")], "has no model yet (no model.zip, no checkpoint)"),
     (lambda p: ["evaluate", str(td3_model(p)), "--env", "Pendulum-v1"], "unknown env 'Pendulum-v1'"),
     (lambda p: ["compare", str(p), "--last", "0"], "--last must be >= 1"),
@@ -371,6 +374,11 @@ def test_evaluate_and_compare_bad_input(tmp_path, capsys, command, message):
     assert exit_info.value.code == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and message in err
+
+
+def not_a_save(root):
+    (root / "junk.zip").write_text("not a zip")
+    return root / "junk.zip"
 
 
 def fake_empty(root):

@@ -242,6 +242,8 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         ))  # fmt: skip
         hp = presets.resolve(env_id, explicit)
         hyperparameters.check_all({k: v for k, v in hp.items() if k != "mlp_policy"})
+        if isinstance(hp["policy"], str):  # SB3 would say only "Policy X unknown"
+            check_choice("policy", hp["policy"], tuple(self.policy_aliases))
         policy = self.policy_aliases.get(hp["policy"], hp["policy"])
         self.recurrent = isinstance(policy, type) and issubclass(policy, RecurrentCCFPGPolicy)
         mlp_overrides = hp.pop("mlp_policy", {})

@@ -418,8 +418,12 @@ def find_model(target: Path, env_id: str | None = None) -> tuple[Path, str]:
     (e.g. ``make demo``'s), or a model file; the env from ``env_id``, the run's config, or the task
     the model was saved with."""
     target = Path(target)
+    if not target.exists() and target.with_name(f"{target.name}.zip").is_file():  # SB3's load("model") form
+        target = target.with_name(f"{target.name}.zip")
     if not target.exists():
         raise UsageError(f"{target} is neither a folder with a model nor a model file")
+    if target.is_file() and not _whole_save(target):  # before any advice on its env
+        raise UsageError(f"{target} is not a Stable-Baselines3 save (a zip holding its data)")
     config = read_yaml(target / CONFIG, "run config") if (target / CONFIG).exists() else {}
     model: Path | None = target
     if target.is_dir():

@@ -136,6 +136,8 @@ class FCMNet(JointViewAlgorithm, OnPolicyAlgorithm):
         hyperparameters.check_all(
             {"n_threads": n_threads, "stats_window_size": stats_window_size, "verbose": verbose, "seed": seed}
         )
+        if isinstance(policy, str) and policy not in self.policy_aliases:  # SB3 would say only "Policy X unknown"
+            raise ValueError(f"policy must be one of {list(self.policy_aliases)}, got {policy!r}")
         if n_threads is not None:
             th.set_num_threads(n_threads)
         env, env_id = as_joint_env(env, "FCMNet")
