@@ -33,7 +33,7 @@ BAD = {
     "policy_delay": (0, "policy_delay must be an integer >= 1, got 0"),
     "recipe": ("fast", "recipe must be one of ['paper', 'trainable'"),
     "n_threads": (0, "n_threads must be an integer >= 1, got 0"),
-    "policy": ("FooPolicy", "policy must be one of ['CCFPGPolicy', 'MlpPolicy', 'MultiInputPolicy', 'RecurrentPolicy']"),
+    "policy": ("FooPolicy", "policy must be one of ['CCFPGPolicy', 'MlpPolicy', 'MultiInputPolicy', 'Recurrent"),
     "action_noise": ("normal", 'action_noise must be "default" (Gaussian, action_noise_std), null (none) or an SB3'),
     "policy_kwargs": ({"net_arch": {"critic": [0]}}, "net_arch must be a mapping of actor, critic and encoder to"),
 }
