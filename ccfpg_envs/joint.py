@@ -82,8 +82,21 @@ class JointView(gymnasium.Env):
         self._agent_index = {agent: i for i, agent in enumerate(self.possible_agents)}
         self._all_true = np.ones(self.n_agents, dtype=bool)
         self._active, self._all_active = np.zeros(self.n_agents, dtype=bool), False
-        self.registered_id: str | None = None  # set by ccfpg_envs.make
         self._finished = True
+        self._identify(team_reward, state)
+
+    def _identify(self, team_reward: str, state: str) -> None:
+        """``registered_id`` and ``spec``: which registered id this view is, and made with what
+        (as ``gymnasium.make`` records it), where the env is one of this package's; lets
+        algorithms find the id's preset, and a saved model its env."""
+        from ccfpg_envs.registration import identify, spec_of
+
+        found = identify(self.par_env)
+        self.registered_id: str | None = found[0] if found else None
+        if found:
+            view = {"team_reward": team_reward} if team_reward != "shared" else {}
+            view.update({"state": state} if state != "auto" else {})
+            self.spec = spec_of(found[0], {**found[1], **view})
 
     @property
     def max_episode_steps(self) -> int | None:

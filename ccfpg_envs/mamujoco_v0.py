@@ -18,7 +18,9 @@ __all__ = ["env", "parallel_env", "raw_env"]
 
 def parallel_env(**kwargs: Any) -> MaMuJoCoEnv:
     """A MaMuJoCo task as a ``ParallelEnv``; keyword arguments as :class:`MaMuJoCoEnv`."""
-    return MaMuJoCoEnv(**kwargs)
+    env = MaMuJoCoEnv(**kwargs)
+    env.made_with = (__name__, dict(kwargs))  # lets a joint view find the registered id it is
+    return env
 
 
 raw_env = parallel_env

@@ -18,7 +18,9 @@ __all__ = ["env", "parallel_env", "raw_env"]
 
 def parallel_env(**kwargs: Any) -> PredatorPreyEnv:
     """Continuous Predator-Prey as a ``ParallelEnv``; keyword arguments as :class:`PredatorPreyEnv`."""
-    return PredatorPreyEnv(**kwargs)
+    env = PredatorPreyEnv(**kwargs)
+    env.made_with = (__name__, dict(kwargs))  # lets a joint view find the registered id it is
+    return env
 
 
 raw_env = parallel_env

@@ -7,6 +7,7 @@ registers everything, as gymnasium-robotics does.
 from __future__ import annotations
 
 import dataclasses
+import inspect
 from typing import Any
 
 import gymnasium
@@ -50,12 +51,30 @@ def make(env_id: str, **kwargs: Any) -> JointView:
     :param kwargs: ``team_reward``/``state`` for the view, everything else for the env
     """
     _spec(env_id)
-    spec = dataclasses.replace(gymnasium.spec(env_id), kwargs={"env_id": env_id, **kwargs})
     view_kwargs = {k: kwargs.pop(k) for k in JOINT_VIEW_KWARGS if k in kwargs}
-    view = JointView(make_parallel(env_id, **kwargs), **view_kwargs)
-    view.registered_id = env_id  # lets algorithms find the id's preset
-    view.spec = spec
-    return view
+    return JointView(make_parallel(env_id, **kwargs), **view_kwargs)  # it finds its id and spec itself
+
+
+def identify(par_env: Any) -> tuple[str, dict[str, Any]] | None:
+    """The registered id a PettingZoo env of this package was made as (by ``pettingzoo.make``,
+    :func:`make_parallel` or a ``*_v0`` module), with the keyword arguments it got beyond the id's
+    own; ``None`` for any other env.
+
+    >>> identify(predator_prey_v0.parallel_env(n_predators=6, max_cycles=10))
+    ('PredatorPrey-6', {'max_cycles': 10})
+    """
+    module, kwargs = getattr(par_env, "made_with", (None, {}))
+    parameters = inspect.signature(type(par_env).__init__).parameters
+    for env_id, (id_module, defaults) in ENV_SPECS.items():
+        given = {name: kwargs.get(name, parameters[name].default) for name in defaults if name in parameters}
+        if id_module == module and given == defaults:
+            return env_id, {k: v for k, v in kwargs.items() if k not in defaults and k != "render_mode"}
+    return None
+
+
+def spec_of(env_id: str, kwargs: dict[str, Any]) -> gymnasium.envs.registration.EnvSpec:
+    """The Gymnasium spec of ``env_id`` made with ``kwargs``, as ``gymnasium.make`` records it."""
+    return dataclasses.replace(gymnasium.spec(env_id), kwargs={"env_id": env_id, **kwargs})
 
 
 def _spec(env_id: str) -> tuple[str, dict[str, Any]]:

@@ -91,6 +91,21 @@ def test_make_gives_the_spec_gymnasium_make_would():
     assert again.spec.kwargs == view.spec.kwargs and gymnasium.make("PredatorPrey-3").spec.max_episode_steps is None
 
 
+def test_a_joint_view_of_this_packages_pettingzoo_env_knows_its_id_and_kwargs():
+    from ccfpg_envs import mamujoco_v0
+
+    for par_env in (pettingzoo.make("parallel", "PredatorPrey-6", max_cycles=10), ccfpg_envs.make_parallel(
+            "PredatorPrey-6", max_cycles=10), predator_prey_v0.parallel_env(n_predators=6, max_cycles=10)):  # fmt: skip
+        view = ccfpg_envs.JointView(par_env, team_reward="sum")
+        assert view.registered_id == "PredatorPrey-6"
+        assert view.spec.kwargs == {"env_id": "PredatorPrey-6", "max_cycles": 10, "team_reward": "sum"}
+    assert ccfpg_envs.JointView(predator_prey_v0.parallel_env()).registered_id == "PredatorPrey-3"  # its default
+    assert ccfpg_envs.JointView(mamujoco_v0.parallel_env(agent_conf="2x3")).registered_id == "MultiAgentHalfCheetah-2x3"
+    for other in (predator_prey_v0.parallel_env(n_predators=5), ccfpg_envs.RelayGame()):  # no registered id
+        view = ccfpg_envs.JointView(other)
+        assert view.registered_id is None and view.spec is None
+
+
 def test_unknown_ids_list_the_registered_ones():
     with pytest.raises(ValueError, match=r"registered ids are \['PredatorPrey-3'.*'MultiAgentHalfCheetah-6x1'\]"):
         ccfpg_envs.make("PredatorPrey-7")

@@ -129,6 +129,17 @@ def test_every_algorithm_takes_a_pettingzoo_parallel_env(name, policy):
 
 
 @pytest.mark.parametrize("name", NAMES)
+def test_a_pettingzoo_env_of_a_registered_task_gets_that_tasks_preset(name):
+    """As ``CCFPG("PredatorPrey-3")`` would: the env's id found from the PettingZoo env itself."""
+    import pettingzoo
+
+    by_id = registry.get(name).make("PredatorPrey-3", seed=0)
+    by_pettingzoo = registry.get(name).make(pettingzoo.make("parallel", "PredatorPrey-3", max_cycles=10), seed=0)
+    assert by_pettingzoo.env_id == "PredatorPrey-3" and by_pettingzoo.env_kwargs == {"max_cycles": 10}
+    assert by_pettingzoo.hyperparameters == by_id.hyperparameters
+
+
+@pytest.mark.parametrize("name", NAMES)
 def test_every_algorithm_refuses_bad_input_naming_it(name):
     spec = registry.get(name)
     with pytest.raises(ValueError, match=r"unknown hyperparameters \['gamm'\]"):

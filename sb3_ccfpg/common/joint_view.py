@@ -54,11 +54,11 @@ def as_joint_env(env: Any, algorithm: str = "CCFPG") -> tuple[Any, str | None]:
         env_id = env.split(":")[-1]
         env = gymnasium.make(env)
     else:
-        env_id = registered_id(env)
-    if is_parallel_env(env):
-        from ccfpg_envs import JointView
+        if is_parallel_env(env):
+            from ccfpg_envs import JointView
 
-        env = JointView(env)
+            env = JointView(env)  # which knows the id of a PettingZoo env of ccfpg_envs
+        env_id = registered_id(env)
     joint_view_dims(env.observation_space, env.action_space, algorithm)
     return env, env_id
 
