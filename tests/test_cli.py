@@ -162,9 +162,9 @@ def test_an_on_policy_run_checkpoints_between_rollouts_and_resumes_from_them(tmp
 
 
 def test_nested_numbers_in_settings_are_numbers(tmp_path):
-    run = train(tmp_path, "--set", "policy_kwargs={optimizer_kwargs: {eps: 1e-5}}")
+    run = train(tmp_path, "--set", "policy_kwargs={optimizer_kwargs: {weight_decay: 1e-5}}")
     settings = yaml.safe_load((run / "config.yaml").read_text())["settings"]
-    assert settings["policy_kwargs"] == {"optimizer_kwargs": {"eps": 1e-5}}
+    assert settings["policy_kwargs"] == {"optimizer_kwargs": {"weight_decay": 1e-5}}
 
 
 def trained_steps(path: Path) -> int:

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 import ccfpg_envs
 from sb3_ccfpg import CCFPG, FACMAC
@@ -152,3 +153,17 @@ def test_mistakes_sb3_users_make_are_explained():
         model.predict(batch, state=one_env)
     with pytest.raises(ValueError, match=r"episode_start must hold one flag per env \(2\), got shape \(3,\)"):
         model.predict(batch, episode_start=np.zeros(3, bool))
+
+
+def test_policy_kwargs_merge_into_the_settings_and_leave_adams_eps_to_adam_eps():
+    from sb3_ccfpg import FCMNet
+
+    for model in (CCFPG("PredatorPrey-3", adam_eps=0.05, policy_kwargs={"optimizer_kwargs": {"weight_decay": 1e-4}}),
+                  FCMNet("PredatorPrey-3", adam_eps=1e-3, policy_kwargs={"optimizer_kwargs": {"weight_decay": 1e-4}})):  # fmt: skip
+        optimizers = [o for o in vars(model.policy).values() if isinstance(o, torch.optim.Optimizer)]
+        assert optimizers and all(o.defaults["weight_decay"] == 1e-4 for o in optimizers)
+        assert all(o.defaults["eps"] == model.hyperparameters["adam_eps"] for o in optimizers)  # as recorded
+    partial = CCFPG("PredatorPrey-3", policy_kwargs={"net_arch": {"encoder": [16]}})
+    assert partial.policy.net_arch["encoder"] == [16] and partial.policy.net_arch["critic"] == [64, 64]  # the preset's
+    with pytest.raises(ValueError, match=r"optimizer_kwargs'\]\['eps'\]: set Adam's eps with adam_eps"):
+        CCFPG("PredatorPrey-3", policy_kwargs={"optimizer_kwargs": {"eps": 1e-4}})

@@ -246,3 +246,24 @@ def test_models_saved_before_the_algorithms_had_folders_still_load_and_train(sav
     assert type(model.policy).__name__ == policy and type(model.replay_buffer).__name__ == buffer
     model.learn(300)
     assert model.num_timesteps == 300
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_load_sets_torchs_threads_as_the_model_was_made_and_only_then(name, tmp_path):
+    """``n_threads`` is process-wide: a load restores the saved setting (or load's own), and a
+    model made with ``n_threads=None`` leaves torch's setting as it is."""
+    import torch as th
+
+    before = th.get_num_threads()
+    try:
+        small(name, policies(name)[0], n_threads=None).save(tmp_path / "untouched")
+        small(name, policies(name)[0], n_threads=1).save(tmp_path / "one")
+        th.set_num_threads(2)
+        registry.load(tmp_path / "untouched")
+        assert th.get_num_threads() == 2
+        registry.load(tmp_path / "one", n_threads=None)
+        assert th.get_num_threads() == 2
+        registry.load(tmp_path / "one")
+        assert th.get_num_threads() == 1
+    finally:
+        th.set_num_threads(before)

@@ -223,8 +223,10 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
             {"n_threads": n_threads, "stats_window_size": stats_window_size, "verbose": verbose, "seed": seed,
              "action_noise": action_noise, **(policy_kwargs or {})}
         )  # fmt: skip
-        if n_threads is not None:
-            th.set_num_threads(n_threads)
+        # SB3's load constructs with _init_setup_model=False: the save's n_threads (or load's
+        # n_threads=...) applies in _setup_model, and an older save without one leaves torch alone
+        self.n_threads = n_threads if _init_setup_model else None
+        self._apply_threads()
         env, env_id = as_joint_env(env, type(self).__name__)
         explicit = hyperparameters.plain_all(dict(
             message_dim=message_dim, attention_dim=attention_dim, actor_lr=actor_lr, critic_lr=critic_lr,
@@ -386,9 +388,7 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         )
         if self.recurrent:
             kwargs["rnn_hidden_dim"] = hp["rnn_hidden_dim"]
-        if "net_arch" in user:
-            user = {**user, "net_arch": {**hp["net_arch"], **user["net_arch"]}}
-        return {**kwargs, **user}
+        return hyperparameters.merge_policy_kwargs(kwargs, user)
 
     def _replay_buffer(
         self, env: Any, hp: dict[str, Any], aggregator: str
@@ -492,7 +492,12 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
 
     # ------------------------------------------------------------------ updates (Algorithm 1, lines 12-27)
 
+    def _apply_threads(self) -> None:
+        if self.n_threads is not None:
+            th.set_num_threads(self.n_threads)
+
     def _setup_model(self) -> None:
+        self._apply_threads()
         if self.recurrent and self._vec_normalize_env is not None:
             raise ValueError(
                 "the recurrent policy stores whole episodes, which its replay buffer does not normalise: drop "

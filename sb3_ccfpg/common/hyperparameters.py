@@ -202,6 +202,26 @@ def check_all(values: dict[str, Any], skip_none: bool = True) -> None:
         check(name, value)
 
 
+def merge_policy_kwargs(ours: dict[str, Any], user: dict[str, Any]) -> dict[str, Any]:
+    """A user's ``policy_kwargs`` over the algorithm's own, the mappings among them (``net_arch``,
+    ``optimizer_kwargs``) merged entry by entry: ``{"optimizer_kwargs": {"weight_decay": 1e-4}}``
+    keeps the Adam eps and ``foreach`` the algorithm set, where SB3's plain update would drop them.
+
+    :raises ValueError: for Adam's eps given there: ``adam_eps`` (and the per-component eps) set
+        it, and the run's hyperparameters record it
+    """
+    if "eps" in (user.get("optimizer_kwargs") or {}):
+        raise ValueError(
+            "policy_kwargs['optimizer_kwargs']['eps']: set Adam's eps with adam_eps (comm_adam_eps and "
+            "critic_adam_eps for CCFPG's components), which the run's hyperparameters record"
+        )
+    merged = {**ours, **user}
+    for name in ("net_arch", "optimizer_kwargs"):
+        if isinstance(ours.get(name), dict) and isinstance(user.get(name), dict):
+            merged[name] = {**ours[name], **user[name]}
+    return merged
+
+
 def check_total_timesteps(total_timesteps: Any) -> int:
     """What ``learn`` takes: env steps to train, an integer >= 0 (SB3 would return silently on a
     negative), or a float that is one (``1e6``, as configs write it); :return: it as an ``int``."""

@@ -61,7 +61,7 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
 
 def _number(value: Any) -> Any:
     """YAML 1.1 reads ``1e-3`` as a string; such a value is the float it looks like, at any depth
-    (``policy_kwargs={optimizer_kwargs: {eps: 1e-5}}``)."""
+    (``policy_kwargs={optimizer_kwargs: {weight_decay: 1e-5}}``)."""
     if isinstance(value, dict):
         return {k: _number(v) for k, v in value.items()}
     if isinstance(value, list):

@@ -138,8 +138,10 @@ class FCMNet(JointViewAlgorithm, OnPolicyAlgorithm):
         )
         if isinstance(policy, str) and policy not in self.policy_aliases:  # SB3 would say only "Policy X unknown"
             raise ValueError(f"policy must be one of {list(self.policy_aliases)}, got {policy!r}")
-        if n_threads is not None:
-            th.set_num_threads(n_threads)
+        # SB3's load constructs with _init_setup_model=False: the save's n_threads (or load's
+        # n_threads=...) applies in _setup_model, and an older save without one leaves torch alone
+        self.n_threads = n_threads if _init_setup_model else None
+        self._apply_threads()
         env, env_id = as_joint_env(env, "FCMNet")
         given_channels = settings["n_channels"]  # None: one channel per agent, as the policy takes it
         if env is not None:
@@ -150,14 +152,14 @@ class FCMNet(JointViewAlgorithm, OnPolicyAlgorithm):
         self.env_id = env_id  # saved too: a registered task needs no env to evaluate
         self.env_kwargs = registered_kwargs(env) if env_id else None  # and what it was made with
         self.recurrent = True
-        policy_kwargs = {
+        ours = {
             "n_channels": given_channels,
             **{name: settings[name] for name in ("encoder_dim", "critic_encoder_dim", "channel_dim", "memory_dim")},
             "log_std_init": settings["log_std_init"],
             "action_dims": action_dims(env),
             "optimizer_kwargs": {"eps": settings["adam_eps"]},
-            **(policy_kwargs or {}),
         }
+        policy_kwargs = hyperparameters.merge_policy_kwargs(ours, policy_kwargs or {})
         super().__init__(
             policy,
             env,
@@ -187,7 +189,12 @@ class FCMNet(JointViewAlgorithm, OnPolicyAlgorithm):
         if _init_setup_model:
             self._setup_model()
 
+    def _apply_threads(self) -> None:
+        if self.n_threads is not None:
+            th.set_num_threads(self.n_threads)
+
     def _setup_model(self) -> None:
+        self._apply_threads()
         self._setup_lr_schedule()
         self.set_random_seed(self.seed)
         self.policy = self.policy_class(  # type: ignore[assignment]
