@@ -158,8 +158,9 @@ def test_mistakes_sb3_users_make_are_explained():
 def test_policy_kwargs_merge_into_the_settings_and_leave_adams_eps_to_adam_eps():
     from sb3_ccfpg import FCMNet
 
-    for model in (CCFPG("PredatorPrey-3", adam_eps=0.05, policy_kwargs={"optimizer_kwargs": {"weight_decay": 1e-4}}),
-                  FCMNet("PredatorPrey-3", adam_eps=1e-3, policy_kwargs={"optimizer_kwargs": {"weight_decay": 1e-4}})):  # fmt: skip
+    decay = {"optimizer_kwargs": {"weight_decay": 1e-4}}
+    for model in (CCFPG("PredatorPrey-3", adam_eps=0.05, policy_kwargs=decay),
+                  FCMNet("PredatorPrey-3", adam_eps=1e-3, policy_kwargs=decay)):  # fmt: skip
         optimizers = [o for o in vars(model.policy).values() if isinstance(o, torch.optim.Optimizer)]
         assert optimizers and all(o.defaults["weight_decay"] == 1e-4 for o in optimizers)
         assert all(o.defaults["eps"] == model.hyperparameters["adam_eps"] for o in optimizers)  # as recorded
