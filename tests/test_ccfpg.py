@@ -260,6 +260,9 @@ def test_learning_logs_every_component():
     for key in ("critic_loss", "actor_loss", "q_abs_mean", "q_tot_mean", "message_norm", "attention_entropy"):
         assert np.isfinite(logged[f"train/{key}"]), key
     assert logged["train/attention_entropy"] == pytest.approx(np.log(2), abs=0.2)  # two senders
+    rates = model.hyperparameters  # SB3 logs learning_rate, the critics'; each component's is logged
+    assert logged["train/learning_rate"] == rates["critic_lr"]
+    assert (logged["train/actor_learning_rate"], logged["train/comm_learning_rate"]) == (rates["actor_lr"], rates["comm_lr"])
 
 
 def test_aggregated_messages_are_stored_with_each_transition():

@@ -267,3 +267,20 @@ def test_load_sets_torchs_threads_as_the_model_was_made_and_only_then(name, tmp_
         assert th.get_num_threads() == 1
     finally:
         th.set_num_threads(before)
+
+
+@pytest.mark.parametrize("name", [n for n in NAMES if registry.get(n).off_policy])
+def test_load_takes_table_1s_rates_and_a_new_update_schedule(name, tmp_path):
+    """As SB3's ``load(path, learning_rate=...)`` changes a TD3: the rates (learning_rate refused,
+    as by the constructor) and, for the recurrent setup, the episodes between updates."""
+    small(name, "RecurrentPolicy").save(tmp_path / "m")
+    model = registry.load(tmp_path / "m", env="PredatorPrey-3", actor_lr=1e-5, critic_lr=2e-5)
+    model.learn(150)  # past learning_starts: updates ran with the new rates
+    assert [g["lr"] for g in model.policy.actor_optimizer.param_groups] == [1e-5]
+    assert [g["lr"] for g in model.policy.critic_optimizer.param_groups] == [2e-5]
+    assert (model.hyperparameters["actor_lr"], model.hyperparameters["critic_lr"]) == (1e-5, 2e-5)
+    rescheduled = registry.load(tmp_path / "m", env="PredatorPrey-3", train_freq=(2, "episode"), gradient_steps=3)
+    assert (rescheduled.train_freq.frequency, rescheduled.train_freq.unit.value) == (2, "episode")
+    assert rescheduled.gradient_steps == 3 and rescheduled.hyperparameters["gradient_steps"] == 3
+    with pytest.raises(TypeError, match="has two learning rates"):
+        registry.load(tmp_path / "m", learning_rate=1e-5)

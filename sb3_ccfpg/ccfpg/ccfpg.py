@@ -350,6 +350,19 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         if getattr(self, "hyperparameters", None):  # the record says what it trains with now
             self.hyperparameters = {**self.hyperparameters, **json.loads(json.dumps(hp))}
 
+    def _reschedule(self, train_freq: Any, gradient_steps: Any) -> None:
+        """The update schedule ``load`` was given, in place of the saved per-episode one that
+        :meth:`_setup_model` fitted to the envs (either argument ``None``: the saved one's)."""
+        protocol = self.episode_protocol or {}
+        freq = protocol["train_freq"] if train_freq is None else train_freq
+        freq = tuple(freq) if isinstance(freq, list) else freq
+        steps = protocol["gradient_steps"] if gradient_steps is None else gradient_steps
+        per_episode = isinstance(freq, tuple) and freq[1] == "episode"
+        self.episode_protocol = {"train_freq": freq, "gradient_steps": steps} if per_episode else None
+        self.train_freq, self.gradient_steps = freq, steps
+        self._refit_episodes_to_envs()
+        self._convert_train_freq()
+
     @staticmethod
     def _default_noise(env: Any, std: float, correlation: float = 0.0) -> ActionNoise | None:
         if env is None:
@@ -452,7 +465,7 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         envs_reset = reset_num_timesteps or self._last_obs is None  # what SB3 does next
         self._check_episode_length()
         noise = self.action_noise
-        if isinstance(noise, VectorizedActionNoise) and noise.n_envs != self.env.num_envs:  # loaded with other envs
+        if isinstance(noise, VectorizedActionNoise) and self.env is not None and noise.n_envs != self.env.num_envs:
             self.action_noise = noise.base_noise  # SB3 vectorises it again for the envs there are now
         result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
         if envs_reset:  # fresh episodes: fresh trajectories, and no half-collected episode goes on
@@ -520,8 +533,10 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         self._update_learning_rate(self.policy.critic_optimizer)
         progress = self._current_progress_remaining
         update_learning_rate(self.policy.actor_optimizer, self.actor_lr_schedule(progress))
+        self.logger.record("train/actor_learning_rate", self.actor_lr_schedule(progress))  # SB3's: the critics'
         if self.policy.comm_optimizer is not None:
             update_learning_rate(self.policy.comm_optimizer, self.comm_lr_schedule(progress))
+            self.logger.record("train/comm_learning_rate", self.comm_lr_schedule(progress))
         if self.communication_start is None:  # before the first update: the weights diagnostics compare with
             self.communication_start = self._communication_weights()
         stats: dict[str, list[th.Tensor]] = {}
@@ -854,7 +869,25 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
     def load(
         cls, path, env=None, device="auto", custom_objects=None, print_system_info=False, force_reset=True, **kwargs
     ):  # type: ignore[override]
+        """SB3's ``load``, whose ``kwargs`` change the model as it loads; the learning rates are
+        Table 1's here (``actor_lr``, ``critic_lr``, ``comm_lr``: floats or schedules), and
+        ``train_freq``/``gradient_steps`` replace a recurrent model's per-episode schedule too."""
+        if kwargs.get("learning_rate") is not None:
+            raise TypeError(f"{cls.__name__} {cls.refused_arguments['learning_rate']}")
+        hyperparameters.check_all(hyperparameters.plain_all(kwargs))
+        rates = {name: kwargs.pop(name) for name in ("actor_lr", "critic_lr", "comm_lr") if name in kwargs}
+        if "critic_lr" in rates:
+            kwargs["learning_rate"] = rates["critic_lr"]  # SB3's lr_schedule is the critics' (constructor's too)
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
+        for name in ("actor_lr", "comm_lr"):  # read at every update, as the constructor's
+            if name in rates:
+                setattr(model, f"{name}_schedule", rates[name] if callable(rates[name]) else FloatSchedule(rates[name]))
+        if model.episode_protocol is not None and {"train_freq", "gradient_steps"} & set(kwargs):
+            model._reschedule(kwargs.get("train_freq"), kwargs.get("gradient_steps"))
+        if model.hyperparameters:  # the record says what it trains with now
+            changed = {k: v for k, v in kwargs.items() if k in model.hyperparameters and k != "learning_rate"}
+            given = {**rates, **changed}
+            model.hyperparameters = {**model.hyperparameters, **json.loads(json.dumps(given, default=repr))}
         # A setting the save does not hold (saved before recipes, or before the setting existed) was
         # trained with the paper's value: it must not come from a task's present default recipe.
         saved = model.hyperparameters or {}
