@@ -262,7 +262,8 @@ def test_learning_logs_every_component():
     assert logged["train/attention_entropy"] == pytest.approx(np.log(2), abs=0.2)  # two senders
     rates = model.hyperparameters  # SB3 logs learning_rate, the critics'; each component's is logged
     assert logged["train/learning_rate"] == rates["critic_lr"]
-    assert (logged["train/actor_learning_rate"], logged["train/comm_learning_rate"]) == (rates["actor_lr"], rates["comm_lr"])
+    assert logged["train/actor_learning_rate"] == rates["actor_lr"]
+    assert logged["train/comm_learning_rate"] == rates["comm_lr"]
 
 
 def test_aggregated_messages_are_stored_with_each_transition():
