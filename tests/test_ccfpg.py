@@ -332,6 +332,28 @@ def test_save_load_round_trip(tmp_path):
     np.testing.assert_array_equal(fresh.predict(obs, deterministic=True)[0], expected)
 
 
+def test_a_replay_buffer_the_model_cannot_add_to_is_refused_and_its_own_kept(tmp_path):
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    saved = {}
+    for name, model in [("ccfpg", small(learning_starts=20)), ("facmac", small(FACMAC, learning_starts=20)),
+                        ("concat", small(aggregator="concat", learning_starts=20))]:  # fmt: skip
+        model.learn(30)
+        model.save_replay_buffer(tmp_path / name)
+        saved[name] = model
+    two_envs = small(env=DummyVecEnv([lambda: ccfpg_envs.make("PredatorPrey-3")] * 2))
+    for model, other, message in [
+        (saved["ccfpg"], "facmac", "a DictReplayBuffer of 0 message entries per step, where this CCFPG stores 6"),
+        (saved["ccfpg"], "concat", "a CommReplayBuffer of 12 message entries per step, where this CCFPG stores 6"),
+        (saved["facmac"], "ccfpg", "a CommReplayBuffer of 6 message entries per step, where this FACMAC stores 0"),
+        (two_envs, "ccfpg", "saved with 1 env\\(s\\), and this model steps 2: load it with as many envs"),
+    ]:
+        own = model.replay_buffer
+        with pytest.raises(ValueError, match=message):
+            model.load_replay_buffer(tmp_path / other)
+        assert model.replay_buffer is own
+
+
 def test_loading_another_algorithms_save_fails_clearly(tmp_path):
     TD3("MlpPolicy", "Pendulum-v1", learning_starts=10).save(tmp_path / "td3")
     with pytest.raises(ValueError, match=r"not a CCFPG save .*TD3"):

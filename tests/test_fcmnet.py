@@ -282,6 +282,15 @@ def test_defaults_are_the_authors():
     assert model.env_id == "PredatorPrey-3"
 
 
+def test_a_load_with_other_envs_keeps_16_minibatches_and_a_given_batch_size(tmp_path):
+    four = DummyVecEnv([lambda: ccfpg_envs.make("PredatorPrey-3")] * 4)
+    FCMNet("PredatorPrey-3").save(tmp_path / "default")
+    FCMNet("PredatorPrey-3", batch_size=50).save(tmp_path / "given")
+    loaded = FCMNet.load(tmp_path / "default", env=four)
+    assert loaded.batch_size == 4 * 512 // 16 and loaded.hyperparameters["batch_size"] == 128
+    assert FCMNet.load(tmp_path / "given", env=four).batch_size == 50
+
+
 def test_learns_saves_and_loads_as_an_sb3_algorithm(tmp_path):
     model = fcmnet("PredatorPrey-3")
     counter = Counter()

@@ -860,10 +860,31 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         return state_dicts, []
 
     def load_replay_buffer(self, path: Any, truncate_last_traj: bool = True) -> None:
+        """SB3's, refusing a buffer this model cannot add to (kept as it was then): one saved by
+        another algorithm or message width, or a transition buffer of another number of envs."""
+        own = self.replay_buffer
         super().load_replay_buffer(path, truncate_last_traj)
         buffer = self.replay_buffer
+        problem = self._foreign_buffer(buffer)
+        if problem:
+            self.replay_buffer = own
+            raise ValueError(f"{path}: {problem}")
         if isinstance(buffer, EpisodeReplayBuffer) and buffer.n_envs != self.n_envs:  # loaded with other envs
             buffer.collect_with(self.n_envs)
+
+    def _foreign_buffer(self, buffer: Any) -> str | None:
+        width = (self.replay_buffer_kwargs or {}).get("aggregated_dim", 0)
+        stored = getattr(buffer, "aggregated_dim", 0)
+        other_class = self.replay_buffer_class is not None and type(buffer) is not self.replay_buffer_class
+        if stored != width or other_class:
+            return (
+                f"a {type(buffer).__name__} of {stored} message entries per step, where this {type(self).__name__} "
+                f"stores {width} in a {getattr(self.replay_buffer_class, '__name__', 'DictReplayBuffer')}: "
+                "saved by another algorithm or message dimension"
+            )
+        if not isinstance(buffer, EpisodeReplayBuffer) and buffer.n_envs != self.n_envs:
+            return f"saved with {buffer.n_envs} env(s), and this model steps {self.n_envs}: load it with as many envs"
+        return None
 
     @classmethod
     def load(

@@ -177,6 +177,9 @@ class FCMNet(JointViewAlgorithm, OnPolicyAlgorithm):
             _init_setup_model=False,
             supported_action_spaces=(gymnasium.spaces.Box,),
         )
+        #: minibatches per epoch where batch_size was left to them (saved: a load with another
+        #: number of envs keeps the authors' 16, not the minibatch size)
+        self.minibatches = N_MINIBATCHES if settings["batch_size"] is None else None
         if settings["batch_size"] is None and env is not None:
             settings["batch_size"] = max(1, settings["n_steps"] * self.n_envs // N_MINIBATCHES)
         self.batch_size = settings["batch_size"]
@@ -195,6 +198,9 @@ class FCMNet(JointViewAlgorithm, OnPolicyAlgorithm):
 
     def _setup_model(self) -> None:
         self._apply_threads()
+        if getattr(self, "minibatches", None) and self.env is not None:  # a save from before: as saved
+            self.batch_size = max(1, self.n_steps * self.n_envs // self.minibatches)
+            self.hyperparameters = {**self.hyperparameters, "batch_size": self.batch_size}
         self._setup_lr_schedule()
         self.set_random_seed(self.seed)
         self.policy = self.policy_class(  # type: ignore[assignment]
