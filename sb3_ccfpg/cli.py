@@ -200,7 +200,7 @@ def evaluate(args: argparse.Namespace) -> None:
     zeroed = ", messages zeroed" if args.messages_zeroed else ""
     episodes = f"{len(returns)} greedy episode{'s' if len(returns) > 1 else ''}"
     summary = f"{returns.mean():.2f} ± {se} (mean ± standard error, {episodes}{zeroed})"
-    made_with = "".join(f", {name}={value!r}" for name, value in env_kwargs.items())
+    made_with = "".join(f", {name}={value!r}" for name, value in sorted(env_kwargs.items()))
     print(f"{model_path} on {env_id}{f' ({made_with[2:]})' if made_with else ''}: {summary}")
     if args.render:
         _render_gif(model, env_id, args.seed, Path(args.render), env_kwargs)
