@@ -266,15 +266,15 @@ def test_a_trial_that_trained_its_whole_budget_completes_whatever_the_pruner_say
 
 
 def test_seeds_are_averaged_in_lockstep(monkeypatch):
-    import sb3_ccfpg
+    from stable_baselines3.common import callbacks
 
     seen = []
 
-    def fake_returns(model, env, n_episodes):  # seed 0 scores 1, seed 1 scores 3
+    def fake_evaluation(model, env, n_eval_episodes, **kwargs):  # seed 0 scores 1, seed 1 scores 3
         seen.append((model.seed, model.num_timesteps))
-        return np.full(n_episodes, 1.0 + 2 * model.seed)
+        return [1.0 + 2 * model.seed] * n_eval_episodes, [25] * n_eval_episodes
 
-    monkeypatch.setattr(sb3_ccfpg, "greedy_returns", fake_returns)
+    monkeypatch.setattr(callbacks, "evaluate_policy", fake_evaluation)  # the paper's callback evaluates with it
     study = optuna.create_study(direction="maximize")
     study.optimize(lambda trial: search.train_and_score(trial, make_task()), n_trials=1)
     assert seen == [(0, 100), (1, 100), (0, 200), (1, 200), (0, 300), (1, 300)]
@@ -444,3 +444,27 @@ def test_two_workers_never_claim_the_same_queued_trial(tmp_path):
     claims["second"] = second.set_trial_state_values(trial_id, running)
     slow.join()
     assert sorted(claims.values()) == [False, True], claims  # exactly one worker has it
+
+
+@pytest.mark.parametrize("algo", ["ccfpg", "fcmnet"])
+def test_a_trials_curve_is_that_of_ccfpg_train_with_its_settings(tmp_path, algo):
+    """Each seed of a trial is the run ``ccfpg train --seed k`` makes: evaluated at the step as it
+    is, and with its own random generators though the seeds learn in turns in one process."""
+    from sb3_ccfpg.cli import main
+
+    fixed = {"ccfpg": {"learning_starts": 100, "batch_size": 4, "buffer_size": 50, "actor_lr": 0.01},
+             "fcmnet": {"n_steps": 64, "batch_size": 32, "learning_rate": 0.001}}[algo]  # fmt: skip
+    task = search.Task(env="PredatorPrey-6", algo=algo, timesteps=300, eval_every=100, eval_episodes=5, seeds=2,
+                       last=2, fixed=fixed, space={})  # fmt: skip
+    study = optuna.create_study(direction="maximize")
+    study.optimize(lambda trial: search.train_and_score(trial, task), n_trials=1)
+    curve = study.trials[0].user_attrs["curve"]
+    sets = [f"--set={name}={value}" for name, value in fixed.items()]
+    runs = []
+    for seed in (0, 1):
+        main(["train", "--env", "PredatorPrey-6", "--algo", algo, "--seed", str(seed), "--timesteps", "300",
+              "--eval-every", "100", "--eval-episodes", "5", "--log-dir", str(tmp_path), *sets])  # fmt: skip
+        runs.append(np.load(tmp_path / f"PredatorPrey-6__{algo}__seed{seed}" / "evaluations.npz")["results"].mean(1))
+    assert [step for step, _ in curve] == [100, 200, 300]
+    np.testing.assert_allclose([value for _, value in curve], np.mean(runs, axis=0))
+    assert len({tuple(r) for r in runs}) == 2  # the seeds differ: the check is not of one run twice

@@ -85,30 +85,72 @@ class Task:
 
 
 def train_and_score(trial: optuna.Trial, task: Task) -> float:
-    """Train the trial's seeds in lockstep, report each evaluation, return the final return."""
-    from sb3_ccfpg import greedy_returns
+    """Train the trial's seeds in lockstep, report each evaluation, return the final return.
+
+    Each seed's run is the one ``ccfpg train --seed k`` trains with the same settings, evaluated
+    as it is (the paper's callback, at the step, before that step's update), so a trial's curve
+    is that run's: its models learn in turns between evaluations, each with its own random
+    generators saved and restored around its turn (they are process-wide, and a model's seed
+    sets them once, when it is made). Learning rates are constants here (the space and YAML give
+    no schedules), so the turns' progress counter changes nothing.
+    """
+    import tempfile
+
+    from sb3_ccfpg import PaperEvaluation
     from sb3_ccfpg.experiment import runs
 
     params = search_space.suggest(trial, task.space)
     algorithm = registry.get(task.algo)
     settings = {**task.fixed, **params}
-    models = [algorithm.make(task.env, seed=seed, verbose=0, **settings) for seed in range(task.seeds)]
-    eval_envs = [runs.evaluation_env(task.env, seed) for seed in range(task.seeds)]  # as ``ccfpg train``'s
     curve: list[list[float]] = []
     trial.set_user_attr("curve", curve)  # a retried trial starts with its predecessor's
     steps = range(task.eval_every, task.timesteps + 1, task.eval_every)
-    for step in steps:
-        for model in models:  # an on-policy model learns whole rollouts, so it may be past ``step`` already
-            if step > model.num_timesteps:
-                model.learn(step - model.num_timesteps, reset_num_timesteps=False)
-        value = float(np.mean([greedy_returns(m, e, task.eval_episodes).mean() for m, e in zip(models, eval_envs)]))
-        curve.append([step, value])
-        trial.set_user_attr("curve", curve)
-        trial.report(value, step)
-        # After the last evaluation there is no budget left to save: the trial has its value and completes.
-        if step < steps[-1] and trial.should_prune():
-            raise optuna.TrialPruned(f"pruned at step {step} (mean greedy return {value:.2f})")
+    with tempfile.TemporaryDirectory(prefix="ccfpg-trial-") as scratch:
+        models, generators, evaluations = [], [], []
+        for seed in range(task.seeds):
+            models.append(algorithm.make(task.env, seed=seed, verbose=0, **settings))
+            generators.append(_generators())  # as its construction left them, as in a run of its own
+            evaluations.append(PaperEvaluation(runs.evaluation_env(task.env, seed), Path(scratch) / str(seed),
+                                               every_steps=task.eval_every, n_episodes=task.eval_episodes))  # fmt: skip
+        for step in steps:
+            for seed, model in enumerate(models):  # an on-policy model learns whole rollouts: maybe past ``step``
+                if step > model.num_timesteps:
+                    _set_generators(generators[seed])
+                    model.learn(step - model.num_timesteps, callback=evaluations[seed], reset_num_timesteps=False)
+                    generators[seed] = _generators()
+            value = float(np.mean([_evaluation_at(e, step) for e in evaluations]))
+            curve.append([step, value])
+            trial.set_user_attr("curve", curve)
+            trial.report(value, step)
+            # After the last evaluation there is no budget left to save: the trial has its value and completes.
+            if step < steps[-1] and trial.should_prune():
+                raise optuna.TrialPruned(f"pruned at step {step} (mean greedy return {value:.2f})")
     return float(np.mean([v for _, v in curve[-task.last :]]))
+
+
+def _generators() -> tuple[Any, ...]:
+    """The process-wide random generators' states (Python's, NumPy's, torch's)."""
+    import random
+
+    import torch as th
+
+    return random.getstate(), np.random.get_state(), th.get_rng_state()
+
+
+def _set_generators(states: tuple[Any, ...]) -> None:
+    import random
+
+    import torch as th
+
+    random.setstate(states[0])
+    np.random.set_state(states[1])
+    th.set_rng_state(states[2])
+
+
+def _evaluation_at(evaluation: Any, step: int) -> float:
+    """The mean greedy return the paper's callback recorded at ``step``."""
+    results = dict(zip(evaluation.evaluations_timesteps, evaluation.evaluations_results))
+    return float(np.mean(results[step]))
 
 
 def count(study: optuna.Study, *states: TrialState) -> int:
