@@ -90,6 +90,9 @@ def main(argv: list[str] | None = None) -> None:
     runs = Path(args.runs_dir or f"runs/reproduce{suffix}")
     results = Path(args.results or REPO_ROOT / f"results{suffix}")
     if args.publish or args.report:
+        if args.publish and not runs.is_dir():  # a mistyped or relative --runs-dir would publish nothing
+            print(f"reproduce.py: no runs folder {runs.resolve()}; pass the grid's --runs-dir", file=sys.stderr)
+            raise SystemExit(2)
         publish(runs, results) if args.publish else report(results)
         return
     try:
@@ -98,24 +101,26 @@ def main(argv: list[str] | None = None) -> None:
         envs, algos = _subset(args.envs, ENVS, "--envs"), _subset(args.algos, ALGOS, "--algos")
         seeds = tuple(parse_seeds(args.seeds)) if args.seeds else None
         cells, name = _cells_and_study(args, envs, algos, seeds)
-        if args.list:
-            for cell in cells:
-                print(cell.key, f"{cell.timesteps:,} steps", cell.run_dir(runs))
+        if not cells:
+            raise UsageError(f"this grid has no cell for --envs {args.envs} (the ablation's tasks: {list(ABLATION_ENVS)})")
+        if args.only is not None and not [c for c in cells if matches_any(c.key, args.only.split(","))]:
+            raise UsageError(f"--only {args.only!r} matches no cell of this grid; --list shows their keys")
         if args.storage:
             studies.check_url(args.storage)
         url = studies.storage_url(args.storage, runs / "optuna.db")
+        if args.list:  # reads the queue where there is one; queues nothing
+            for cell in cells:
+                print(cell.key, f"{cell.timesteps:,} steps", cell.run_dir(runs))
+            queued = _existing_study(url, name)
+            print(f"queue {name} in {studies.shown(url)}: {status(queued) if queued else 'not queued yet'}")
+            return
         study = open_queue(url, name, cells, args.heartbeat)
         if args.only is not None:
-            if not [c for c in cells if matches_any(c.key, args.only.split(","))]:
-                raise UsageError(f"--only {args.only!r} matches no cell of this grid; --list shows their keys")
             study = ClaimMatching(study, args.only, studies.open_storage(url, heartbeat=args.heartbeat))
     except (UsageError, studies.StorageError) as error:
         print(f"reproduce.py: {error}", file=sys.stderr)
         raise SystemExit(2) from None
     queue = study.study if isinstance(study, ClaimMatching) else study
-    if args.list:
-        print(f"queue {name} in {studies.shown(url)}: {status(queue)}")
-        return
     if args.retry_failed:
         print(f"queued {requeue_failed(queue)} failed cells again")
     if args.workers > 1:
@@ -134,6 +139,14 @@ def main(argv: list[str] | None = None) -> None:
             print(f"\nworker stopped ({held}); the same command continues the grid", file=sys.stderr)
             raise SystemExit(130) from None
     print(f"queue {name}: {status(queue)}")
+
+
+def _existing_study(url: str, name: str) -> optuna.Study | None:
+    """The study ``name`` where its storage holds it, creating neither the storage nor the study."""
+    if url.startswith("sqlite:///") and not Path(url.removeprefix("sqlite:///")).exists():
+        return None
+    storage = studies.open_storage(url)
+    return optuna.load_study(study_name=name, storage=storage) if name in optuna.get_all_study_names(storage) else None
 
 
 def _cells_and_study(args: argparse.Namespace, envs, algos, seeds) -> tuple[list[Cell], str]:

@@ -224,7 +224,16 @@ def test_bad_grid_arguments_exit_2(tmp_path):
     args = ["--recipe", "trainable_recompute", "--algos", "facmac", "--list"]
     done = subprocess.run([*REPRODUCE, *args], cwd=tmp_path, capture_output=True, text=True)
     assert done.returncode == 2 and "trains none of ['facmac']" in done.stderr and "recipe_home" in done.stderr
-    assert list(tmp_path.iterdir()) == []
+    for args, message in [
+        (["--only", "nothing/*"], "--only 'nothing/*' matches no cell of this grid"),
+        (["--ablation", "--envs", "MultiAgentHalfCheetah-6x1"], "this grid has no cell for --envs"),
+        (["--publish", "--runs-dir", "typo"], f"no runs folder {tmp_path / 'typo'}"),
+    ]:
+        done = subprocess.run([*REPRODUCE, "--budget", "smoke", *args], cwd=tmp_path, capture_output=True, text=True)
+        assert done.returncode == 2 and message in done.stderr, done.stderr
+    listed = subprocess.run([*REPRODUCE, "--budget", "smoke", "--list"], cwd=tmp_path, capture_output=True, text=True)
+    assert listed.returncode == 0 and listed.stdout.splitlines()[-1].endswith(": not queued yet")
+    assert list(tmp_path.rglob("optuna.db")) == []  # none of them queued anything, nor made a database
 
 
 def synthetic(algo: str, finals: list[float], early: float = 0.0, env: str = "PredatorPrey-6") -> list:

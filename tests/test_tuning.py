@@ -356,6 +356,8 @@ def _within(param: search_space.Param, value) -> bool:
         (["--env", "PredatorPrey-3", "--set", "gamma"], "--set expects key=value, got 'gamma'"),
         (["--env", "PredatorPrey-3", "--set", "gama=0.9"], "unknown hyperparameters ['gama']"),
         (["--env", "PredatorPrey-3", "--set", "seed=5"], "['seed'] belong to the run, not to ccfpg's settings"),
+        (["--env", "PredatorPrey-3", "--set", "policy=Nope"], "policy must be one of ['CCFPGPolicy', 'MlpPolicy'"),
+        (["--env", "PredatorPrey-3", "--set", "device=nope"], "Expected one of cpu, cuda"),
         (["--env", "PredatorPrey-3", "--tune", "gamma"], "--tune: unknown parameters ['gamma']"),
         (["--env", "PredatorPrey-3", "--storage", "postgresql://nobody@127.0.0.1:1/none"], "cannot reach storage"),
         (["--env", "PredatorPrey-3", "--storage", "mongodb://host/db"], "unknown database kind 'mongodb'"),

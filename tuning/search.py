@@ -265,6 +265,10 @@ def make_task(args: argparse.Namespace) -> Task:
         raise UsageError(str(error)) from None
     if not space:
         raise UsageError("nothing to search: every parameter is fixed or dropped; check --set and --space")
+    try:  # what only the constructor refuses (a policy or device name...) fails now, not in every trial
+        registry.get(args.algo).make(args.env, seed=0, **fixed)
+    except (TypeError, ValueError, RuntimeError, AssertionError) as error:
+        raise UsageError(str(error).splitlines()[0]) from None
     return Task(
         args.env, args.algo, args.timesteps, eval_every, args.eval_episodes, args.seeds, args.last, fixed, space
     )
