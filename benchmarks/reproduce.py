@@ -102,7 +102,8 @@ def main(argv: list[str] | None = None) -> None:
         seeds = tuple(parse_seeds(args.seeds)) if args.seeds else None
         cells, name = _cells_and_study(args, envs, algos, seeds)
         if not cells:
-            raise UsageError(f"this grid has no cell for --envs {args.envs} (the ablation's tasks: {list(ABLATION_ENVS)})")
+            tasks = list(ABLATION_ENVS)
+            raise UsageError(f"this grid has no cell for --envs {args.envs} (the ablation's tasks: {tasks})")
         if args.only is not None and not [c for c in cells if matches_any(c.key, args.only.split(","))]:
             raise UsageError(f"--only {args.only!r} matches no cell of this grid; --list shows their keys")
         if args.storage:
