@@ -9,15 +9,25 @@ setup:
 demo: setup  ## train CCFPG briefly on PredatorPrey-6; learning curve and episode in runs/demo/
 	$(PY) scripts/demo.py --out runs/demo --env PredatorPrey-6 --timesteps 10000
 
-test: setup  ## lint, then the whole test suite (beside a throwaway PostgreSQL server, for the tuner)
-	$(PY) -m ruff check ccfpg_envs sb3_ccfpg tuning tests benchmarks scripts notebooks
-	$(PY) -m ruff format --check ccfpg_envs sb3_ccfpg tuning tests benchmarks scripts notebooks
+LINTED := ccfpg_envs sb3_ccfpg tuning tests benchmarks scripts notebooks
+
+lint: setup  ## ruff's lint and format checks, as the test target runs them first
+	$(PY) -m ruff check $(LINTED)
+	$(PY) -m ruff format --check $(LINTED)
+
+test: lint  ## lint, then the whole test suite (beside a throwaway PostgreSQL server, for the tuner)
 	scripts/with_postgres.sh $(PY) -m pytest -n auto
 
-bench: setup  ## the performance tables of the README
+# The README's commands, each above its table; the environments' reference column needs FACMAC's
+# particle env and its venv (the README's Throughput section), without which it stays empty.
+bench: setup  ## the performance tables of the README, with the README's commands
 	$(PY) benchmarks/env_throughput.py
-	$(PY) benchmarks/train_throughput.py
-	$(PY) benchmarks/train_throughput.py --predator-prey
+	$(PY) benchmarks/train_throughput.py --steps 100 --threads 1 --rounds 2
+	$(PY) benchmarks/train_throughput.py --steps 100 --threads 2 --rounds 2
+	$(PY) benchmarks/train_throughput.py --predator-prey --episodes 40 --threads 2 --rounds 3 --n-envs 1 8
+	$(PY) benchmarks/train_throughput.py --predator-prey --episodes 40 --threads 1 --rounds 3 --n-envs 1 8
+	$(PY) benchmarks/train_throughput.py --predator-prey --episodes 40 --threads 1 --rounds 2 --n-envs 1 \
+		--algos facmac g2anet fcmnet
 
 # The runs the notebook reads (`make notebook CCFPG_RUNS=path`, or CCFPG_RUNS=path in the environment): made
 # absolute here, against the folder make runs in, since Jupyter starts the kernel in notebooks/.
