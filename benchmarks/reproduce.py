@@ -115,9 +115,10 @@ def main(argv: list[str] | None = None) -> None:
             queued = _existing_study(url, name)
             print(f"queue {name} in {studies.shown(url)}: {status(queued) if queued else 'not queued yet'}")
             return
-        study = open_queue(url, name, cells, args.heartbeat)
-        if args.only is not None:
-            study = ClaimMatching(study, args.only, studies.open_storage(url, heartbeat=args.heartbeat))
+        # every worker claims as ClaimMatching does: its cells (all of them without --only), a cell
+        # queued again by a stopped worker before the others
+        queued = open_queue(url, name, cells, args.heartbeat)
+        study = ClaimMatching(queued, args.only or "*", studies.open_storage(url, heartbeat=args.heartbeat))
     except (UsageError, studies.StorageError) as error:
         print(f"reproduce.py: {error}", file=sys.stderr)
         raise SystemExit(2) from None

@@ -382,6 +382,33 @@ def test_only_runs_timed_from_their_first_step_to_their_last_give_minutes_per_ru
     ]
 
 
+@pytest.mark.filterwarnings("ignore:Heartbeat of storage:UserWarning")
+def test_a_cell_queued_again_is_claimed_before_the_cells_behind_it(tmp_path):
+    """A stopped worker's cell (its checkpoints on disk) goes back to the end of Optuna's queue;
+    the next worker takes it first, so a half-trained run does not wait behind the whole grid."""
+    cells = grid.grid("smoke", envs=("PredatorPrey-6",), algos=("ccfpg", "facmac"), sweep=False)
+    url = f"sqlite:///{tmp_path / 'q.db'}"
+    study = queue.open_queue(url, "q", cells, heartbeat=5)
+    worker = queue.ClaimMatching(study, "*", studies.open_storage(url, heartbeat=5))
+    first = worker.ask()
+    assert first.suggest_categorical("cell", [c.key for c in cells]) == "PredatorPrey-6/ccfpg/seed0"
+    study.tell(first, state=optuna.trial.TrialState.FAIL)  # stopped
+    queue.requeue_trial(study, first.number)
+    again = worker.ask()
+    assert again.number == 2 and again.suggest_categorical("cell", [c.key for c in cells]) == cells[0].key
+
+
+def test_a_run_started_again_from_its_first_step_keeps_the_time_of_its_stopped_calls(tmp_path):
+    cell = grid.grid("smoke", envs=("PredatorPrey-6",), algos=("facmac",), sweep=False)[0]
+    run = cell.run_dir(tmp_path)
+    run.mkdir(parents=True)
+    (run / "config.yaml").write_text(yaml.safe_dump({"env": cell.env, "algo": cell.algo, "seed": cell.seed}))
+    (run / "timing.csv").write_text('from_step,to_step,seconds,machine\n0,0,23.8,"vm"\n')  # stopped before a checkpoint
+    _, start = runner._training(cell, run)
+    assert start == 0 and not (run / "config.yaml").exists()  # started afresh
+    assert (run / "timing.csv").read_text().splitlines()[1:] == ['0,0,23.8,"vm"']
+
+
 def test_a_terminated_worker_queues_its_cell_again_and_keeps_its_time(tmp_path):
     import signal
     import time

@@ -57,9 +57,11 @@ class ClaimMatching:
 
     def _claim(self) -> int | None:
         study_id = self.storage.get_study_id_from_name(self.study.study_name)
-        for frozen in self.study.get_trials(deepcopy=False, states=(TrialState.WAITING,)):
-            if not self.matches(frozen):
-                continue
+        trials = self.study.get_trials(deepcopy=False)
+        started = {_cell_key(t) for t in trials if t.state != TrialState.WAITING}
+        waiting = [t for t in trials if t.state == TrialState.WAITING and self.matches(t)]
+        # a cell queued again (a stopped worker's, with its checkpoints) first, then in queue order
+        for frozen in sorted(waiting, key=lambda t: (_cell_key(t) not in started, t.number)):
             trial_id = self.storage.get_trial_id_from_study_id_trial_number(study_id, frozen.number)
             try:
                 if self.storage.set_trial_state_values(trial_id, TrialState.RUNNING):

@@ -59,7 +59,12 @@ def _training(cell: Cell, run: Path) -> tuple[functools.partial[Path], int]:
         return functools.partial(runs.resume, run, cell.timesteps), start_step
     if run.exists():
         print(f"{cell.key}: no checkpoint to continue from in {run}; starting it again", flush=True)
+        timing = run / "timing.csv"
+        spent = timing.read_text() if timing.exists() else None  # the stopped calls' time counts too
         shutil.rmtree(run)
+        if spent:
+            run.mkdir(parents=True)
+            timing.write_text(spent)
     settings = {"message_dim": cell.message_dim} if cell.message_dim is not None else {}
     settings.update(cell.settings)
     runs.check_settings(cell.algo, settings)
