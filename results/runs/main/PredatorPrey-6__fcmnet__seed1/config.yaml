@@ -1,0 +1,30 @@
+env: PredatorPrey-6
+algo: fcmnet
+seed: 1
+timesteps: 300000
+eval_every: null
+eval_episodes: 10
+checkpoint_every: 10000
+n_envs: 1
+settings: {}
+hyperparameters:
+  policy: FCMNetPolicy
+  learning_rate: 0.0003
+  n_steps: 512
+  batch_size: 32
+  n_epochs: 10
+  gamma: 0.99
+  gae_lambda: 0.95
+  clip_range: 0.2
+  clip_range_vf: 0.2
+  normalize_advantage: true
+  ent_coef: 0.01
+  vf_coef: 1.0
+  max_grad_norm: 20.0
+  n_channels: 6
+  encoder_dim: 128
+  critic_encoder_dim: 256
+  channel_dim: 64
+  memory_dim: 64
+  log_std_init: 0.0
+  adam_eps: 1.0e-05
