@@ -92,11 +92,15 @@ class JointView(gymnasium.Env):
         from ccfpg_envs.registration import identify, spec_of
 
         found = identify(self.par_env)
-        self.registered_id: str | None = found[0] if found else None
         if found:
             view = {"team_reward": team_reward} if team_reward != "shared" else {}
             view.update({"state": state} if state != "auto" else {})
             self.spec = spec_of(found[0], {**found[1], **view})
+
+    @property
+    def registered_id(self) -> str | None:
+        """The registered id this view is (its spec's), ``None`` for any other env."""
+        return self.spec.id if self.spec is not None else None
 
     @property
     def max_episode_steps(self) -> int | None:

@@ -35,7 +35,7 @@ from sb3_ccfpg.common import hyperparameters
 from sb3_ccfpg.common.aggregator import sender_entropy
 from sb3_ccfpg.common.algorithm import JointViewAlgorithm
 from sb3_ccfpg.common.buffers import CommReplayBuffer, EpisodeReplayBuffer
-from sb3_ccfpg.common.joint_view import action_dims, as_joint_env, max_episode_steps, registered_kwargs
+from sb3_ccfpg.common.joint_view import action_dims, as_joint_env, max_episode_steps
 from sb3_ccfpg.common.param_noise import ParameterNoise
 from sb3_ccfpg.common.steps import Steps, mean_over_steps, steps_of
 
@@ -223,10 +223,7 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
             {"n_threads": n_threads, "stats_window_size": stats_window_size, "verbose": verbose, "seed": seed,
              "action_noise": action_noise, **(policy_kwargs or {})}
         )  # fmt: skip
-        # SB3's load constructs with _init_setup_model=False: the save's n_threads (or load's
-        # n_threads=...) applies in _setup_model, and an older save without one leaves torch alone
-        self.n_threads = n_threads if _init_setup_model else None
-        self._apply_threads()
+        self._take_threads(n_threads, _init_setup_model)
         env, env_id = as_joint_env(env, type(self).__name__)
         explicit = hyperparameters.plain_all(dict(
             message_dim=message_dim, attention_dim=attention_dim, actor_lr=actor_lr, critic_lr=critic_lr,
@@ -244,8 +241,7 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         ))  # fmt: skip
         hp = presets.resolve(env_id, explicit)
         hyperparameters.check_all({k: v for k, v in hp.items() if k != "mlp_policy"})
-        if isinstance(hp["policy"], str):  # SB3 would say only "Policy X unknown"
-            check_choice("policy", hp["policy"], tuple(self.policy_aliases))
+        self._check_policy_name(hp["policy"])  # as resolved from the presets
         policy = self.policy_aliases.get(hp["policy"], hp["policy"])
         self.recurrent = isinstance(policy, type) and issubclass(policy, RecurrentCCFPGPolicy)
         mlp_overrides = hp.pop("mlp_policy", {})
@@ -260,8 +256,7 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         if self.recurrent:
             self._fit_episodes_to_envs(env, hp, verbose)
         self.algorithm = type(self).__name__  # saved with the model: load() checks it
-        self.env_id = env_id  # saved too: `ccfpg evaluate model.zip` needs no --env for a registered task
-        self.env_kwargs = registered_kwargs(env) if env_id else None  # and what it was made with
+        self._record_task(env, env_id)
         self.hyperparameters = json.loads(json.dumps(hp, default=repr))  # as resolved, JSON-shaped as saved
         self.aggregator, self.mixer = aggregator, mixer
         self.recipe, self.warmup_steps = hp["recipe"], hp["warmup_steps"]
@@ -504,10 +499,6 @@ class CCFPG(JointViewAlgorithm, OffPolicyAlgorithm):
         return result
 
     # ------------------------------------------------------------------ updates (Algorithm 1, lines 12-27)
-
-    def _apply_threads(self) -> None:
-        if self.n_threads is not None:
-            th.set_num_threads(self.n_threads)
 
     def _setup_model(self) -> None:
         self._apply_threads()

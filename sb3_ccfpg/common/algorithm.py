@@ -5,12 +5,13 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_ccfpg.common import hyperparameters
-from sb3_ccfpg.common.joint_view import as_joint_env, check_observation
+from sb3_ccfpg.common.joint_view import as_joint_env, check_observation, registered_kwargs
 from sb3_ccfpg.common.saves import check_saved_by
 
 
@@ -64,6 +65,29 @@ class JointViewAlgorithm:
         super().set_random_seed(seed)  # type: ignore[misc]
         if seed is not None:
             self.action_space.seed(action_space_seed(seed))  # type: ignore[attr-defined]
+
+    def _take_threads(self, n_threads: int | None, constructing: bool) -> None:
+        """``n_threads``, applied now and saved. SB3's ``load`` constructs with
+        ``_init_setup_model=False``: the save's (or load's ``n_threads=...``) then applies in
+        ``_setup_model`` (:meth:`_apply_threads`), and a save without one leaves torch alone."""
+        self.n_threads = n_threads if constructing else None
+        self._apply_threads()
+
+    def _check_policy_name(self, policy: Any) -> None:
+        """A policy given by name is one of ``policy_aliases`` (SB3 would say only "Policy X unknown")."""
+        aliases = list(self.policy_aliases)  # type: ignore[attr-defined]
+        if isinstance(policy, str) and policy not in aliases:
+            raise ValueError(f"policy must be one of {aliases}, got {policy!r}")
+
+    def _apply_threads(self) -> None:
+        if self.n_threads is not None:
+            th.set_num_threads(self.n_threads)
+
+    def _record_task(self, env: Any, env_id: str | None) -> None:
+        """Saved with the model: the registered task (``ccfpg evaluate model.zip`` needs no
+        ``--env``) and the keyword arguments its env was made with."""
+        self.env_id = env_id
+        self.env_kwargs = registered_kwargs(env) if env_id else None
 
     @classmethod
     def _wrap_env(cls, env: GymEnv, verbose: int = 0, monitor_wrapper: bool = True) -> VecEnv:

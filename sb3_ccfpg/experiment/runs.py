@@ -322,10 +322,11 @@ def _load_checkpoint(run_dir: Path, config: Mapping[str, Any]):
     env = ccfpg_envs.make(env) if isinstance(env, str) else env
     skipped = []
     for checkpoint in checkpoints_newest_first(run_dir):
+        problem = _unresumable(checkpoint, config)
+        if problem:
+            skipped.append(f"{checkpoint.name} ({problem})")
+            continue
         try:
-            problem = _unresumable(checkpoint, config)
-            if problem:
-                raise FileNotFoundError(problem)
             model = cls.load(checkpoint, env=env)
             if hasattr(model, "replay_buffer"):
                 model.load_replay_buffer(buffer_of(checkpoint))

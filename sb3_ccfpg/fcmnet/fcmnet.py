@@ -25,7 +25,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_ccfpg.common import hyperparameters
 from sb3_ccfpg.common.algorithm import JointViewAlgorithm
-from sb3_ccfpg.common.joint_view import action_dims, as_joint_env, registered_kwargs
+from sb3_ccfpg.common.joint_view import action_dims, as_joint_env
 from sb3_ccfpg.fcmnet.buffers import FCMNetRolloutBuffer
 from sb3_ccfpg.fcmnet.network import channel_orders
 from sb3_ccfpg.fcmnet.policies import FCMNetPolicy
@@ -136,12 +136,8 @@ class FCMNet(JointViewAlgorithm, OnPolicyAlgorithm):
         hyperparameters.check_all(
             {"n_threads": n_threads, "stats_window_size": stats_window_size, "verbose": verbose, "seed": seed}
         )
-        if isinstance(policy, str) and policy not in self.policy_aliases:  # SB3 would say only "Policy X unknown"
-            raise ValueError(f"policy must be one of {list(self.policy_aliases)}, got {policy!r}")
-        # SB3's load constructs with _init_setup_model=False: the save's n_threads (or load's
-        # n_threads=...) applies in _setup_model, and an older save without one leaves torch alone
-        self.n_threads = n_threads if _init_setup_model else None
-        self._apply_threads()
+        self._check_policy_name(policy)
+        self._take_threads(n_threads, _init_setup_model)
         env, env_id = as_joint_env(env, "FCMNet")
         given_channels = settings["n_channels"]  # None: one channel per agent, as the policy takes it
         if env is not None:
@@ -149,8 +145,7 @@ class FCMNet(JointViewAlgorithm, OnPolicyAlgorithm):
             channel_orders(n_agents, given_channels)  # n_channels in [1, N], or an error that says so
             settings["n_channels"] = n_agents if given_channels is None else given_channels
         self.algorithm = type(self).__name__  # saved with the model: load() checks it
-        self.env_id = env_id  # saved too: a registered task needs no env to evaluate
-        self.env_kwargs = registered_kwargs(env) if env_id else None  # and what it was made with
+        self._record_task(env, env_id)
         self.recurrent = True
         ours = {
             "n_channels": given_channels,
@@ -191,10 +186,6 @@ class FCMNet(JointViewAlgorithm, OnPolicyAlgorithm):
         self._last_states: RNNStates | None = None
         if _init_setup_model:
             self._setup_model()
-
-    def _apply_threads(self) -> None:
-        if self.n_threads is not None:
-            th.set_num_threads(self.n_threads)
 
     def _setup_model(self) -> None:
         self._apply_threads()
