@@ -258,6 +258,9 @@ def compare(args: argparse.Namespace) -> None:
         for note in skipped:
             print(f"ccfpg compare: skipped {note.split(';')[0]}", file=sys.stderr)
         written = analysis.write_report(found, args.out, last=args.last)
+        for run in analysis.short_runs(found, args.last):
+            print(f"ccfpg compare: {run.path} has {len(run.curve)} evaluations, fewer than --last {args.last}: "
+                  "its final return averages all of them", file=sys.stderr)  # fmt: skip
     except (ValueError, OSError) as error:
         raise UsageError(str(error).splitlines()[0]) from None
     print((Path(args.out) / "final_returns.md").read_text())

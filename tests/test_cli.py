@@ -286,6 +286,18 @@ def test_compare_writes_the_papers_curves_and_tables(tmp_path, capsys):
     assert "ccfpg | 20.00 ± 5.77" in printed.out
 
 
+def test_compare_says_which_runs_have_fewer_evaluations_than_last(tmp_path, capsys):
+    short = fake_run(tmp_path / "runs", "PredatorPrey-6", "ccfpg", 0, [0.0, 4.0])
+    fake_run(tmp_path / "runs", "PredatorPrey-6", "ccfpg", 1, [0.0, 0.0, 6.0, 8.0])
+    main(["compare", str(tmp_path / "runs"), "--out", str(tmp_path / "report"), "--last", "3"])
+    err = capsys.readouterr().err
+    assert err == (f"ccfpg compare: {short} has 2 evaluations, fewer than --last 3: "
+                   "its final return averages all of them\n")  # fmt: skip
+    table = (tmp_path / "report" / "final_returns.md").read_text()
+    assert "| ccfpg | 3.33 ± 1.33 | 2 |" in table  # seed 0: mean(0, 4) = 2; seed 1: mean(0, 6, 8) = 4.67
+    assert "averaged over all they have: PredatorPrey-6__ccfpg__seed0 (2)." in table
+
+
 def test_evaluate_a_run_prints_mean_and_standard_error_and_renders(tmp_path, capsys):
     run = train(tmp_path)
     main(["evaluate", str(run), "--episodes", "4", "--render", str(tmp_path / "episode.gif")])

@@ -130,6 +130,11 @@ def final_return_per_run(group: list[Run], last: int) -> np.ndarray:
     return np.array([r.curve[-last:].mean() for r in group])
 
 
+def short_runs(runs: list[Run], last: int) -> list[Run]:
+    """The runs with fewer than ``last`` evaluations: their final return averages all they have."""
+    return [r for r in runs if len(r.curve) < last]
+
+
 def bootstrap(runs: list[Run], last: int = 10, confidence: float = 0.95, samples: int = 10_000, seed: int = 0):
     """Per (env, algo): bootstrap mean over seeds of the final returns, with its bounds."""
     rng = np.random.default_rng(seed)
@@ -177,7 +182,7 @@ def write_report(runs: list[Run], out_dir: str | Path, last: int = 10) -> list[P
     finals, boot = final_returns(runs, last), bootstrap(runs, last)
     finals.to_csv(out / "final_returns.csv", index=False)
     boot.to_csv(out / "bootstrap.csv", index=False)
-    (out / "final_returns.md").write_text(_markdown_final(finals, last))
+    (out / "final_returns.md").write_text(_markdown_final(finals, last) + _markdown_short(runs, last))
     (out / "bootstrap.md").write_text(_markdown_bootstrap(boot))
     return [*written, out / "final_returns.csv", out / "final_returns.md", out / "bootstrap.csv", out / "bootstrap.md"]
 
@@ -237,6 +242,15 @@ def _markdown_final(finals: pd.DataFrame, last: int) -> str:
             f"| {row.seeds} | {row.timesteps} |"
         )
     return "\n".join(lines) + "\n"
+
+
+def _markdown_short(runs: list[Run], last: int) -> str:
+    """A line naming the runs whose final return rests on fewer evaluations than the table says."""
+    short = short_runs(runs, last)
+    if not short:
+        return ""
+    named = ", ".join(f"{r.path.name} ({len(r.curve)})" for r in short)
+    return f"\nFewer than {last} evaluations, so averaged over all they have: {named}.\n"
 
 
 def _markdown_bootstrap(boot: pd.DataFrame) -> str:
