@@ -386,6 +386,23 @@ def test_a_study_with_another_direction_is_refused(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["shared.db"]
 
 
+def test_a_study_of_someone_elses_with_trials_is_refused_without_waiting(tmp_path, monkeypatch):
+    from sb3_ccfpg.experiment import studies
+
+    storage = open_storage(f"sqlite:///{tmp_path / 's.db'}", heartbeat=5)
+    theirs = optuna.create_study(study_name="theirs", storage=storage, direction="maximize")
+    theirs.optimize(lambda trial: trial.suggest_float("x", 0, 1), n_trials=1)
+    waits = []
+    monkeypatch.setattr(studies.time, "sleep", waits.append)
+    with pytest.raises(StorageError, match=r"has no \['env'\] settings: not made by this command"):
+        open_study(storage, "theirs", {"env": "PredatorPrey-3"})
+    assert waits == []  # only a study without trials may still be in its creator's hands
+    optuna.create_study(study_name="empty", storage=storage, direction="maximize")
+    with pytest.raises(StorageError, match="not made by this command"):
+        open_study(storage, "empty", {"env": "PredatorPrey-3"})
+    assert waits == [1] * 30
+
+
 def test_open_study_refuses_other_settings_in_python(tmp_path):
     storage = open_storage(f"sqlite:///{tmp_path / 's.db'}", heartbeat=5)
     open_study(storage, "s", {"env": "PredatorPrey-3"})

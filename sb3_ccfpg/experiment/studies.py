@@ -137,7 +137,7 @@ def open_study(
                 f"study {name!r} exists in {shown(storage.url)} with direction {directions}, "
                 "but returns are maximised; pick another --study-name"
             )
-        stored = _settled_attrs(storage, name, attrs, summary.user_attrs)
+        stored = _settled_attrs(storage, name, attrs, summary.user_attrs, being_made=summary.n_trials == 0)
         differ = {k: (stored[k], v) for k, v in attrs.items() if k in stored and stored[k] != v}
         if differ:
             details = "; ".join(f"{k}: study has {old!r}, this command {new!r}" for k, (old, new) in differ.items())
@@ -151,12 +151,20 @@ def open_study(
     return study
 
 
-def _settled_attrs(storage: RDBStorage, name: str, attrs: dict[str, Any], stored: dict[str, Any]) -> dict[str, Any]:
-    """The settings of study ``name``, once the worker that created it has written them all."""
-    for _ in range(30):
+def _settled_attrs(
+    storage: RDBStorage, name: str, attrs: dict[str, Any], stored: dict[str, Any], being_made: bool
+) -> dict[str, Any]:
+    """The settings of study ``name``, once the worker that created it has written them all.
+
+    :param being_made: whether the study may still be in its creator's hands: one that holds trials
+        is not (its creator writes every setting before its first trial), so it is judged at once
+    """
+    for _ in range(30 if being_made else 0):
         if set(attrs) <= set(stored):
-            return stored
+            break
         time.sleep(1)
         stored = optuna.load_study(study_name=name, storage=storage).user_attrs
+    if set(attrs) <= set(stored):
+        return stored
     missing = sorted(set(attrs) - set(stored))
     raise StorageError(f"study {name!r} has no {missing} settings: not made by this command; pick another --study-name")
