@@ -134,13 +134,18 @@ def main(argv: list[str] | None = None) -> None:
     current: list[int | None] = [None]
     with _stop_on_signals():
         try:
-            work(study, cells, runs, results, poll_seconds=min(args.heartbeat, 30), current=current)
+            failed = work(study, cells, runs, results, poll_seconds=min(args.heartbeat, 30), current=current)
         except KeyboardInterrupt:  # Optuna marks this worker's trial failed: queue its cell again, checkpoints kept
             held = "its cell is queued again" if current[0] is not None else "it held no cell"
             requeue_trial(queue, current[0])
             print(f"\nworker stopped ({held}); the same command continues the grid", file=sys.stderr)
             raise SystemExit(130) from None
     print(f"queue {name}: {status(queue)}")
+    if failed:
+        cells_failed = f"{len(failed)} cell{'s' if len(failed) > 1 else ''} failed here"
+        print(f"reproduce.py: {cells_failed} ({', '.join(failed)}); each one's error is above, "
+              "and --retry-failed queues them again", file=sys.stderr)  # fmt: skip
+        raise SystemExit(1)
 
 
 def _existing_study(url: str, name: str) -> optuna.Study | None:

@@ -184,6 +184,38 @@ def test_interrupted_cells_are_queued_again_and_failed_ones_on_request(tmp_path)
     assert len(waiting) == 3 and waiting[-1].system_attrs["fixed_params"]["cell"] == interrupted.params["cell"]
 
 
+@pytest.mark.filterwarnings("ignore:Heartbeat of storage:UserWarning")
+def test_a_worker_returns_the_cells_that_failed_and_the_status_counts_cells_not_trials(tmp_path, monkeypatch):
+    cells = grid.grid("smoke", envs=("PredatorPrey-6",), algos=("ccfpg", "facmac"), sweep=False)
+    study = queue.open_queue(f"sqlite:///{tmp_path / 'q.db'}", "q", cells, heartbeat=5)
+
+    def train_cell(cell, runs, published):
+        if cell.algo == "facmac":
+            raise ValueError("diverged")
+        return 1.0
+
+    monkeypatch.setattr(queue, "train_cell", train_cell)
+    assert queue.work(study, cells, tmp_path / "runs") == ["PredatorPrey-6/facmac/seed0"]
+    assert queue.status(study) == "2 cells: 1 complete, 1 fail"
+    queue.requeue_failed(study)
+    assert queue.status(study) == "2 cells: 1 complete, 1 waiting"  # 3 trials, one per cell counted
+    monkeypatch.setattr(queue, "train_cell", lambda cell, runs, published: 2.0)
+    assert queue.work(study, cells, tmp_path / "runs") == []
+    assert queue.status(study) == "2 cells: 2 complete"
+
+
+def test_a_worker_whose_cell_failed_exits_1_naming_it(tmp_path, monkeypatch, capsys):
+    import reproduce
+
+    monkeypatch.setattr(reproduce, "work", lambda *args, **kwargs: ["PredatorPrey-6/facmac/seed0"])
+    args = ["--budget", "smoke", "--envs", "PredatorPrey-6", "--algos", "facmac", "--no-sweep"]
+    with pytest.raises(SystemExit) as exit_info:
+        reproduce.main([*args, "--runs-dir", str(tmp_path / "runs"), "--results", str(tmp_path / "results")])
+    assert exit_info.value.code == 1
+    err = capsys.readouterr().err
+    assert "1 cell failed here (PredatorPrey-6/facmac/seed0)" in err and "--retry-failed queues them again" in err
+
+
 def test_published_runs_hold_only_csv_and_the_report_is_regenerated_from_them(tmp_path):
     runs = tmp_path / "runs"
     small = ["--set", "batch_size=4", "--set", "learning_starts=100", "--set", "buffer_size=100"]

@@ -166,11 +166,7 @@ def requeue_failed(study: optuna.Study, errors: bool = True) -> int:
 
     :param errors: also those that failed with an error (else only interrupted ones)
     """
-    latest: dict[str, optuna.trial.FrozenTrial] = {}
-    for trial in study.get_trials(deepcopy=False):
-        key = _cell_key(trial)
-        if key is not None:
-            latest[key] = trial
+    latest = _latest_trials(study)
     failed = [k for k, t in latest.items() if t.state == TrialState.FAIL and (errors or "error" not in t.user_attrs)]
     for key in failed:
         study.enqueue_trial({"cell": key}, skip_if_exists=False)
@@ -184,14 +180,16 @@ def work(
     published: Path | None = None,
     poll_seconds: float = 30,
     current: list[int | None] | None = None,
-) -> None:
+) -> list[str]:
     """Claim queued cells until none is left, waiting while others run (one may be a killed
     worker's, queued again once its heartbeat is stale).
 
     :param current: holds the number of the trial this worker is on, for :func:`main` to queue
         again when interrupted
+    :return: the keys of the cells whose run failed in this worker
     """
     current = [None] if current is None else current
+    failed: list[str] = []
     by_key = {cell.key: cell for cell in cells}
 
     def objective(trial: optuna.Trial) -> float:
@@ -214,6 +212,8 @@ def work(
 
     def on_end(study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:
         current[0] = None
+        if trial.state == TrialState.FAIL and "error" in trial.user_attrs:
+            failed.append(_cell_key(trial) or str(trial.params.get("cell")))
         if not trial.user_attrs.get("not_queued"):
             outcome = f"final return {trial.value:.2f}" if trial.value is not None else trial.state.name.lower()
             print(f"[{time.strftime('%H:%M:%S')}] trial {trial.number}: {outcome}", flush=True)
@@ -226,7 +226,7 @@ def work(
         optuna.storages.fail_stale_trials(study)  # a killed worker's cell goes back to the queue
         if not [t for t in study.get_trials(deepcopy=False, states=(TrialState.WAITING,)) if mine(t)]:
             if not [t for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)) if mine(t)]:
-                return
+                return failed
             time.sleep(poll_seconds)
             continue
         if picky:
@@ -236,8 +236,21 @@ def work(
 
 
 def status(study: optuna.Study) -> str:
+    """The queue's cells by the state of each one's latest trial (a cell stopped and queued again,
+    or failed and retried, has several trials: it counts once, as it stands now)."""
     counts: dict[str, int] = {}
+    for trial in _latest_trials(study).values():
+        counts[trial.state.name.lower()] = counts.get(trial.state.name.lower(), 0) + 1
+    cells = sum(counts.values())
+    states = ", ".join(f"{n} {state}" for state, n in sorted(counts.items()))
+    return f"{cells} cell{'s' if cells != 1 else ''}: {states}" if cells else "no cells"
+
+
+def _latest_trials(study: optuna.Study) -> dict[str, optuna.trial.FrozenTrial]:
+    """Each cell's latest trial, by cell key (trials that claimed no cell left out)."""
+    latest: dict[str, optuna.trial.FrozenTrial] = {}
     for trial in study.get_trials(deepcopy=False):
-        if not trial.user_attrs.get("not_queued"):
-            counts[trial.state.name.lower()] = counts.get(trial.state.name.lower(), 0) + 1
-    return ", ".join(f"{n} {state}" for state, n in sorted(counts.items()))
+        key = _cell_key(trial)
+        if key is not None and not trial.user_attrs.get("not_queued"):
+            latest[key] = trial
+    return latest
