@@ -42,7 +42,7 @@ import optuna
 from reproduction.grid import ABLATION_ENVS, ALGOS, BUDGETS, ENVS, REPO_ROOT, Cell, ablation_grid, grid, recipe_grid
 from reproduction.publishing import code_version, publish, report, versions
 from reproduction.queue import ClaimMatching, matches_any, open_queue, requeue_failed, requeue_trial, status, work
-from reproduction.runner import machine
+from reproduction.runner import machine, progress
 
 from sb3_ccfpg.experiment import studies
 
@@ -111,7 +111,7 @@ def main(argv: list[str] | None = None) -> None:
         url = studies.storage_url(args.storage, runs / "optuna.db")
         if args.list:  # reads the queue where there is one; queues nothing
             for cell in cells:
-                print(cell.key, f"{cell.timesteps:,} steps", cell.run_dir(runs))
+                print(cell.key, f"{cell.timesteps:,} steps", cell.run_dir(runs), f"({progress(cell, runs, results)})")
             queued = _existing_study(url, name)
             print(f"queue {name} in {studies.shown(url)}: {status(queued) if queued else 'not queued yet'}")
             return
@@ -164,6 +164,9 @@ def _cells_and_study(args: argparse.Namespace, envs, algos, seeds) -> tuple[list
     if args.ablation:
         if args.recipe != "paper":
             raise UsageError("--ablation has arms of its own (ABLATION in reproduction/grid.py); drop --recipe")
+        if args.algos != ",".join(ALGOS) or args.no_sweep:
+            flag = "--algos" if args.algos != ",".join(ALGOS) else "--no-sweep"
+            raise UsageError(f"--ablation trains CCFPG's arms (ABLATION in reproduction/grid.py); drop {flag}")
         chosen = tuple(e for e in envs if e in ABLATION_ENVS) if args.envs != ",".join(ENVS) else ABLATION_ENVS
         return ablation_grid(args.budget, chosen, seeds), args.study_name or f"ablation-{args.budget}"
     if args.recipe not in recipe_names():

@@ -259,12 +259,14 @@ def test_bad_grid_arguments_exit_2(tmp_path):
     for args, message in [
         (["--only", "nothing/*"], "--only 'nothing/*' matches no cell of this grid"),
         (["--ablation", "--envs", "MultiAgentHalfCheetah-6x1"], "this grid has no cell for --envs"),
+        (["--ablation", "--algos", "facmac"], "--ablation trains CCFPG's arms (ABLATION in reproduction/grid.py)"),
         (["--publish", "--runs-dir", "typo"], f"no runs folder {tmp_path / 'typo'}"),
     ]:
         done = subprocess.run([*REPRODUCE, "--budget", "smoke", *args], cwd=tmp_path, capture_output=True, text=True)
         assert done.returncode == 2 and message in done.stderr, done.stderr
     listed = subprocess.run([*REPRODUCE, "--budget", "smoke", "--list"], cwd=tmp_path, capture_output=True, text=True)
     assert listed.returncode == 0 and listed.stdout.splitlines()[-1].endswith(": not queued yet")
+    assert listed.stdout.splitlines()[0].endswith("(not started)")  # where each cell's run stands
     assert list(tmp_path.rglob("optuna.db")) == []  # none of them queued anything, nor made a database
 
 

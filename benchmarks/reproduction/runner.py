@@ -46,6 +46,20 @@ def train_cell(cell: Cell, runs: Path, published: Path | None = None) -> float:
     return float(analysis.load_run(run).curve[-LAST:].mean())
 
 
+def progress(cell: Cell, runs: Path, published: Path | None = None) -> str:
+    """Where the cell's run stands, in words: finished (here, or published in ``published``, which
+    a worker then takes as done), trained so far, or not started."""
+    run = cell.run_dir(runs)
+    if _finished(run, cell.timesteps):
+        return "finished"
+    if published is not None and not run.exists():
+        earlier = cell.run_dir(published / "runs")
+        if _budget(earlier) == cell.timesteps and _steps_done(earlier) >= cell.timesteps:
+            return "finished, published"
+    done = _steps_done(run)
+    return f"{done:,} steps so far" if done else "not started"
+
+
 def _training(cell: Cell, run: Path) -> tuple[functools.partial[Path], int]:
     """What continues the run from its newest whole checkpoint, or starts it afresh when it has
     none (stopped before the first, or every one cut short), as ``ccfpg train`` would; and the
