@@ -164,7 +164,10 @@ def test_saved_and_loaded_with_its_own_settings(tmp_path):
     [
         ({"critic_attention_dim": 0}, "critic_attention_dim must be an integer >= 1"),
         ({"gumbel_temperature": 0.0}, "gumbel_temperature must be a number > 0"),
-        ({"message_dim": 3}, "FACMAC has no communication"),
+        (
+            {"attention_dim": 8},
+            r"G2ANet sends no messages between actors \(its critics' attention width is critic_attention_dim",
+        ),
     ],
 )
 def test_bad_settings_are_refused_naming_them(kwargs, message):

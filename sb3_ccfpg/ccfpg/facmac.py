@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 from sb3_ccfpg.ccfpg.ccfpg import CCFPG
 
@@ -30,10 +30,15 @@ class FACMAC(CCFPG):
     Takes CCFPG's arguments except the communication ones; the presets are CCFPG's.
     """
 
+    #: what the error for a communication argument says this algorithm lacks (after its name)
+    without_messages: ClassVar[str] = "has no communication"
+
     def __init__(self, env: Any, policy: Any = None, **kwargs: Any):
         given = sorted(name for name in COMMUNICATION_ARGS if kwargs.get(name) is not None)
         if given:
-            raise TypeError(f"FACMAC has no communication, so {given} do not apply; use CCFPG for messages")
+            raise TypeError(
+                f"{type(self).__name__} {self.without_messages}, so {given} do not apply; use CCFPG for messages"
+            )
         super().__init__(env, policy, aggregator="none", **kwargs)
 
     @staticmethod

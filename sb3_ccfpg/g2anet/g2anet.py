@@ -32,6 +32,9 @@ class G2ANet(FACMAC):
     :param kwargs: as :class:`~sb3_ccfpg.FACMAC`
     """
 
+    without_messages: ClassVar[str] = (
+        "sends no messages between actors (its critics' attention width is critic_attention_dim)"
+    )
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
         "CCFPGPolicy": G2ANetPolicy,  # the name the presets give MLP actors
         "MlpPolicy": G2ANetPolicy,
