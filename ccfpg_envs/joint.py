@@ -41,7 +41,8 @@ class JointView(gymnasium.Env):
     :param team_reward: ``"shared"`` (every agent gets the same reward; an error otherwise),
         ``"sum"`` or ``"mean"`` of the agents' rewards
     :param state: ``"auto"`` (the env's ``state()`` if it declares a ``state_space``, else the
-        concatenated observations), ``"env"`` or ``"concat"``
+        concatenated observations; an env with ``state()`` but no ``state_space`` is refused),
+        ``"env"`` or ``"concat"``
     """
 
     def __init__(self, env: Any, team_reward: str = "shared", state: str = "auto") -> None:
@@ -65,9 +66,7 @@ class JointView(gymnasium.Env):
         self._uniform_actions = len(set(self.action_dims)) == 1
         self._act_shapes = [s.shape for s in act_spaces]
         self._act_low, self._act_half_range, self._identity_scale = _padded_action_bounds(act_spaces, self.action_width)
-        if state == "env" and not hasattr(env, "state_space"):
-            raise ValueError(f'state="env" needs an env with state() and state_space; {type(env).__name__} has none')
-        self._use_env_state = state == "env" or (state == "auto" and hasattr(env, "state_space"))
+        self._use_env_state = _use_env_state(env, state)
 
         self.observation_space = spaces.Dict(
             {"obs": _padded_obs_box(obs_spaces, self.obs_width), "state": self._state_box(obs_spaces)}
@@ -222,7 +221,7 @@ class JointView(gymnasium.Env):
         if any(v != values[0] for v in values):
             raise ValueError(
                 f"team_reward='shared' needs one reward for the whole team, got {rewards}; "
-                "pass team_reward='sum' or 'mean' to combine individual rewards"
+                "wrap the env as JointView(env, team_reward='sum') or 'mean' to combine individual rewards"
             )
         return values[0]
 
@@ -233,6 +232,29 @@ class JointView(gymnasium.Env):
         low = np.concatenate([np.ravel(s.low) for s in obs_spaces])
         high = np.concatenate([np.ravel(s.high) for s in obs_spaces])
         return _float32_box(low, high)
+
+
+def _use_env_state(env: Any, state: str) -> bool:
+    """Whether the view's ``state`` is the env's ``state()``: refuses an env whose ``state()`` would
+    be passed over for want of a ``state_space`` (its shape), or that ``state="env"`` cannot use."""
+    name, has_space, defines = type(env).__name__, hasattr(env, "state_space"), _defines_state(env)
+    if state == "env" and not (has_space and defines):
+        lacks = " and no ".join(part for part, has in (("state()", defines), ("state_space", has_space)) if not has)
+        raise ValueError(f'state="env" needs an env with state() and a state_space; {name} has no {lacks}')
+    if state == "auto" and defines and not has_space:
+        raise ValueError(
+            f"{name} defines state() but no state_space, so its state's shape is unknown: declare "
+            "state_space (a Box), or pass state='concat' for the concatenated observations instead"
+        )
+    return state == "env" or (state == "auto" and has_space)
+
+
+def _defines_state(env: Any) -> bool:
+    """Whether the env, under its wrappers, implements ``state()`` (not PettingZoo's default, which raises)."""
+    from pettingzoo.utils.env import AECEnv, ParallelEnv
+
+    method = getattr(type(getattr(env, "unwrapped", env)), "state", None)
+    return callable(method) and method not in (ParallelEnv.state, AECEnv.state)
 
 
 def _require_boxes(obs_spaces: list[Any], act_spaces: list[Any], agents: list[str]) -> None:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 import torch as th
@@ -237,6 +239,18 @@ def test_facmac_has_no_encoders_and_its_actors_see_no_messages():
     assert p.aggregated_dim == 0
     assert "encoder" not in dict(p.named_modules()) and "target.encoder" not in dict(p.named_modules())
     assert p.actor.mlp.net[0].weight.shape[1] == p.obs_dim + p.n_agents  # observation + id only
+
+
+@pytest.mark.parametrize("cls", [CCFPG, FACMAC])
+def test_an_agent_leaving_mid_episode_is_warned_of_once_and_a_whole_team_is_not(cls):
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")  # every warning given is recorded: once is the model's doing
+        small(cls, env=HeterogeneousTeam(b_leaves_at=2), learning_starts=10, batch_size=8).learn(30)  # 6 episodes
+    left = [str(w.message) for w in seen if "left its episode" in str(w.message)]
+    assert len(left) == 1 and f"{cls.__name__}: an agent left its episode before the others; it stays" in left[0]
+    with warnings.catch_warnings():
+        warnings.filterwarnings("error", message=".*left its episode")
+        small(cls, env=HeterogeneousTeam(), learning_starts=10, batch_size=8).learn(30)  # episodes end together
 
 
 def test_padded_action_entries_are_zero_and_never_reach_the_env():

@@ -223,6 +223,11 @@ def test_advantages_are_each_agents_gae():
 # ---------------------------------------------------------------------- the Gaussian policy
 
 
+def test_an_agent_leaving_mid_episode_is_warned_of():
+    with pytest.warns(UserWarning, match="FCMNet: an agent left its episode before the others; it stays in the team"):
+        fcmnet(HeterogeneousTeam(b_leaves_at=2)).learn(64)
+
+
 def test_log_prob_and_entropy_ignore_padded_action_entries():
     model = fcmnet(HeterogeneousTeam())  # agent a: 1 action entry of a_max = 2
     p = model.policy

@@ -66,6 +66,27 @@ def test_heterogeneous_widths_pad_observations_and_rescale_actions():
     assert info["agents"] == {"a": {"t": 1}, "b": {"t": 1}}
 
 
+class StateWithoutSpace(HeterogeneousTeam):
+    """An env whose ``state()`` has no ``state_space`` to give its shape."""
+
+    def state(self):
+        return np.zeros(7)
+
+
+def test_a_state_without_a_state_space_is_refused_not_replaced():
+    with pytest.raises(ValueError, match=r"StateWithoutSpace defines state\(\) but no state_space.*state='concat'"):
+        JointView(StateWithoutSpace())
+    assert JointView(StateWithoutSpace(), state="concat").observation_space["state"].shape == (5,)
+    with pytest.raises(ValueError, match=r"StateWithoutSpace has no state_space$"):
+        JointView(StateWithoutSpace(), state="env")
+    with pytest.raises(ValueError, match=r"HeterogeneousTeam has no state\(\) and no state_space$"):
+        JointView(HeterogeneousTeam(), state="env")
+    from pettingzoo.utils.wrappers import BaseParallelWrapper
+
+    wrapped = JointView(BaseParallelWrapper(HeterogeneousTeam()))  # the wrapper's state() forwards PettingZoo's default
+    assert wrapped.observation_space["state"].shape == (5,)
+
+
 def test_an_agent_that_leaves_is_padded_with_zeros_and_gets_no_action():
     team = HeterogeneousTeam(b_leaves_at=2)
     env = JointView(team)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import numpy as np
@@ -50,6 +51,26 @@ class JointViewAlgorithm:
         total, and a schedule read below 0 (``lambda p: 1e-3 * p``) would give a negative rate."""
         super()._update_current_progress_remaining(num_timesteps, total_timesteps)  # type: ignore[misc]
         self._current_progress_remaining = max(0.0, self._current_progress_remaining)
+
+    def _update_info_buffer(self, infos: list[dict[str, Any]], dones: np.ndarray | None = None) -> None:
+        """SB3's episode statistics; and a warning, once, when an agent leaves an episode the
+        others go on with (``info["active"]`` of the joint view), for what then becomes of it."""
+        super()._update_info_buffer(infos, dones)  # type: ignore[misc]
+        if self.__dict__.get("_departure_warned"):
+            return
+        ended = np.zeros(len(infos), dtype=bool) if dones is None else dones
+        if any(not done and not np.all(info.get("active", True)) for info, done in zip(infos, ended)):
+            self._departure_warned = True  # once per model: Python's own once-per-place is reset by any filter change
+            warnings.warn(
+                f"{type(self).__name__}: an agent left its episode before the others; it stays in the team with zero "
+                "observations (its actions are dropped): its actor, messages and Q_i still take part, as PyMARL keeps "
+                "SMAC's dead agents in. Nothing here masks them (README: 'Agents that leave').",
+                UserWarning,
+                stacklevel=2,
+            )
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_departure_warned"]  # type: ignore[misc]
 
     def predict(
         self,
