@@ -138,7 +138,7 @@ def test_episode_end_maps_to_truncated_and_further_steps_are_refused():
 
 def test_team_reward_modes():
     team = HeterogeneousTeam(rewards=(1.0, 3.0))
-    with pytest.raises(ValueError, match="team_reward='sum' or 'mean'"):
+    with pytest.raises(ValueError, match=r"wrap the env as JointView\(env, team_reward='sum'\) or 'mean'"):
         env = JointView(team)
         env.reset()
         env.step(np.zeros((2, 2), dtype=np.float32))
