@@ -143,6 +143,12 @@ def train_seeds(args: argparse.Namespace) -> None:
     """Several seeds as parallel processes, at most one per core at a time."""
     seeds = parse_seeds(args.seeds)
     settings_of(args)  # bad settings fail here, once, with exit code 2
+    if not registry.known_everywhere(args.algo):
+        raise UsageError(
+            f"--algo {args.algo} is registered in this process only, and --seeds trains each seed in a process of its "
+            f"own, which would not know it: register it through the {registry.ENTRY_POINTS!r} entry point "
+            "(README: 'Your own algorithm'), or train one --seed per call"
+        )
     base = [sys.executable, "-m", "sb3_ccfpg", "train", "--env", args.env, "--algo", args.algo]
     base += ["--timesteps", str(args.timesteps or DEFAULT_TIMESTEPS), "--log-dir", args.log_dir]
     base += ["--eval-episodes", str(args.eval_episodes)] + (

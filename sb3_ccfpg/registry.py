@@ -2,7 +2,10 @@
 
 ``ccfpg train --algo``, the tuner (``tuning/search.py --algo`` and its search space), the
 reproduction grid, the analysis, loading a saved model and the benchmarks all read this list, so
-an algorithm added here is offered by every one of them, and one missing here by none::
+an algorithm added here is offered by every one of them, and one missing here by none. Another
+package adds its own through the entry-point group ``sb3_ccfpg.algorithms`` (:data:`ENTRY_POINTS`),
+loaded by every process that reads the list; :func:`register` from a script adds one for that
+process only::
 
     from sb3_ccfpg import registry
 
@@ -23,9 +26,11 @@ arguments. An algorithm whose maths differs is a class of its own (``FACMAC(CCFP
 from __future__ import annotations
 
 import inspect
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import cached_property
+from importlib.metadata import entry_points
 from types import MappingProxyType
 from typing import Any
 
@@ -125,23 +130,58 @@ class Algorithm:
 
 _MISSING = object()
 _REGISTRY: dict[str, Algorithm] = {}
+#: the entry-point group of other packages' algorithms, each entry an :class:`Algorithm`; in
+#: their ``pyproject.toml``: ``[project.entry-points."sb3_ccfpg.algorithms"]`` then
+#: ``ccfpg-vdn = "my_package.algorithms:CCFPG_VDN"``
+ENTRY_POINTS = "sb3_ccfpg.algorithms"
+#: the names every process knows (this module's and the entry points'), not one script's own
+_EVERYWHERE: set[str] = set()
+_entry_points_loaded = False
 
 
 def register(algorithm: Algorithm) -> Algorithm:
-    """Add ``algorithm`` (after those registered before it); a name is registered once."""
+    """Add ``algorithm`` (after those registered before it) for this process; a name is
+    registered once. Commands that start processes of their own (``ccfpg train --seeds``, the
+    tuner's and the grid's workers) know it only through :data:`ENTRY_POINTS`."""
     if algorithm.name in _REGISTRY:
         raise ValueError(f"an algorithm named {algorithm.name!r} is registered already")
     _REGISTRY[algorithm.name] = algorithm
     return algorithm
 
 
+def known_everywhere(name: str) -> bool:
+    """Whether a new process knows ``name`` too (it is this module's or an entry point's)."""
+    _registry()
+    return name in _EVERYWHERE
+
+
+def _registry() -> dict[str, Algorithm]:
+    """The registry, with the entry points' algorithms loaded at the first look (not at import:
+    their modules import this one). A broken entry point is warned of and left out."""
+    global _entry_points_loaded
+    if not _entry_points_loaded:
+        _entry_points_loaded = True
+        for point in entry_points(group=ENTRY_POINTS):
+            try:
+                algorithm = point.load()
+                if not isinstance(algorithm, Algorithm):
+                    raise TypeError(f"it is of type {type(algorithm).__name__}, not a sb3_ccfpg.registry.Algorithm")
+                register(algorithm)
+                _EVERYWHERE.add(algorithm.name)
+            except Exception as error:  # another package's bug must not stop every command of this one
+                warnings.warn(
+                    f"{ENTRY_POINTS} entry point {point.name} = {point.value!r} is left out: {error}", stacklevel=2
+                )
+    return _REGISTRY
+
+
 def names() -> tuple[str, ...]:
     """Every registered name, in the order of registration (the order tables list them in)."""
-    return tuple(_REGISTRY)
+    return tuple(_registry())
 
 
 def algorithms() -> tuple[Algorithm, ...]:
-    return tuple(_REGISTRY.values())
+    return tuple(_registry().values())
 
 
 def get(name: str) -> Algorithm:
@@ -150,19 +190,19 @@ def get(name: str) -> Algorithm:
     :raises ValueError: for a name that is not registered, listing those that are
     """
     try:
-        return _REGISTRY[name]
+        return _registry()[name]
     except (KeyError, TypeError):
-        raise ValueError(f"unknown algorithm {name!r}; expected one of {list(_REGISTRY)}") from None
+        raise ValueError(f"unknown algorithm {name!r}; expected one of {list(_registry())}") from None
 
 
 def label(name: str) -> str:
     """The human name of a registered algorithm; an unknown name is its own label."""
-    return _REGISTRY[name].label if name in _REGISTRY else name
+    return _registry()[name].label if name in _registry() else name
 
 
 def classes() -> dict[str, type[BaseAlgorithm]]:
     """The registered classes by class name (the name a save records as its ``algorithm``)."""
-    return {spec.cls.__name__: spec.cls for spec in _REGISTRY.values()}
+    return {spec.cls.__name__: spec.cls for spec in _registry().values()}
 
 
 def name_of(model: Any) -> str:
@@ -170,10 +210,10 @@ def name_of(model: Any) -> str:
 
     :raises ValueError: for a model of no registered algorithm
     """
-    for spec in _REGISTRY.values():
+    for spec in _registry().values():
         if spec.describes(model):
             return spec.name
-    raise ValueError(f"a {type(model).__name__} model is of no registered algorithm ({list(_REGISTRY)})")
+    raise ValueError(f"a {type(model).__name__} model is of no registered algorithm ({list(_registry())})")
 
 
 def saved_class(path: Any) -> type[BaseAlgorithm]:
@@ -221,3 +261,10 @@ register(
 register(Algorithm("facmac", "FACMAC", FACMAC, absent=COMMUNICATION_ARGS))
 register(Algorithm("g2anet", "G2ANet", G2ANet, absent=COMMUNICATION_ARGS))
 register(Algorithm("fcmnet", "FCMNet", FCMNet))
+_EVERYWHERE.update(_REGISTRY)  # the built-ins; the entry points' algorithms join them at the first look
+_OWN = tuple(_REGISTRY)
+
+
+def own_names() -> tuple[str, ...]:
+    """This package's algorithms, the paper's comparison (without other packages' or a script's)."""
+    return _OWN

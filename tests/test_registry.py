@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import zipfile
@@ -14,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
@@ -219,6 +221,65 @@ def test_the_registry_api():
     with pytest.raises(ValueError, match=r"CCFPG takes no \['aggregatr'\]"):
         registry.Algorithm("typo", "Typo", CCFPG, {"aggregatr": "concat"})
     assert registry.names() == NAMES  # nothing above registered anything
+
+
+PLUGIN = """
+from sb3_ccfpg import CCFPG
+from sb3_ccfpg.registry import Algorithm
+
+
+class VdnCCFPG(CCFPG):
+    def __init__(self, env, policy=None, **kwargs):
+        super().__init__(env, policy, mixer="vdn", **kwargs)
+
+
+CCFPG_VDN = Algorithm("ccfpg-vdn", "CCFPG (VDN)", VdnCCFPG, {"aggregator": "attention"})
+NOT_AN_ALGORITHM = 3
+"""
+
+
+def plugin_package(root: Path, entries: str) -> dict[str, str]:
+    """An installed package (its module and dist-info on ``PYTHONPATH``) whose entry points are
+    ``entries``; the environment that makes new processes see it."""
+    root.mkdir(parents=True, exist_ok=True)
+    (root / "my_algorithms.py").write_text(PLUGIN)
+    info = root / "my_algorithms-0.1.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: my-algorithms\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text(f"[{registry.ENTRY_POINTS}]\n{entries}\n")
+    return {**os.environ, "PYTHONPATH": os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")])}
+
+
+def test_another_packages_algorithm_joins_every_process_through_the_entry_point(tmp_path):
+    env = plugin_package(
+        tmp_path / "site", "ccfpg-vdn = my_algorithms:CCFPG_VDN\nbroken = my_algorithms:NOT_AN_ALGORITHM"
+    )
+    small = ["--set", "batch_size=4", "--set", "learning_starts=50", "--set", "buffer_size=200"]
+    train = [sys.executable, "-m", "sb3_ccfpg", "train", "--env", "PredatorPrey-3", "--algo", "ccfpg-vdn",
+             "--seeds", "0-1", "--timesteps", "100", "--eval-every", "100", "--eval-episodes", "1",
+             "--log-dir", str(tmp_path / "runs"), *small]  # fmt: skip
+    done = subprocess.run(train, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr  # each seed's own process knows the algorithm too
+    assert "entry point broken = 'my_algorithms:NOT_AN_ALGORITHM' is left out: it is of type int" in done.stderr
+    run = tmp_path / "runs" / "PredatorPrey-3__ccfpg-vdn__seed1"
+    evaluate = [sys.executable, "-m", "sb3_ccfpg", "evaluate", str(run), "--episodes", "1"]
+    done = subprocess.run(evaluate, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0 and "greedy episode" in done.stdout, done.stderr
+    assert yaml.safe_load((run / "config.yaml").read_text())["algo"] == "ccfpg-vdn"
+    sys.path.insert(0, str(REPO_ROOT / "benchmarks"))
+    from reproduction import grid
+
+    assert tuple(grid.ALGOS) == registry.own_names() == NAMES  # the paper's comparison, never a plugin
+
+
+def test_an_algorithm_registered_by_a_script_is_refused_for_seeds_in_processes_of_their_own(monkeypatch, capsys):
+    monkeypatch.setattr(registry, "_REGISTRY", dict(registry._REGISTRY))
+    registry.register(registry.Algorithm("mine", "Mine", CCFPG, {"mixer": "vdn"}))
+    assert not registry.known_everywhere("mine") and registry.known_everywhere("ccfpg")
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["train", "--env", "PredatorPrey-3", "--algo", "mine", "--seeds", "0-1"])
+    assert exit_info.value.code == 2
+    assert "--algo mine is registered in this process only" in capsys.readouterr().err
 
 
 def test_every_command_offers_the_registered_algorithms(tmp_path):

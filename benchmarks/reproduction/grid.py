@@ -10,7 +10,7 @@ from sb3_ccfpg import registry
 REPO_ROOT = Path(__file__).resolve().parents[2]  # benchmarks/reproduction/grid.py
 
 
-ALGOS = registry.names()
+ALGOS = registry.own_names()  # the paper's comparison: another package's algorithm is not in it
 
 
 ENVS = ("PredatorPrey-6", "MultiAgentHalfCheetah-2x3", "MultiAgentHalfCheetah-6x1")
