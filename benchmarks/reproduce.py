@@ -164,9 +164,12 @@ def _cells_and_study(args: argparse.Namespace, envs, algos, seeds) -> tuple[list
     if args.ablation:
         if args.recipe != "paper":
             raise UsageError("--ablation has arms of its own (ABLATION in reproduction/grid.py); drop --recipe")
-        if args.algos != ",".join(ALGOS) or args.no_sweep:
-            flag = "--algos" if args.algos != ",".join(ALGOS) else "--no-sweep"
-            raise UsageError(f"--ablation trains CCFPG's arms (ABLATION in reproduction/grid.py); drop {flag}")
+        given = {"--algos": args.algos != ",".join(ALGOS), "--no-sweep": args.no_sweep}
+        ignored = [flag for flag, on in given.items() if on]
+        if ignored:
+            raise UsageError(
+                f"--ablation trains CCFPG's arms (ABLATION in reproduction/grid.py); drop {' and '.join(ignored)}"
+            )
         chosen = tuple(e for e in envs if e in ABLATION_ENVS) if args.envs != ",".join(ENVS) else ABLATION_ENVS
         return ablation_grid(args.budget, chosen, seeds), args.study_name or f"ablation-{args.budget}"
     if args.recipe not in recipe_names():

@@ -213,7 +213,7 @@ def work(
     def on_end(study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:
         current[0] = None
         if trial.state == TrialState.FAIL and "error" in trial.user_attrs:
-            failed.append(_cell_key(trial) or str(trial.params.get("cell")))
+            failed.append(trial.params["cell"])  # an error comes only from a claimed cell's training
         if not trial.user_attrs.get("not_queued"):
             outcome = f"final return {trial.value:.2f}" if trial.value is not None else trial.state.name.lower()
             print(f"[{time.strftime('%H:%M:%S')}] trial {trial.number}: {outcome}", flush=True)

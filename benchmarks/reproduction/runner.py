@@ -30,11 +30,10 @@ def train_cell(cell: Cell, runs: Path, published: Path | None = None) -> float:
     budget = _budget(run)
     if budget is not None and budget != cell.timesteps:
         raise RuntimeError(f"{run} was made for {budget:,} steps, not {cell.timesteps:,}; use another --runs-dir")
-    if published is not None and not run.exists():
-        earlier = cell.run_dir(published / "runs")
-        if _budget(earlier) == cell.timesteps and _steps_done(earlier) >= cell.timesteps:
-            print(f"{cell.key}: finished and published in {earlier}", flush=True)
-            return float(analysis.load_run(earlier).curve[-LAST:].mean())
+    earlier = _published_instead(cell, runs, published)
+    if earlier is not None:
+        print(f"{cell.key}: finished and published in {earlier}", flush=True)
+        return float(analysis.load_run(earlier).curve[-LAST:].mean())
     if not _finished(run, cell.timesteps):
         with _exclusive(run):  # decided under the lock: another worker may be training this run
             training, start_step = _training(cell, run)
@@ -52,12 +51,18 @@ def progress(cell: Cell, runs: Path, published: Path | None = None) -> str:
     run = cell.run_dir(runs)
     if _finished(run, cell.timesteps):
         return "finished"
-    if published is not None and not run.exists():
-        earlier = cell.run_dir(published / "runs")
-        if _budget(earlier) == cell.timesteps and _steps_done(earlier) >= cell.timesteps:
-            return "finished, published"
+    if _published_instead(cell, runs, published) is not None:
+        return "finished, published"
     done = _steps_done(run)
     return f"{done:,} steps so far" if done else "not started"
+
+
+def _published_instead(cell: Cell, runs: Path, published: Path | None) -> Path | None:
+    """The cell's run finished and published in ``published``, where ``runs`` has no copy of it."""
+    if published is None or cell.run_dir(runs).exists():
+        return None
+    earlier = cell.run_dir(published / "runs")
+    return earlier if _budget(earlier) == cell.timesteps and _steps_done(earlier) >= cell.timesteps else None
 
 
 def _training(cell: Cell, run: Path) -> tuple[functools.partial[Path], int]:

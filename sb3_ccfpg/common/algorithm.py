@@ -24,6 +24,9 @@ class JointViewAlgorithm:
     refuses another algorithm's save, naming the class that loads it, and the action space draws
     the warm-up's random actions from a stream of its own (:func:`action_space_seed`)."""
 
+    #: whether this model has warned that an agent left an episode early (not saved)
+    _departure_warned: bool = False
+
     def learn(
         self,
         total_timesteps: int,
@@ -56,7 +59,7 @@ class JointViewAlgorithm:
         """SB3's episode statistics; and a warning, once, when an agent leaves an episode the
         others go on with (``info["active"]`` of the joint view), for what then becomes of it."""
         super()._update_info_buffer(infos, dones)  # type: ignore[misc]
-        if self.__dict__.get("_departure_warned"):
+        if self._departure_warned:
             return
         ended = np.zeros(len(infos), dtype=bool) if dones is None else dones
         if any(not done and not np.all(info.get("active", True)) for info, done in zip(infos, ended)):
