@@ -127,6 +127,7 @@ def test_resume_falls_back_past_a_checkpoint_cut_short(tmp_path, monkeypatch, ca
     with pytest.raises(SystemExit):
         main(["train", "--resume", str(run), "--timesteps", "1000"])
     assert "no checkpoint continues the run faithfully" in capsys.readouterr().err
+    assert yaml.safe_load((run / "config.yaml").read_text())["timesteps"] == 800  # the refused total is not kept
 
 
 def test_a_finished_run_is_not_trained_again(tmp_path):

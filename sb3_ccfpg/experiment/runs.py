@@ -274,12 +274,12 @@ def resume(run_dir: Path, timesteps: int | None = None) -> Path:
     finished = saved_field(run_dir / "model.zip", "num_timesteps")
     if finished is not None and (timesteps or config["timesteps"]) <= finished:  # nothing to add: keep its model
         raise UsageError(f"{run_dir} finished at {finished:,} steps; pass --timesteps above that to train it on")
-    if timesteps is not None:
-        config["timesteps"] = timesteps
-        (run_dir / CONFIG).write_text(yaml.safe_dump(config, sort_keys=False))
     if latest_checkpoint(run_dir) is None:
         raise UsageError(f"{run_dir} has no checkpoint yet; start it again without --resume")
     model = _load_checkpoint(run_dir, config)
+    if timesteps is not None:  # only once the run can go on: a refused resume leaves its config as it was
+        config["timesteps"] = timesteps
+        (run_dir / CONFIG).write_text(yaml.safe_dump(config, sort_keys=False))
     trim_evaluations(run_dir, model.num_timesteps)
     return learn(model, config, run_dir)
 
