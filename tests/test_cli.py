@@ -344,6 +344,14 @@ def test_evaluate_takes_any_folder_with_a_model_and_knows_the_task_it_was_traine
     assert f"{demo / 'model.zip'} on PredatorPrey-3:" in capsys.readouterr().out
     main(["evaluate", str(demo / "model.zip"), "--episodes", "2", "--messages-zeroed"])
     assert "2 greedy episodes, messages zeroed)" in capsys.readouterr().out
+    runs = tmp_path / "runs"  # make demo, then make notebook (or ccfpg compare runs): no run yet
+    runs.mkdir()
+    demo.rename(runs / "demo")
+    with pytest.raises(SystemExit) as exit_info:
+        main(["compare", str(runs)])
+    error = capsys.readouterr().err
+    assert exit_info.value.code == 2 and f"{runs / 'demo'} holds a model but no config.yaml" in error
+    assert f"`ccfpg evaluate {runs / 'demo'}` evaluates it" in error and "makes a run" in error
 
 
 def test_evaluate_uses_the_env_a_model_was_made_with(tmp_path, capsys):

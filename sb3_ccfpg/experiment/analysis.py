@@ -84,7 +84,8 @@ def find_runs(paths: list[str | Path], skipped: list[str] | None = None) -> list
         elif path.is_dir():
             nested += sorted(p.parent for p in path.glob("*/config.yaml"))
     if not named and not nested:
-        raise ValueError(f"no runs in {[str(p) for p in paths]}; expected folders made by ccfpg train")
+        where = [str(p) for p in paths]
+        raise ValueError(f"no runs in {where}; expected folders made by ccfpg train{_models_only(paths)}")
     found = [load_run(folder) for folder in named]
     for folder in nested:
         try:
@@ -93,8 +94,25 @@ def find_runs(paths: list[str | Path], skipped: list[str] | None = None) -> list
             if skipped is not None:
                 skipped.append(str(error))
     if not found:
-        raise ValueError(f"no run in {[str(p) for p in paths]} has evaluations yet")
+        raise ValueError(f"no run in {[str(p) for p in paths]} has evaluations yet{_models_only(paths)}")
     return found
+
+
+def _models_only(paths: list[str | Path]) -> str:
+    """What to say of folders that hold a model but no run config, such as ``make demo``'s: they
+    are not runs (their training is not recorded), but ``ccfpg evaluate`` reads their model."""
+    folders = [
+        folder
+        for path in map(Path, paths)
+        for folder in ([path] if (path / "model.zip").exists() else sorted(p.parent for p in path.glob("*/model.zip")))
+        if not (folder / "config.yaml").exists()
+    ]
+    if not folders:
+        return ""
+    return (
+        f" ({', '.join(map(str, folders))} holds a model but no config.yaml, as make demo writes it: not a run, but"
+        f" `ccfpg evaluate {folders[0]}` evaluates it; `ccfpg train --env PredatorPrey-6 --timesteps 4000` makes a run)"
+    )
 
 
 def learning_curves(runs: list[Run]) -> pd.DataFrame:
