@@ -23,9 +23,9 @@ test: lint  ## lint, then the whole test suite (beside a throwaway PostgreSQL se
 bench: setup  ## the performance tables of the README, with the README's commands
 	$(PY) benchmarks/env_throughput.py
 	$(PY) benchmarks/train_throughput.py --steps 100 --threads 1 --rounds 2
-	$(PY) benchmarks/train_throughput.py --steps 100 --threads 2 --rounds 2
-	$(PY) benchmarks/train_throughput.py --predator-prey --episodes 40 --threads 2 --rounds 3 --n-envs 1 8
-	$(PY) benchmarks/train_throughput.py --predator-prey --episodes 40 --threads 1 --rounds 3 --n-envs 1 8
+	$(PY) benchmarks/train_throughput.py --steps 100 --threads 2 --rounds 2 --algos ccfpg ccfpg-concat facmac
+	$(PY) benchmarks/train_throughput.py --predator-prey --episodes 40 --threads 2 --rounds 3 --n-envs 1 8 --algos ccfpg facmac
+	$(PY) benchmarks/train_throughput.py --predator-prey --episodes 40 --threads 1 --rounds 3 --n-envs 1 8 --algos ccfpg facmac
 	$(PY) benchmarks/train_throughput.py --predator-prey --episodes 40 --threads 1 --rounds 2 --n-envs 1 \
 		--algos facmac g2anet fcmnet
 
