@@ -6,11 +6,12 @@
     python benchmarks/reproduce.py --only 'PredatorPrey-6/*'   # this worker takes only those cells
     python benchmarks/reproduce.py --publish             # results/: curves (CSV), figures and tables
 
-The grid: every registered algorithm (CCFPG, CCFPG w/o attention, FACMAC, G2ANet, FCMNet) on
+The grid: every algorithm of this package (CCFPG, CCFPG w/o attention, FACMAC, G2ANet, FCMNet) on
 PredatorPrey-6, MultiAgentHalfCheetah-2x3 and -6x1,
 and a message-dimension sweep on PredatorPrey-6 and -2x3 (the paper's Figures 7/8: CCFPG at this
 machine's budget, CCFPG and CCFPG w/o attention at the paper's),
-each over the budget's seeds (the algorithms: every one of ``sb3_ccfpg.registry``). Every cell is
+each over the budget's seeds (the algorithms: ``sb3_ccfpg.registry.own_names()``, so that another
+package's registered algorithm never changes the paper's comparison). Every cell is
 an Optuna trial queued in advance in one study (the storage code the tuner uses too,
 ``sb3_ccfpg/experiment/studies.py``): a worker claims a queued trial atomically,
 trains its run, and takes the next, so any number of workers on any number of machines share the

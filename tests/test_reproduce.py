@@ -204,6 +204,26 @@ def test_a_worker_returns_the_cells_that_failed_and_the_status_counts_cells_not_
     assert queue.status(study) == "2 cells: 2 complete"
 
 
+def test_a_cell_with_a_refused_setting_fails_as_a_cell_and_leaves_its_stopped_run_alone(tmp_path):
+    cell = grid.Cell("PredatorPrey-3", "ccfpg", 0, timesteps=600, settings=(("gamma", "abc"),))
+    run = cell.run_dir(tmp_path / "runs")
+    run.mkdir(parents=True)
+    (run / "timing.csv").write_text("kept\n")  # a stopped run without a checkpoint, which a start would clear
+    with pytest.raises(RuntimeError, match=r"PredatorPrey-3/ccfpg/seed0: gamma must be a number in \[0, 1\]"):
+        runner.train_cell(cell, tmp_path / "runs")  # what the queue's worker catches (a UsageError it did not)
+    assert (run / "timing.csv").read_text() == "kept\n"
+
+
+def test_the_list_says_a_run_made_for_another_budget_is_refused(tmp_path):
+    cell = grid.Cell("PredatorPrey-3", "ccfpg", 0, timesteps=600)
+    run = cell.run_dir(tmp_path)
+    run.mkdir(parents=True)
+    (run / "config.yaml").write_text(yaml.safe_dump({"timesteps": 300}))
+    assert runner.progress(cell, tmp_path) == "made for 300 steps, not 600"
+    with pytest.raises(RuntimeError, match="was made for 300 steps, not 600"):
+        runner.train_cell(cell, tmp_path)
+
+
 def test_a_worker_whose_cell_failed_exits_1_naming_it(tmp_path, monkeypatch, capsys):
     import reproduce
 

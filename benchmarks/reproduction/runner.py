@@ -36,12 +36,12 @@ def train_cell(cell: Cell, runs: Path, published: Path | None = None) -> float:
         return float(analysis.load_run(earlier).curve[-LAST:].mean())
     if not _finished(run, cell.timesteps):
         with _exclusive(run):  # decided under the lock: another worker may be training this run
-            training, start_step = _training(cell, run)
-            with _timed(run, start_step):
-                try:
+            try:  # a refused setting or run folder fails this cell, and the worker takes the next
+                training, start_step = _training(cell, run)
+                with _timed(run, start_step):
                     training()
-                except UsageError as error:
-                    raise RuntimeError(f"{cell.key}: {error}") from None
+            except UsageError as error:
+                raise RuntimeError(f"{cell.key}: {error}") from None
     return float(analysis.load_run(run).curve[-LAST:].mean())
 
 
@@ -49,6 +49,9 @@ def progress(cell: Cell, runs: Path, published: Path | None = None) -> str:
     """Where the cell's run stands, in words: finished (here, or published in ``published``, which
     a worker then takes as done), trained so far, or not started."""
     run = cell.run_dir(runs)
+    budget = _budget(run)
+    if budget is not None and budget != cell.timesteps:  # a worker refuses it (train_cell)
+        return f"made for {budget:,} steps, not {cell.timesteps:,}"
     if _finished(run, cell.timesteps):
         return "finished"
     if _published_instead(cell, runs, published) is not None:
@@ -71,6 +74,9 @@ def _training(cell: Cell, run: Path) -> tuple[functools.partial[Path], int]:
     step it starts from."""
     from sb3_ccfpg.experiment import runs
 
+    settings = {"message_dim": cell.message_dim} if cell.message_dim is not None else {}
+    settings.update(cell.settings)
+    runs.check_settings(cell.algo, settings)  # before anything of a stopped run is removed
     resume_from = runs.resumable_checkpoint(run) if (run / runs.CONFIG).exists() else None
     if resume_from is not None:
         start_step = runs.checkpoint_step(resume_from)
@@ -84,9 +90,6 @@ def _training(cell: Cell, run: Path) -> tuple[functools.partial[Path], int]:
         if spent:
             run.mkdir(parents=True)
             timing.write_text(spent)
-    settings = {"message_dim": cell.message_dim} if cell.message_dim is not None else {}
-    settings.update(cell.settings)
-    runs.check_settings(cell.algo, settings)
     config = runs.new_config(cell.env, cell.algo, cell.seed, timesteps=cell.timesteps, settings=settings)
     return functools.partial(runs.start, config, run.parent), 0
 
