@@ -221,7 +221,8 @@ class JointView(gymnasium.Env):
         if any(v != values[0] for v in values):
             raise ValueError(
                 f"team_reward='shared' needs one reward for the whole team, got {rewards}; "
-                "wrap the env as JointView(env, team_reward='sum') or 'mean' to combine individual rewards"
+                "make the view as JointView(env, team_reward='sum') or 'mean' (for a registered id: "
+                "ccfpg_envs.make(id, team_reward='sum')) to combine individual rewards"
             )
         return values[0]
 
@@ -241,20 +242,36 @@ def _use_env_state(env: Any, state: str) -> bool:
     if state == "env" and not (has_space and defines):
         lacks = " and no ".join(part for part, has in (("state()", defines), ("state_space", has_space)) if not has)
         raise ValueError(f'state="env" needs an env with state() and a state_space; {name} has no {lacks}')
-    if state == "auto" and defines and not has_space:
+    if state == "auto" and defines != has_space:
         raise ValueError(
             f"{name} defines state() but no state_space, so its state's shape is unknown: declare "
             "state_space (a Box), or pass state='concat' for the concatenated observations instead"
+            if defines
+            else f"{name} declares a state_space but no state() (PettingZoo's default raises): define "
+            "state(), or pass state='concat' for the concatenated observations instead"
         )
     return state == "env" or (state == "auto" and has_space)
 
 
 def _defines_state(env: Any) -> bool:
-    """Whether the env, under its wrappers, implements ``state()`` (not PettingZoo's default, which raises)."""
+    """Whether the env or one of its wrappers implements ``state()``: not PettingZoo's default,
+    which raises, nor a wrapper's, which only asks the env inside."""
+    from pettingzoo.utils import conversions, wrappers
     from pettingzoo.utils.env import AECEnv, ParallelEnv
 
-    method = getattr(type(getattr(env, "unwrapped", env)), "state", None)
-    return callable(method) and method not in (ParallelEnv.state, AECEnv.state)
+    passing_on = {
+        ParallelEnv.state, AECEnv.state, wrappers.BaseParallelWrapper.state, wrappers.BaseWrapper.state,
+        conversions.aec_to_parallel_wrapper.state, conversions.parallel_to_aec_wrapper.state,
+        conversions.turn_based_aec_to_parallel_wrapper.state,
+    }  # fmt: skip
+    level, seen = env, set()
+    while level is not None and id(level) not in seen:
+        seen.add(id(level))
+        method = getattr(type(level), "state", None)
+        if callable(method) and method not in passing_on:
+            return True
+        level = getattr(level, "env", None) or getattr(level, "aec_env", None)  # the env a wrapper holds
+    return False
 
 
 def _require_boxes(obs_spaces: list[Any], act_spaces: list[Any], agents: list[str]) -> None:

@@ -8,6 +8,7 @@ import gymnasium
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env as gymnasium_check_env
+from pettingzoo.utils.wrappers import BaseParallelWrapper
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMonitor
@@ -81,10 +82,31 @@ def test_a_state_without_a_state_space_is_refused_not_replaced():
         JointView(StateWithoutSpace(), state="env")
     with pytest.raises(ValueError, match=r"HeterogeneousTeam has no state\(\) and no state_space$"):
         JointView(HeterogeneousTeam(), state="env")
-    from pettingzoo.utils.wrappers import BaseParallelWrapper
-
     wrapped = JointView(BaseParallelWrapper(HeterogeneousTeam()))  # the wrapper's state() forwards PettingZoo's default
     assert wrapped.observation_space["state"].shape == (5,)
+
+
+class StateOfTheWrapper(BaseParallelWrapper):
+    """A wrapper that gives the team a state of its own, with its space."""
+
+    state_space = gymnasium.spaces.Box(-1.0, 1.0, (7,), np.float32)
+
+    def state(self):
+        return np.full(7, 0.5, dtype=np.float32)
+
+
+class SpaceWithoutState(HeterogeneousTeam):
+    state_space = gymnasium.spaces.Box(-1.0, 1.0, (7,), np.float32)
+
+
+def test_a_wrappers_own_state_is_the_state_and_a_space_without_a_state_is_refused():
+    for state in ("auto", "env"):
+        view = JointView(StateOfTheWrapper(HeterogeneousTeam()), state=state)
+        obs, _ = view.reset(seed=0)
+        assert view.observation_space["state"].shape == (7,) and (obs["state"] == 0.5).all()
+    with pytest.raises(ValueError, match=r"SpaceWithoutState declares a state_space but no state\(\).*state='concat'"):
+        JointView(SpaceWithoutState())  # it failed at reset, in PettingZoo's default state()
+    assert JointView(SpaceWithoutState(), state="concat").observation_space["state"].shape == (5,)
 
 
 def test_an_agent_that_leaves_is_padded_with_zeros_and_gets_no_action():
@@ -138,7 +160,8 @@ def test_episode_end_maps_to_truncated_and_further_steps_are_refused():
 
 def test_team_reward_modes():
     team = HeterogeneousTeam(rewards=(1.0, 3.0))
-    with pytest.raises(ValueError, match=r"wrap the env as JointView\(env, team_reward='sum'\) or 'mean'"):
+    advice = r"JointView\(env, team_reward='sum'\) or 'mean' \(for a registered id: ccfpg_envs.make\(id, team_reward="
+    with pytest.raises(ValueError, match=advice):
         env = JointView(team)
         env.reset()
         env.step(np.zeros((2, 2), dtype=np.float32))
