@@ -4,8 +4,9 @@
 reproduction grid, the analysis, loading a saved model and the benchmarks all read this list, so
 an algorithm added here is offered by every one of them, and one missing here by none. Another
 package adds its own through the entry-point group ``sb3_ccfpg.algorithms`` (:data:`ENTRY_POINTS`),
-loaded by every process that reads the list; :func:`register` from a script adds one for that
-process only::
+loaded by every process that reads the list and offered by all of these but the reproduction
+grid, which stays the paper's comparison (:func:`own_names`); :func:`register` from a script adds
+one for that process only::
 
     from sb3_ccfpg import registry
 
@@ -143,6 +144,8 @@ def register(algorithm: Algorithm) -> Algorithm:
     """Add ``algorithm`` (after those registered before it) for this process; a name is
     registered once. Commands that start processes of their own (``ccfpg train --seeds``, the
     tuner's and the grid's workers) know it only through :data:`ENTRY_POINTS`."""
+    if _REGISTRY.get(algorithm.name) is algorithm:  # a script's and its package's entry point: the same one
+        return algorithm
     if algorithm.name in _REGISTRY:
         raise ValueError(f"an algorithm named {algorithm.name!r} is registered already")
     _REGISTRY[algorithm.name] = algorithm

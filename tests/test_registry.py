@@ -229,6 +229,10 @@ from sb3_ccfpg.registry import Algorithm
 
 
 class VdnCCFPG(CCFPG):
+    '''CCFPG whose Q_i are summed (VDN) instead of mixed by QMIX.'''
+    # what it fixes, refused with the reason (by ccfpg train --set and the tuner alike)
+    refused_arguments = {**CCFPG.refused_arguments, "mixer": "sums its Q_i (VDN): its mixer is not a setting"}
+
     def __init__(self, env, policy=None, **kwargs):
         super().__init__(env, policy, mixer="vdn", **kwargs)
 
@@ -266,10 +270,21 @@ def test_another_packages_algorithm_joins_every_process_through_the_entry_point(
     done = subprocess.run(evaluate, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0 and "greedy episode" in done.stdout, done.stderr
     assert yaml.safe_load((run / "config.yaml").read_text())["algo"] == "ccfpg-vdn"
-    sys.path.insert(0, str(REPO_ROOT / "benchmarks"))
-    from reproduction import grid
-
-    assert tuple(grid.ALGOS) == registry.own_names() == NAMES  # the paper's comparison, never a plugin
+    # in a process that sees the entry point: the grid is still the paper's comparison, a script
+    # may register the package's algorithm itself too, and what the class fixes is refused
+    look = (
+        "import my_algorithms\n"
+        "from reproduction import grid\n"
+        "from sb3_ccfpg import registry\n"
+        "registry.register(my_algorithms.CCFPG_VDN)\n"
+        "print(registry.names(), grid.ALGOS, registry.known_everywhere('ccfpg-vdn'))\n"
+        "registry.get('ccfpg-vdn').kwargs({'mixer': 'qmix'})\n"
+    )
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO_ROOT / "benchmarks"), env["PYTHONPATH"]])
+    done = subprocess.run([sys.executable, "-c", look], cwd=tmp_path, env=env, capture_output=True, text=True)
+    assert done.stdout.strip() == f"{(*NAMES, 'ccfpg-vdn')} {NAMES} True", done.stderr
+    assert "ccfpg-vdn' is left out" not in done.stderr and "is registered already" not in done.stderr
+    assert "ValueError: ccfpg-vdn (CCFPG (VDN)) sums its Q_i (VDN): its mixer is not a setting" in done.stderr
 
 
 def test_an_algorithm_registered_by_a_script_is_refused_for_seeds_in_processes_of_their_own(monkeypatch, capsys):
