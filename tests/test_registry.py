@@ -216,8 +216,9 @@ def test_the_registry_api():
     assert registry.get("ccfpg-concat").kwargs({"gamma": 0.9}) == {"aggregator": "concat", "gamma": 0.9}
     with pytest.raises(ValueError, match=r"unknown algorithm 'maddpg'; expected one of \['ccfpg', 'ccfpg-concat'"):
         registry.get("maddpg")
-    with pytest.raises(ValueError, match="registered already"):
-        registry.register(registry.get("ccfpg"))
+    with pytest.raises(ValueError, match="an algorithm named 'ccfpg' is registered already"):
+        registry.register(registry.Algorithm("ccfpg", "Another", CCFPG, {"mixer": "vdn"}))
+    assert registry.register(registry.get("ccfpg")) is registry.get("ccfpg")  # the same one again: once
     with pytest.raises(ValueError, match=r"CCFPG takes no \['aggregatr'\]"):
         registry.Algorithm("typo", "Typo", CCFPG, {"aggregatr": "concat"})
     assert registry.names() == NAMES  # nothing above registered anything
