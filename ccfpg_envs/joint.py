@@ -264,14 +264,12 @@ def _defines_state(env: Any) -> bool:
         conversions.aec_to_parallel_wrapper.state, conversions.parallel_to_aec_wrapper.state,
         conversions.turn_based_aec_to_parallel_wrapper.state,
     }  # fmt: skip
-    level, seen = env, set()
-    while level is not None and id(level) not in seen:
-        seen.add(id(level))
-        method = getattr(type(level), "state", None)
-        if callable(method) and method not in passing_on:
-            return True
+    levels, level = [], env
+    while level is not None and all(level is not seen for seen in levels):
+        levels.append(level)
         level = getattr(level, "env", None) or getattr(level, "aec_env", None)  # the env a wrapper holds
-    return False
+    levels.append(getattr(env, "unwrapped", env))  # the innermost, for a wrapper that keeps it by another name
+    return any(callable(m) and m not in passing_on for m in (getattr(type(lv), "state", None) for lv in levels))
 
 
 def _require_boxes(obs_spaces: list[Any], act_spaces: list[Any], agents: list[str]) -> None:
