@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pytest
 import torch as th
+from torch.nn import functional as F
 
 from sb3_ccfpg import G2ANet, registry
 from sb3_ccfpg.ccfpg.policies import CCFPGPolicy
@@ -111,6 +112,52 @@ def test_a_receiver_that_keeps_nobody_gets_a_finite_gradient():
     assert th.isfinite(inputs.grad).all() and all(
         th.isfinite(p.grad).all() for p in net.parameters() if p.grad is not None
     )
+
+
+def _scaled_keys(net: G2ANetCritic, scale: float) -> None:
+    """Make the soft attention's scores ``scale`` times larger (the hard stage unchanged)."""
+    with th.no_grad():
+        net.w_k.weight.mul_(scale)
+
+
+def test_scores_far_beyond_exp_s_range_give_finite_weights_and_gradients():
+    # scores of a thousand, as critics whose attention saturates reach: a dropped sender far
+    # above the kept ones, or a receiver that keeps nobody, must not turn into 0 * exp(inf) = NaN
+    net = critic()
+    _scaled_keys(net, 4000.0)
+    e = net.embedding(th.randn(64, N, IN))
+    scores = (net.w_q(e).unsqueeze(2) * net.w_k(e)[:, net.senders]).sum(-1) / math.sqrt(8)
+    assert scores.abs().max() > 500
+    for keep in ((scores < scores.amax(-1, keepdim=True)).float(), th.zeros_like(scores)):
+        w_hard = keep.clone().requires_grad_(True)  # the top sender dropped, or every sender
+        x, w_soft = net.soft_attention(e.detach(), w_hard)
+        assert th.isfinite(x).all() and th.isfinite(w_soft).all()
+        (x.sum() + w_soft.sum()).backward()
+        assert th.isfinite(w_hard.grad).all()
+        # the softmax over the kept senders, exactly as before
+        expected = th.nan_to_num(scores.masked_fill(keep == 0, float("-inf")).softmax(-1)).detach()
+        assert th.allclose(w_soft, expected, atol=1e-6)
+
+    inputs = th.randn(64, N, IN, requires_grad=True)
+    net(inputs).sum().backward()
+    assert th.isfinite(inputs.grad).all()
+    assert all(th.isfinite(p.grad).all() for p in net.parameters() if p.grad is not None)
+
+
+def test_a_receiver_that_keeps_nobody_is_drawn_towards_each_sender_by_its_softmax_weight():
+    # d x_i / d w^h_ij = softmax_j(scores) v_j where nobody is kept, whatever the scores' scale
+    for scale in (1.0, 4000.0):
+        net = critic()
+        _scaled_keys(net, scale)
+        e = net.embedding(th.randn(16, N, IN)).detach()
+        w_hard = th.zeros(16, N, N - 1, requires_grad=True)
+        x, _ = net.soft_attention(e, w_hard)
+        assert th.all(x == 0)
+        x.sum().backward()
+        scores = (net.w_q(e).unsqueeze(2) * net.w_k(e)[:, net.senders]).sum(-1) / math.sqrt(8)
+        v_j = F.relu(net.w_v(e))[:, net.senders]
+        expected = scores.softmax(-1) * v_j.sum(-1)
+        assert th.allclose(w_hard.grad, expected.detach(), rtol=1e-5, atol=1e-6)
 
 
 def test_the_critic_takes_any_leading_shape():

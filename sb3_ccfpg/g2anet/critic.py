@@ -109,14 +109,36 @@ class G2ANetCritic(nn.Module):
         q, k, v = self.w_q(e), self.w_k(e), F.relu(self.w_v(e))
         k_j, v_j = k[:, self.senders], v[:, self.senders]  # (B, N, N - 1, d)
         scores = (q.unsqueeze(2) * k_j).sum(-1) / math.sqrt(self.attention_dim)
-        # the softmax over kept senders, written out so that w_hard's gradient passes through it;
-        # shifting by the largest kept score keeps exp finite and the sum >= 1 (it cancels in the
-        # ratio); with no sender kept the sum is 0 and x_i = 0
-        kept_max = scores.detach().masked_fill(w_hard.detach() == 0, float("-inf")).amax(dim=-1, keepdim=True)
-        weights = w_hard * th.exp(scores - th.nan_to_num(kept_max, neginf=0.0))
-        total = weights.sum(dim=-1, keepdim=True)
-        w_soft = weights / th.where(total > 0, total, th.ones_like(total))
+        # the softmax over kept senders, written out so that w_hard's gradient passes through it
+        exp_scores, total_of_none_kept = _shifted_exp(scores, w_hard.detach() != 0)
+        weights = w_hard * exp_scores
+        total = weights.sum(dim=-1, keepdim=True)  # >= 1 where a sender is kept (the kept max's is 1)
+        w_soft = weights / th.where(total > 0, total, total_of_none_kept)
         return (w_soft.unsqueeze(-1) * v_j).sum(dim=2), w_soft
+
+
+def _shifted_exp(scores: th.Tensor, kept: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+    """``exp(score_ij)`` shifted per receiver by its largest kept score (the shift cancels in the
+    softmax) and capped at 1; and, for a receiver that keeps nobody, the sum it is divided by.
+
+    The cap changes no forward value (a kept sender's is <= 1 already, a dropped one's is
+    multiplied by 0) and no kept sender's gradient: it bounds the straight-through gradient towards
+    keeping a dropped sender that scores above every kept one at the kept maximum's. Uncapped, a
+    dropped score 89 above the shift overflowed ``exp`` to inf, and ``0 * inf`` is NaN: critics
+    whose scores grow large (as under the state_critics recipe) stopped with a NaN loss. A receiver
+    that keeps nobody (``x_i = 0``) is shifted by its largest score and divided by the sum over
+    every sender, so its gradient towards keeping j is ``softmax_j(scores) v_j``, whatever the
+    scale of the scores (it was ``exp(score_ij) v_j``, unshifted).
+
+    :param scores: ``q_i.k_j / sqrt(d)`` ``(B, N, N - 1)``
+    :param kept: whether the hard stage kept j for i, the same shape
+    :return: the capped ``exp``, the same shape, and the divisor ``(B, N, 1)``
+    """
+    detached = scores.detach()
+    kept_max = detached.masked_fill(~kept, float("-inf")).amax(dim=-1, keepdim=True)
+    shift = th.where(kept.any(dim=-1, keepdim=True), kept_max, detached.amax(dim=-1, keepdim=True))
+    exp_scores = th.exp((scores - shift).clamp(max=0.0))
+    return exp_scores, exp_scores.detach().sum(dim=-1, keepdim=True)
 
 
 class PairGRU(nn.Module):
