@@ -34,6 +34,8 @@ class G2ANetCritic(nn.Module):
       softmax over the senders the hard stage kept (the paper's formula; the public network of
       starry-sky6688/MARL-Algorithms multiplies by ``w^h`` after a softmax over all senders, which
       lets the weights sum below 1); ``x_i = sum_j w^s_ij v_j``, zero when no sender is kept.
+      Chosen here, for the straight-through gradient the formula leaves open where it is 0 / 0 or
+      unbounded: :func:`_shifted_exp`.
 
     Sizes as the issue and the paper fix them: ``e_i`` as wide as the factorised critic's first
     layer, the Q head the rest of its layers (so the critic has FACMAC's widths), attention width
