@@ -144,8 +144,9 @@ def main() -> None:
     print("|---|---:|---:|---:|---:|---:|")
     for run_dir in args.run_dirs:
         m = measure(run_dir, args.batches, args.at)
+        gradients = f"{m['cosine']:.6f} | {m['difference']:.2e} | {m['hard']:.2e}"
         cases = f"{m['none kept']:.1%} | {m['dropped above kept']:.1%}"
-        print(f"| {run_dir.name} | {m['cosine']:.6f} | {m['difference']:.2e} | {m['hard']:.2e} | {cases} |")
+        print(f"| {run_dir.parent.name}/{run_dir.name} | {gradients} | {cases} |")
 
 
 if __name__ == "__main__":
