@@ -160,6 +160,21 @@ def test_a_receiver_that_keeps_nobody_is_drawn_towards_each_sender_by_its_softma
         assert th.allclose(w_hard.grad, expected.detach(), rtol=1e-5, atol=1e-6)
 
 
+def test_a_dropped_sender_above_the_kept_ones_is_drawn_in_as_if_it_scored_their_maximum():
+    # receiver i keeps only its lowest-scoring sender k and drops the top one j: w^s_ik = 1, and
+    # d x_i / d w^h_ij = exp(s_ij - s_ik) (v_j - v_k) with exp capped at 1, i.e. v_j - v_k
+    net = critic()
+    e = net.embedding(th.randn(16, N, IN)).detach()
+    scores = (net.w_q(e).unsqueeze(2) * net.w_k(e)[:, net.senders]).sum(-1)
+    low, top = scores.argmin(-1, keepdim=True), scores.argmax(-1, keepdim=True)
+    w_hard = th.zeros_like(scores).scatter_(-1, low, 1.0).requires_grad_(True)
+    x, _ = net.soft_attention(e, w_hard)
+    x.sum().backward()
+    v_j = F.relu(net.w_v(e))[:, net.senders].sum(-1)  # (B, N, N - 1), summed over d
+    expected = v_j.gather(-1, top) - v_j.gather(-1, low)
+    assert th.allclose(w_hard.grad.gather(-1, top), expected.detach(), atol=1e-5)
+
+
 def test_the_critic_takes_any_leading_shape():
     net = critic().eval()
     inputs = th.randn(3, 5, N, IN)  # (episodes, steps, N, in), as the recurrent update feeds it
