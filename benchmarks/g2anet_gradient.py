@@ -12,8 +12,8 @@ the same relative difference for the hard stage's parameters alone (its GRU and 
 ones whose gradient the fix changes directly, and Adam scales each parameter's step by its own
 gradient), and how often the two cases the fix changed occur in the batches' critic passes: a
 receiver that keeps nobody, and one that drops a sender scoring above every sender it keeps.
-Forward values are the same, so the losses agree. The checkpoints are not committed: the
-command reruns on the machine that trained the runs.
+Forward values are the same, so the losses agree (checked: they are equal on every batch). The
+checkpoints are not committed: the command reruns on the machine that trained the runs.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import torch as th
+from stable_baselines3.common.utils import set_random_seed
 from torch.nn import functional as F
 
 from sb3_ccfpg.experiment import runs
@@ -77,9 +78,9 @@ def formula_before() -> Iterator[None]:
         G2ANetCritic.soft_attention = today
 
 
-def critic_gradient(model, x, seed: int) -> tuple[th.Tensor, th.Tensor]:
-    """The critic loss's gradient, flattened, over every critic parameter and over the hard
-    stage's (its GRU and logits), from the Gumbel noise of ``seed``."""
+def critic_gradient(model, x, seed: int) -> tuple[float, th.Tensor, th.Tensor]:
+    """The critic loss, from the Gumbel noise of ``seed``, and its gradient, flattened, over every
+    critic parameter and over the hard stage's (its GRU and logits)."""
     named = dict(model.policy.named_parameters())
     in_optimizer = {id(p) for group in model.policy.critic_optimizer.param_groups for p in group["params"]}
     names = [name for name, p in named.items() if id(p) in in_optimizer]
@@ -88,7 +89,7 @@ def critic_gradient(model, x, seed: int) -> tuple[th.Tensor, th.Tensor]:
     grads = th.autograd.grad(loss, [named[name] for name in names], allow_unused=True)
     flat = {n: (g if g is not None else th.zeros_like(named[n])).flatten().double() for n, g in zip(names, grads)}
     hard = [g for n, g in flat.items() if ".hard_rnn." in n or ".hard_logits." in n]
-    return th.cat(list(flat.values())), th.cat(hard)
+    return loss.item(), th.cat(list(flat.values())), th.cat(hard)
 
 
 def measure(run_dir: Path, batches: int, at: int | None) -> dict[str, float]:
@@ -103,13 +104,15 @@ def measure(run_dir: Path, batches: int, at: int | None) -> dict[str, float]:
     model.policy.set_training_mode(True)
     counts = {"receivers": 0, "none kept": 0, "dropped above kept": 0}
     cosines, differences, hard_differences, hard_norms = [], [], [], []
-    th.manual_seed(0)
+    set_random_seed(0)  # the buffer samples with NumPy's global generator, the losses' noise with torch's
     for seed in range(batches):
         x = model._steps(model.replay_buffer.sample(model.batch_size))
         with counting_cases(counts):
-            today, today_hard = critic_gradient(model, x, seed)
+            loss, today, today_hard = critic_gradient(model, x, seed)
         with formula_before():
-            before, before_hard = critic_gradient(model, x, seed)
+            loss_before, before, before_hard = critic_gradient(model, x, seed)
+        if loss != loss_before:  # the fix changed no forward value
+            raise SystemExit(f"{run_dir}: the critic losses differ ({loss} against {loss_before}) on batch {seed}")
         cosines.append(F.cosine_similarity(today, before, dim=0).item())
         differences.append(((today - before).norm() / before.norm()).item())
         hard_differences.append((today_hard - before_hard).norm().item())

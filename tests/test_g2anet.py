@@ -121,7 +121,7 @@ def _scaled_keys(net: G2ANetCritic, scale: float) -> None:
 
 
 def test_scores_far_beyond_exp_s_range_give_finite_weights_and_gradients():
-    # scores of a thousand, as critics whose attention saturates reach: a dropped sender far
+    # scores of several hundred or more, as critics whose attention saturates reach: a dropped sender far
     # above the kept ones, or a receiver that keeps nobody, must not turn into 0 * exp(inf) = NaN
     net = critic()
     _scaled_keys(net, 4000.0)
