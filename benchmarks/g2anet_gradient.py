@@ -20,8 +20,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import math
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import torch as th
@@ -35,9 +34,7 @@ from sb3_ccfpg.g2anet import G2ANetCritic
 def soft_attention_before(self: G2ANetCritic, e: th.Tensor, w_hard: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
     """G2ANet's soft attention as it was before 28e39c1: shifted by the largest kept score (0
     for a receiver that keeps nobody, divided by 1 then), ``exp`` uncapped."""
-    q, k, v = self.w_q(e), self.w_k(e), F.relu(self.w_v(e))
-    k_j, v_j = k[:, self.senders], v[:, self.senders]
-    scores = (q.unsqueeze(2) * k_j).sum(-1) / math.sqrt(self.attention_dim)
+    scores, v_j = self.attention_scores(e), F.relu(self.w_v(e))[:, self.senders]
     kept_max = scores.detach().masked_fill(w_hard.detach() == 0, float("-inf")).amax(dim=-1, keepdim=True)
     weights = w_hard * th.exp(scores - th.nan_to_num(kept_max, neginf=0.0))
     total = weights.sum(dim=-1, keepdim=True)
@@ -52,26 +49,28 @@ def counting_cases(counts: dict[str, int]) -> Iterator[None]:
 
     def counted(self: G2ANetCritic, e: th.Tensor, w_hard: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         with th.no_grad():
-            scores = (self.w_q(e).unsqueeze(2) * self.w_k(e)[:, self.senders]).sum(-1)
-            kept = w_hard != 0
+            scores, kept = self.attention_scores(e), w_hard != 0
+            some_kept = kept.any(dim=-1)
             kept_max = scores.masked_fill(~kept, float("-inf")).amax(dim=-1)
-            above = (scores.masked_fill(kept, float("-inf")).amax(dim=-1) > kept_max) & kept.any(dim=-1)
+            above = (scores.masked_fill(kept, float("-inf")).amax(dim=-1) > kept_max) & some_kept
             counts["receivers"] += kept.shape[0] * kept.shape[1]
-            counts["none kept"] += int((~kept.any(dim=-1)).sum())
+            counts["none kept"] += int((~some_kept).sum())
             counts["dropped above kept"] += int(above.sum())
         return today(self, e, w_hard)
 
-    G2ANetCritic.soft_attention = counted
-    try:
+    with _soft_attention_replaced(counted):
         yield
-    finally:
-        G2ANetCritic.soft_attention = today
+
+
+def formula_before() -> contextlib.AbstractContextManager[None]:
+    return _soft_attention_replaced(soft_attention_before)
 
 
 @contextlib.contextmanager
-def formula_before() -> Iterator[None]:
+def _soft_attention_replaced(method: Callable[..., tuple[th.Tensor, th.Tensor]]) -> Iterator[None]:
+    """``G2ANetCritic.soft_attention`` is ``method`` inside, today's again after."""
     today = G2ANetCritic.soft_attention
-    G2ANetCritic.soft_attention = soft_attention_before
+    G2ANetCritic.soft_attention = method
     try:
         yield
     finally:

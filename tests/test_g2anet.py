@@ -126,7 +126,7 @@ def test_scores_far_beyond_exp_s_range_give_finite_weights_and_gradients():
     net = critic()
     _scaled_keys(net, 4000.0)
     e = net.embedding(th.randn(64, N, IN))
-    scores = (net.w_q(e).unsqueeze(2) * net.w_k(e)[:, net.senders]).sum(-1) / math.sqrt(8)
+    scores = net.attention_scores(e)
     assert scores.abs().max() > 500
     for keep in ((scores < scores.amax(-1, keepdim=True)).float(), th.zeros_like(scores)):
         w_hard = keep.clone().requires_grad_(True)  # the top sender dropped, or every sender
@@ -154,7 +154,7 @@ def test_a_receiver_that_keeps_nobody_is_drawn_towards_each_sender_by_its_softma
         x, _ = net.soft_attention(e, w_hard)
         assert th.all(x == 0)
         x.sum().backward()
-        scores = (net.w_q(e).unsqueeze(2) * net.w_k(e)[:, net.senders]).sum(-1) / math.sqrt(8)
+        scores = net.attention_scores(e)
         v_j = F.relu(net.w_v(e))[:, net.senders]
         expected = scores.softmax(-1) * v_j.sum(-1)
         assert th.allclose(w_hard.grad, expected.detach(), rtol=1e-5, atol=1e-6)
@@ -165,7 +165,7 @@ def test_a_dropped_sender_above_the_kept_ones_is_drawn_in_as_if_it_scored_their_
     # d x_i / d w^h_ij = exp(s_ij - s_ik) (v_j - v_k) with exp capped at 1, i.e. v_j - v_k
     net = critic()
     e = net.embedding(th.randn(16, N, IN)).detach()
-    scores = (net.w_q(e).unsqueeze(2) * net.w_k(e)[:, net.senders]).sum(-1)
+    scores = net.attention_scores(e)
     low, top = scores.argmin(-1, keepdim=True), scores.argmax(-1, keepdim=True)
     w_hard = th.zeros_like(scores).scatter_(-1, low, 1.0).requires_grad_(True)
     x, _ = net.soft_attention(e, w_hard)

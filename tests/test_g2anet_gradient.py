@@ -31,7 +31,7 @@ def _setup():
     th.manual_seed(0)
     net = G2ANetCritic(N, 7, [16, 16], shared=True, attention_dim=8)
     e = net.embedding(th.randn(32, N, 7)).detach()
-    scores = (net.w_q(e).unsqueeze(2) * net.w_k(e)[:, net.senders]).sum(-1)
+    scores = net.attention_scores(e)
     return net, e, scores
 
 

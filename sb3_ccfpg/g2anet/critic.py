@@ -105,12 +105,16 @@ class G2ANetCritic(nn.Module):
         # (torch's gumbel_softmax computes y_hard - y_soft + y_soft, which can miss 1 by an ulp)
         return (y_hard + (y_soft - y_soft.detach()))[..., 1]
 
+    def attention_scores(self, e: th.Tensor) -> th.Tensor:
+        """``q_i.k_j / sqrt(d)`` ``(B, N, N - 1)`` over receiver i's senders ``j != i``."""
+        k_j = self.w_k(e)[:, self.senders]  # (B, N, N - 1, d)
+        return (self.w_q(e).unsqueeze(2) * k_j).sum(-1) / math.sqrt(self.attention_dim)
+
     def soft_attention(self, e: th.Tensor, w_hard: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """``x_i`` ``(B, N, d)`` and ``w^s_ij`` ``(B, N, N - 1)``: the scaled dot-product attention of
         receiver i over the senders it kept (``w_hard``)."""
-        q, k, v = self.w_q(e), self.w_k(e), F.relu(self.w_v(e))
-        k_j, v_j = k[:, self.senders], v[:, self.senders]  # (B, N, N - 1, d)
-        scores = (q.unsqueeze(2) * k_j).sum(-1) / math.sqrt(self.attention_dim)
+        scores = self.attention_scores(e)
+        v_j = F.relu(self.w_v(e))[:, self.senders]  # (B, N, N - 1, d)
         # the softmax over kept senders, written out so that w_hard's gradient passes through it
         exp_scores, total_of_none_kept = _shifted_exp(scores, w_hard.detach() != 0)
         weights = w_hard * exp_scores
