@@ -63,6 +63,7 @@ def counting_cases(counts: dict[str, int]) -> Iterator[None]:
 
 
 def formula_before() -> contextlib.AbstractContextManager[None]:
+    """Inside, G2ANet's soft attention is :func:`soft_attention_before`."""
     return _soft_attention_replaced(soft_attention_before)
 
 
