@@ -35,11 +35,15 @@ import time
 
 import torch as th
 from stable_baselines3 import TD3
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from torch.nn import functional as F
 
 import ccfpg_envs  # noqa: F401  (registers the ids make_vec_env makes)
 from sb3_ccfpg import registry
 from sb3_ccfpg.common import kernels
+
+MUJOCO_ENVS = ["MultiAgentHalfCheetah-6x1", "MultiAgentHalfCheetah-2x3"]
 
 
 def learn_rate(model, steps: int) -> float:
@@ -49,8 +53,10 @@ def learn_rate(model, steps: int) -> float:
     return (model.num_timesteps - before) / (time.perf_counter() - start)
 
 
-def off_policy(model) -> bool:
-    return registry.get(registry.name_of(model)).off_policy
+def off_policy(model: BaseAlgorithm) -> bool:
+    """Whether ``model`` learns from a replay buffer: SB3's base class says so for TD3 as for ours
+    (the registry's ``Algorithm.off_policy`` knows only registered algorithms, not TD3)."""
+    return isinstance(model, OffPolicyAlgorithm)
 
 
 def warm_up(model) -> None:
@@ -193,7 +199,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=100, help="timed env steps (= updates) per measurement")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (CCFPG's default: 1)")
     parser.add_argument("--rounds", type=int, default=3, help="alternating full/bare rounds; the best counts")
-    parser.add_argument("--envs", nargs="*", default=["MultiAgentHalfCheetah-6x1", "MultiAgentHalfCheetah-2x3"])
+    parser.add_argument("--envs", nargs="+", default=MUJOCO_ENVS, help="MuJoCo tasks to time")
     parser.add_argument("--predator-prey", action="store_true", help="the recurrent PredatorPrey-6 protocol")
     parser.add_argument("--episodes", type=int, default=40, help="timed episodes per round (--predator-prey)")
     parser.add_argument(
@@ -255,7 +261,8 @@ def main() -> None:
 
     command = (
         f"python benchmarks/train_throughput.py --steps {args.steps} --threads {args.threads} --rounds {args.rounds}"
-    ) + (f" --algos {' '.join(args.algos)}" if args.algos else "")
+    ) + (f" --envs {' '.join(args.envs)}" if args.envs != MUJOCO_ENVS else "")
+    command += f" --algos {' '.join(args.algos)}" if args.algos else ""
     print(f"`{command}`")
     print()
     print("| task | algorithm | training steps/s | bare update/s | full / bare cost | vs TD3 |")
